@@ -1,0 +1,283 @@
+"""Differential-drive robot models: unicycle kinematics, wheel mapping, limits, saturation.
+
+Unicycle (spec §2.2): ẋ = v cos q, ẏ = v sin q, q̇ = ω, with q the heading counter-clockwise
+from +x (REP-103). Wheel level: v = r_w(ω_R + ω_L)/2, ω = r_w(ω_R − ω_L)/b.
+
+Integration is exact under zero-order hold (constant v, ω over the step): the robot moves
+along a circular arc, Δx = v·T·sinc(ωT/2)·cos(q + ωT/2), and likewise for y. There is no
+Euler error to tune away.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ._validate import as_float_array, as_poses, positive, require_finite
+from .angles import wrap
+from .errors import RangeError
+
+#: Saturation modes understood by the kernels.
+SAT_NONE, SAT_CLIP, SAT_CURVATURE = 0, 1, 2
+SATURATION_MODES = {"none": SAT_NONE, "clip": SAT_CLIP, "curvature": SAT_CURVATURE}
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical constants and limits of one differential-drive robot model (SI units).
+
+    Parameters
+    ----------
+    name : str
+        Model name.
+    v_max : float
+        Maximum translational speed |v| (m/s).
+    omega_max : float
+        Maximum turn rate |ω| (rad/s).
+    wheel_radius : float
+        Wheel radius r_w (m).
+    wheel_separation : float
+        Distance b between the wheels' contact points (m).
+    robot_radius : float
+        Radius of the circle enclosing the robot (m), for collision margins.
+    mass : float
+        Mass including computer, battery and sensors (kg).
+    size : tuple of float
+        Length, width, height (m).
+
+    Notes
+    -----
+    The wheel speed limit is ``v_max / wheel_radius`` (rad/s): a wheel may not run faster
+    than the robot's top linear speed.
+    """
+
+    name: str
+    v_max: float
+    omega_max: float
+    wheel_radius: float
+    wheel_separation: float
+    robot_radius: float
+    mass: float
+    size: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        for f in ("v_max", "omega_max", "wheel_radius", "wheel_separation", "robot_radius",
+                  "mass"):
+            positive(getattr(self, f), f"{self.name}.{f}")
+
+    @property
+    def wheel_speed_max(self) -> float:
+        """Maximum wheel angular speed ``v_max / wheel_radius`` (rad/s)."""
+        return self.v_max / self.wheel_radius
+
+
+#: TurtleBot3 Burger (spec §3.2; ROBOTIS e-manual and OpenCR firmware).
+BURGER = RobotParams("burger", v_max=0.22, omega_max=2.84, wheel_radius=0.033,
+                     wheel_separation=0.160, robot_radius=0.105, mass=1.0,
+                     size=(0.138, 0.178, 0.192))
+#: TurtleBot3 Waffle Pi (spec §3.2).
+WAFFLE_PI = RobotParams("waffle_pi", v_max=0.26, omega_max=1.82, wheel_radius=0.033,
+                        wheel_separation=0.287, robot_radius=0.220, mass=1.8,
+                        size=(0.281, 0.306, 0.141))
+#: Named parameter sets.
+ROBOT_MODELS: dict[str, RobotParams] = {BURGER.name: BURGER, WAFFLE_PI.name: WAFFLE_PI}
+
+
+def robot_params(name: str) -> RobotParams:
+    """Return the named robot model (``"burger"`` or ``"waffle_pi"``).
+
+    Raises
+    ------
+    RangeError
+        If the name is unknown; the message lists the known models.
+    """
+    try:
+        return ROBOT_MODELS[name]
+    except KeyError:
+        raise RangeError(f"robot model: expected one of {sorted(ROBOT_MODELS)}, got {name!r}") \
+            from None
+
+
+# ---------------------------------------------------------------------------------------
+# numba kernels (scalar; the batched wrappers below and the simulator call these)
+
+@njit(cache=True, inline="always")
+def _sinc(u: float) -> float:
+    if abs(u) < 1e-4:
+        return 1.0 - u * u / 6.0  # next term u^4/120 < 1e-18
+    return math.sin(u) / u
+
+
+@njit(cache=True, inline="always")
+def unicycle_arc(x: float, y: float, q: float, v: float, w: float, dt: float):
+    """Exact ZOH step of one unicycle (kernel). Returns (x, y, q) with q wrapped."""
+    half = 0.5 * w * dt
+    s = v * dt * _sinc(half)
+    mid = q + half
+    return x + s * math.cos(mid), y + s * math.sin(mid), wrap(q + w * dt)
+
+
+@njit(cache=True, inline="always")
+def wheel_from_body(v: float, w: float, r_w: float, b: float):
+    """(v, ω) → (ω_R, ω_L) in rad/s (kernel)."""
+    return (v + 0.5 * b * w) / r_w, (v - 0.5 * b * w) / r_w
+
+
+@njit(cache=True, inline="always")
+def saturate_kernel(v: float, w: float, v_max: float, w_max: float, wheel_max: float,
+                    r_w: float, b: float, mode: int):
+    """Saturate one command (kernel). Returns (v, ω, saturated: bool).
+
+    mode SAT_CURVATURE scales v and ω by one factor so |v| ≤ v_max, |ω| ≤ w_max and both
+    wheel speeds ≤ wheel_max (curvature ω/v kept); SAT_CLIP clips v and ω to their box and
+    then each wheel to wheel_max; SAT_NONE passes through.
+    """
+    if mode == SAT_NONE:
+        return v, w, False
+    wr, wl = wheel_from_body(v, w, r_w, b)
+    if mode == SAT_CURVATURE:
+        s = 1.0
+        if abs(v) * s > v_max:
+            s = v_max / abs(v)
+        if abs(w) * s > w_max:
+            s = w_max / abs(w)
+        if abs(wr) * s > wheel_max:
+            s = wheel_max / abs(wr)
+        if abs(wl) * s > wheel_max:
+            s = wheel_max / abs(wl)
+        return v * s, w * s, s < 1.0
+    vc = min(max(v, -v_max), v_max)
+    wc = min(max(w, -w_max), w_max)
+    wr, wl = wheel_from_body(vc, wc, r_w, b)
+    wr = min(max(wr, -wheel_max), wheel_max)
+    wl = min(max(wl, -wheel_max), wheel_max)
+    vc = 0.5 * r_w * (wr + wl)
+    wc = r_w * (wr - wl) / b
+    return vc, wc, (vc != v) or (wc != w)
+
+
+@njit(cache=True)
+def _unicycle_batch(poses, v, w, dt, out):
+    for i in range(poses.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = unicycle_arc(poses[i, 0], poses[i, 1], poses[i, 2],
+                                                        v[i], w[i], dt)
+
+
+@njit(cache=True)
+def _saturate_batch(v, w, v_max, w_max, wheel_max, r_w, b, mode, vo, wo, flag):
+    for i in range(v.shape[0]):
+        vo[i], wo[i], flag[i] = saturate_kernel(v[i], w[i], v_max, w_max, wheel_max, r_w, b,
+                                                mode)
+
+
+# ---------------------------------------------------------------------------------------
+# public batched API
+
+def _commands(v, omega, batch_shape, names=("v", "omega")):
+    v = as_float_array(v, names[0])
+    w = as_float_array(omega, names[1])
+    require_finite(v, names[0])
+    require_finite(w, names[1])
+    try:
+        v, w = (np.ascontiguousarray(np.broadcast_to(a, batch_shape)) for a in (v, w))
+    except ValueError:
+        raise RangeError(f"{names[0]}, {names[1]}: shapes {v.shape} and {w.shape} do not "
+                         f"broadcast to {batch_shape}") from None
+    return v, w
+
+
+def unicycle_step(poses: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
+    """Advance unicycles by ``dt`` with constant (v, ω), exactly (zero-order hold).
+
+    Parameters
+    ----------
+    poses : ndarray, shape (..., n, 3)
+        (x, y, q) per robot: m, m, rad (q counter-clockwise from +x).
+    v : ndarray, shape broadcastable to (..., n)
+        Linear speeds (m/s).
+    omega : ndarray, shape broadcastable to (..., n)
+        Turn rates (rad/s).
+    dt : float
+        Step length (s), > 0.
+
+    Returns
+    -------
+    ndarray, shape (..., n, 3)
+        Poses after ``dt``; headings wrapped to (-pi, pi].
+    """
+    poses = as_poses(poses)
+    dt = positive(dt, "dt")
+    v, w = _commands(v, omega, poses.shape[:-1])
+    out = np.empty_like(poses)
+    _unicycle_batch(poses.reshape(-1, 3), v.ravel(), w.ravel(), dt, out.reshape(-1, 3))
+    return out
+
+
+def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER) -> np.ndarray:
+    """Map body velocities to wheel speeds: ω_{R,L} = (v ± ω b/2)/r_w.
+
+    Parameters
+    ----------
+    v, omega : array_like, broadcastable to a common shape (...)
+        Linear (m/s) and angular (rad/s) speeds.
+    robot : RobotParams
+        Supplies r_w and b.
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+        (ω_R, ω_L) in rad/s.
+    """
+    v = as_float_array(v, "v")
+    w = as_float_array(omega, "omega")
+    r, b = robot.wheel_radius, robot.wheel_separation
+    return np.stack([(v + 0.5 * b * w) / r, (v - 0.5 * b * w) / r], axis=-1)
+
+
+def body_velocity(wheels: np.ndarray, robot: RobotParams = BURGER) -> tuple[np.ndarray, np.ndarray]:
+    """Map wheel speeds (..., 2) = (ω_R, ω_L) in rad/s to (v in m/s, ω in rad/s)."""
+    wh = as_float_array(wheels, "wheels")
+    if wh.ndim < 1 or wh.shape[-1] != 2:
+        raise RangeError(f"wheels: expected shape (..., 2) of (right, left), got {wh.shape}")
+    r, b = robot.wheel_radius, robot.wheel_separation
+    return 0.5 * r * (wh[..., 0] + wh[..., 1]), r * (wh[..., 0] - wh[..., 1]) / b
+
+
+def saturate(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER,
+             mode: str = "curvature") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bring commands within the robot's limits.
+
+    Parameters
+    ----------
+    v, omega : array_like, broadcastable to a common shape (...)
+        Requested linear (m/s) and angular (rad/s) speeds.
+    robot : RobotParams
+        Limits v_max, omega_max and wheel_speed_max, and the wheel geometry.
+    mode : {"curvature", "clip", "none"}
+        ``"curvature"`` scales v and ω by one factor s ∈ (0, 1], the largest for which
+        |v| ≤ v_max, |ω| ≤ ω_max and both |ω_R|, |ω_L| ≤ wheel_speed_max; the path curvature
+        ω/v is unchanged. ``"clip"`` clips v and ω to their box, then each wheel speed, as
+        plain teleoperation does (curvature changes). ``"none"`` passes through.
+
+    Returns
+    -------
+    v, omega : ndarray
+        Saturated commands, same shape as the broadcast inputs.
+    saturated : ndarray of bool
+        True where the command was changed.
+    """
+    if mode not in SATURATION_MODES:
+        raise RangeError(f"mode: expected one of {sorted(SATURATION_MODES)}, got {mode!r}")
+    v = as_float_array(v, "v")
+    w = as_float_array(omega, "omega")
+    shape = np.broadcast_shapes(v.shape, w.shape)
+    v, w = _commands(v, w, shape)
+    vo, wo = np.empty(shape), np.empty(shape)
+    flag = np.empty(shape, dtype=np.bool_)
+    _saturate_batch(v.ravel(), w.ravel(), robot.v_max, robot.omega_max, robot.wheel_speed_max,
+                    robot.wheel_radius, robot.wheel_separation, SATURATION_MODES[mode],
+                    vo.reshape(-1), wo.reshape(-1), flag.reshape(-1))
+    return vo, wo, flag
