@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validate import finite, positive
+from ._validate import positive
 from .errors import RangeError
 from .gains import Gains, check_robot_count
 
@@ -73,10 +73,13 @@ def _fl(values: np.ndarray) -> str:
 
 
 def _check_L(L: float) -> float:
-    L = finite(L, "L")
-    if not 1.0 < L <= 3.0:
-        raise RangeError(f"L: expected a finite value in (1, 3], got {L!r}")
-    return L
+    try:
+        x = float(L)
+    except (TypeError, ValueError) as exc:
+        raise RangeError(f"L: expected a number in (1, 3], got {L!r}") from exc
+    if not 1.0 < x <= 3.0:  # also rejects nan and inf
+        raise RangeError(f"L: expected a finite value in (1, 3], got {x!r}")
+    return x
 
 
 @dataclass(frozen=True)
@@ -187,7 +190,7 @@ def _paper_interval(beta_g: float, n: int, L: float) -> Interval:
 
 def _exact_q3_interval(beta_g: float, n: int, L: float) -> Interval:
     """β̄ for which all closed-form eigenvalues of Q3 ((66), or its n = 2 analogue) are > 0."""
-    if n == 3:
+    if n == 3:  # (68): the max picks −(L−1) for L ≤ 3, i.e. always inside the allowed L
         return Interval(max(-(L - 1.0), -(L + 1.0) / 2.0) * beta_g, (L - 1.0) * beta_g / 2.0)
     return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g)
 
@@ -386,7 +389,8 @@ class GainCertificate:
             "  condition",
         ]
         lines += [f"  {c.mark} {c.name}  {_TITLE[c.name]}: {c.detail}" for c in self.conditions]
-        used = "G1 ∧ G2 ∧ G5" + (" ∧ G6" if self.omega_peak is not None else "")
+        g5 = "G3" if self.uncoupled and self.verdict else "G5"
+        used = f"G1 ∧ G2 ∧ {g5}" + (" ∧ G6" if self.omega_peak is not None else "")
         lines.append(f"  verdict: {'PASS' if self.verdict else 'FAIL'} ({used})")
         lines += [f"  - {r}" for r in self.reasons]
         return "\n".join(lines)
@@ -416,7 +420,8 @@ def certify_gains(
     Returns
     -------
     GainCertificate
-        Conditions, key numbers, verdict (G1 ∧ G2 ∧ G5 ∧ G6) and reasons.
+        Conditions, key numbers, verdict (G1 ∧ G2 ∧ G5 ∧ G6; for the uncoupled ablation
+        μ̄ = β̄ = 0, which the printed interval excludes, G1 ∧ G2 ∧ G3 ∧ G6) and reasons.
 
     Raises
     ------
@@ -504,10 +509,15 @@ def certify_gains(
     conditions = (g1, g2, g3, g4, g5, g6)
     required = (g1, g2, g5, g6)
     verdict = all(cnd.satisfied is not False for cnd in required)
+    # The paper's own ablation (μ̄ = β̄ = 0, "3 uncoupled systems") is stable although the
+    # printed interval excludes 0; certify it on G1 ∧ G2 ∧ G3 ∧ G6 instead of G5.
+    uncoupled_ok = uncoupled and all(cnd.satisfied is not False for cnd in (g1, g2, g3, g6))
+    verdict = verdict or uncoupled_ok
     admits_unstable = bool(g5.satisfied and not g2_ok)
     recommended = _recommended(b, n, L) if b > 0 else Interval(0.0, 0.0)
 
-    reasons = [f"{cnd.name} fails: {cnd.detail}" for cnd in required if cnd.satisfied is False]
+    reasons = [f"{cnd.name} fails: {cnd.detail}" for cnd in required
+               if cnd.satisfied is False and not (uncoupled_ok and cnd is g5)]
     if admits_unstable:
         rule = f"the paper's interval {paper}" if paper_applies else "Q3 ≻ 0 (63)"
         reasons.append(
@@ -518,7 +528,8 @@ def certify_gains(
     if uncoupled:
         stable = "stable" if g2_ok and g3_ok else "not certified stable"
         excl = (" The paper's interval excludes 0 only because it assumes β̄ ≠ 0, so G5 "
-                "fails as printed." if paper.excludes_zero and paper_applies else "")
+                "fails as printed; the verdict uses G3 (Q3 ≻ 0) instead."
+                if paper.excludes_zero and paper_applies else "")
         zero = "β̄ = 0" if n == 2 else "μ̄ = β̄ = 0"
         reasons.append(f"{zero}: uncoupled trackers (no synchronization), {stable} "
                        f"(S_G ≻ 0: {g2_ok}, Q3 ≻ 0: {g3_ok}).{excl}")
@@ -530,7 +541,8 @@ def certify_gains(
         reasons.append("S_G ≻ 0 but outside the paper's interval: its upper bound is "
                        "conservative (spec §4: β̄ = 0.9β converges, slowly)")
     if verdict:
-        used = "G1, G2, G5" + (", G6" if omega_peak is not None else " (G6 not evaluated)")
+        used = ("G1, G2, G3" if uncoupled_ok else "G1, G2, G5") + (
+            ", G6" if omega_peak is not None else " (G6 not evaluated)")
         reasons.insert(0, f"certified: {used} hold")
 
     return GainCertificate(

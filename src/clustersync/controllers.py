@@ -1,0 +1,517 @@
+"""Synchronized cluster-space controllers as explicit-state step functions (spec §2.8–2.13).
+
+One control step maps *(measured poses, desired cluster jets, state)* to *(commands, new
+state, diagnostics)*. The math lives in one compiled kernel, :func:`step_kernel`, which
+handles one run; :func:`controller_step` calls it over any batch of runs, and the simulator
+calls it from its own compiled loop — there is no second copy.
+
+Laws (errors are desired − actual, angles wrapped to (−π, π]):
+
+* cluster level (§2.8): ċ_r = ċ_d + K e_c, ṙ_r = J⁻¹(c) ċ_r, each robot's
+  ‖(ẋ_ir, ẏ_ir)‖ clamped to ``ref_speed_max`` (anti-windup);
+* synchronized inner law (§2.9): e_i = r_id − r_i, Δ = S_G e / n for x and y separately,
+  v_i = (ẋ_id + kΔx_i) cos q_i + (ẏ_id + kΔy_i) sin q_i, ω_i = ω_id + k_qi e_qi,
+  which gives the closed loop (44)–(46) exactly;
+* saturation (§2.13 step 6): curvature-preserving scaling (default) or clipping.
+
+Joining modes (§2.10):
+
+* ``"A"`` cascade (default): the cluster law generates r_id = r_i(0) + ∫ṙ_r dt and ṙ_id = ṙ_r;
+  q_id = atan2(ẏ_ir, ẋ_ir) and ω_id is its low-pass-filtered discrete derivative.
+* ``"B"`` IK feed-forward: r_id = IK(c_d), ṙ_id = J⁻¹(c_d)ċ_d, with q_id and ω_id analytic
+  from the exact second-order IK jets; K is unused (reproduces Appendices A and B).
+* ``"C"`` virtual cluster: the cluster law runs on virtual points r_v with c_v = FK(r_v),
+  r_v(0) = r(0); the robots track r_v.
+* ``"classic"``: Mas–Kitts cluster control with no inner tracking loop, v_i = ṙ_irᵀ(cos q_i,
+  sin q_i), ω_i = ω_id + k_qi e_qi (baseline).
+
+The uncoupled baseline is the synchronized law with μ̄ = β̄ = 0 (:meth:`Gains.uncoupled`).
+
+θ_c in every cluster vector here is the spec's clockwise-from-+y angle (§2.3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from ._validate import as_float_array, as_poses, positive, require_finite
+from .angles import wrap
+from .errors import RangeError, ShapeError
+from .gains import N_POSITION_VARS, Gains, check_robot_count
+from .kinematics import (
+    CLUSTER_NAMES,
+    fk_position_kernel,
+    ik_jet_kernel,
+    jinv_position_kernel,
+)
+from .robots import BURGER, SATURATION_MODES, RobotParams, saturate_kernel, wheel_from_body
+
+MODE_A, MODE_B, MODE_C, MODE_CLASSIC = 0, 1, 2, 3
+#: Controller modes by name.
+MODES = {"A": MODE_A, "B": MODE_B, "C": MODE_C, "classic": MODE_CLASSIC}
+
+
+class ControllerParams(NamedTuple):
+    """Numeric controller parameters as the compiled kernel takes them (build with
+    :meth:`ControllerConfig.params`)."""
+
+    mode: int
+    k: float
+    S_G: np.ndarray  # (n, n)
+    k_q: np.ndarray  # (n,)
+    K: np.ndarray  # (m,)
+    dt: float
+    ref_speed_max: float
+    v_min: float
+    omega_alpha: float
+    v_max: float
+    omega_max: float
+    wheel_max: float
+    wheel_radius: float
+    wheel_separation: float
+    saturation: int
+
+
+class Diagnostics(NamedTuple):
+    """Every signal the paper plots, for a batch of runs (leading axes = batch).
+
+    Attributes
+    ----------
+    c, c_d, e_c : ndarray, shape (..., 3n)
+        Measured and desired cluster vectors and e_c = c_d − c (24), angles wrapped. The
+        desired φ_id is q_id + θ_cd. θ_c is clockwise from +y (spec §2.3).
+    r_d, rdot_d : ndarray, shape (..., n, 2)
+        Robot reference positions (m) and velocities (m/s).
+    q_d, omega_d : ndarray, shape (..., n)
+        Reference headings q_id (rad, CCW from +x) and turn rates ω_id (rad/s).
+    e : ndarray, shape (..., n, 2)
+        Tracking errors (e_xi, e_yi) (m).
+    e_q : ndarray, shape (..., n)
+        Heading errors e_qi (rad).
+    delta : ndarray, shape (..., n, 2)
+        Synchronization errors (Δx_i, Δy_i) = (S_G e_x / n, S_G e_y / n) (m).
+    v_raw, omega_raw : ndarray, shape (..., n)
+        Commands before saturation (m/s, rad/s).
+    v, omega : ndarray, shape (..., n)
+        Commands sent (m/s, rad/s).
+    wheels : ndarray, shape (..., n, 2)
+        Wheel speeds (ω_R, ω_L) of the sent commands (rad/s).
+    saturated : ndarray of bool, shape (..., n)
+        True where saturation changed the command.
+    ref_clamped : ndarray of bool, shape (..., n)
+        True where the reference speed clamp acted (modes A, C, classic).
+    """
+
+    c: np.ndarray
+    c_d: np.ndarray
+    e_c: np.ndarray
+    r_d: np.ndarray
+    rdot_d: np.ndarray
+    q_d: np.ndarray
+    omega_d: np.ndarray
+    e: np.ndarray
+    e_q: np.ndarray
+    delta: np.ndarray
+    v_raw: np.ndarray
+    omega_raw: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    wheels: np.ndarray
+    saturated: np.ndarray
+    ref_clamped: np.ndarray
+
+
+def state_size(n: int) -> int:
+    """Length of one run's controller state vector: 5n.
+
+    Layout: reference/virtual positions (x, y) per robot (2n) | previous reference heading
+    (n) | filtered ω_id (n) | heading-valid flags (n).
+    """
+    return 5 * check_robot_count(n)
+
+
+def empty_diagnostics(batch: tuple[int, ...], n: int) -> Diagnostics:
+    """Allocate uninitialised diagnostics for ``batch`` runs of ``n`` robots."""
+    f = lambda *s: np.empty((*batch, *s))  # noqa: E731
+    b = lambda *s: np.empty((*batch, *s), dtype=np.bool_)  # noqa: E731
+    return Diagnostics(f(3 * n), f(3 * n), f(3 * n), f(n, 2), f(n, 2), f(n), f(n), f(n, 2),
+                       f(n), f(n, 2), f(n), f(n), f(n), f(n), f(n, 2), b(n), b(n))
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Configuration of one controller (validated; see the module docstring for the laws).
+
+    Parameters
+    ----------
+    mode : {"A", "B", "C", "classic"}
+        Joining mode (§2.10); "A" is the cascade default.
+    gains : Gains
+        k, S_G, k_q and K.
+    n : int
+        Number of robots, 2 or 3.
+    robot : RobotParams
+        Limits used for saturation and the reference clamp (default TurtleBot3 Burger).
+    dt : float
+        Control period T_s (s); default 0.02 (50 Hz).
+    ref_speed_fraction : float
+        Reference clamp ‖ṙ_ir‖ ≤ ref_speed_fraction · v_max, in (0, 1]; default 0.9.
+    v_min : float
+        Below this reference speed (m/s) the tangent heading is undefined: q_id is held and
+        ω_id = 0. Default 5e-3.
+    omega_filter_tau : float
+        Time constant (s) of the first-order filter on the discrete derivative of q_id in
+        modes A, C and classic; 0 disables filtering. Default 0.2.
+    saturation : {"curvature", "clip", "none"}
+        Saturation mode (see :func:`clustersync.robots.saturate`).
+    """
+
+    mode: str = "A"
+    gains: Gains = field(default_factory=Gains)
+    n: int = 3
+    robot: RobotParams = BURGER
+    dt: float = 0.02
+    ref_speed_fraction: float = 0.9
+    v_min: float = 5e-3
+    omega_filter_tau: float = 0.2
+    saturation: str = "curvature"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise RangeError(f"mode: expected one of {list(MODES)}, got {self.mode!r}")
+        if self.saturation not in SATURATION_MODES:
+            raise RangeError(f"saturation: expected one of {sorted(SATURATION_MODES)}, "
+                             f"got {self.saturation!r}")
+        if not isinstance(self.gains, Gains):
+            raise RangeError(f"gains: expected a clustersync.Gains, got {type(self.gains)}")
+        check_robot_count(self.n)
+        positive(self.dt, "dt")
+        f = positive(self.ref_speed_fraction, "ref_speed_fraction")
+        if f > 1:
+            raise RangeError(f"ref_speed_fraction: expected a value in (0, 1], got {f!r}")
+        positive(self.v_min, "v_min")
+        positive(self.omega_filter_tau, "omega_filter_tau", allow_zero=True)
+        # resolve per-robot / per-variable gain vectors now so a bad length fails here
+        self.gains.heading_gains(self.n)
+        self.gains.cluster_gains(self.n)
+
+    def params(self) -> ControllerParams:
+        """Pack the configuration for :func:`step_kernel`."""
+        g, r = self.gains, self.robot
+        tau = self.omega_filter_tau
+        alpha = 1.0 if tau == 0 else 1.0 - math.exp(-self.dt / tau)
+        return ControllerParams(
+            MODES[self.mode], g.k, np.ascontiguousarray(g.sync_matrix(self.n)),
+            g.heading_gains(self.n), g.cluster_gains(self.n), float(self.dt),
+            self.ref_speed_fraction * r.v_max, float(self.v_min), alpha, r.v_max,
+            r.omega_max, r.wheel_speed_max, r.wheel_radius, r.wheel_separation,
+            SATURATION_MODES[self.saturation])
+
+
+# ---------------------------------------------------------------------------------------
+# the compiled step
+
+class Workspace(NamedTuple):
+    """Scratch arrays reused across calls of :func:`step_kernel` (make with
+    :func:`make_workspace`)."""
+
+    cpos: np.ndarray
+    cv: np.ndarray
+    ecp: np.ndarray
+    u: np.ndarray
+    jinv: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+
+
+@njit(cache=True)
+def make_workspace(n):
+    m = 2 * n
+    return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((m, m)),
+                     np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)))
+
+
+@njit(cache=True)
+def _cluster_error_positions(cd0, c, out):
+    for j in range(c.shape[0]):
+        out[j] = cd0[j] - c[j]
+    out[2] = wrap(out[2])
+    if c.shape[0] == 6:
+        out[5] = wrap(out[5])
+
+
+@njit(cache=True)
+def _resolved_rate(cd0, cd1, c, P, ws):
+    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel, clamped; returns nothing."""
+    m = c.shape[0]
+    _cluster_error_positions(cd0, c, ws.u)
+    for j in range(m):
+        ws.u[j] = cd1[j] + P.K[j] * ws.u[j]
+    jinv_position_kernel(c, ws.jinv)
+    for r in range(m):
+        acc = 0.0
+        for j in range(m):
+            acc += ws.jinv[r, j] * ws.u[j]
+        ws.vel[r // 2, r % 2] = acc
+
+
+@njit(cache=True)
+def step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws):
+    """One control step of run ``b`` (compiled kernel behind :func:`controller_step`).
+
+    Parameters
+    ----------
+    b : int
+        Run index into every batch array.
+    poses : (B, n, 3) measured poses; cd : (B, 3, m) desired position-cluster jets
+    (value, first, second derivative); P : ControllerParams; state, new_state : (B, 5n);
+    cmd : (B, n, 2) output (v, ω); D : Diagnostics with batch axis B; ws : Workspace.
+    """
+    n = poses.shape[1]
+    m = 2 * n
+    mode = P.mode
+    # measured cluster (position part) and its error
+    fk_position_kernel(poses[b], ws.cpos)
+    _cluster_error_positions(cd[b, 0], ws.cpos, ws.ecp)
+    # reference velocities and positions
+    clamped = np.zeros(n, dtype=np.bool_)
+    if mode == 1:
+        ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], ws.pos, ws.vel, ws.acc)
+    else:
+        for i in range(n):
+            ws.pos[i, 0] = state[b, 2 * i]
+            ws.pos[i, 1] = state[b, 2 * i + 1]
+        if mode == 2:
+            fk_position_kernel(ws.pos, ws.cv)  # virtual cluster c_v = FK(r_v)
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P, ws)
+        else:
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P, ws)
+        for i in range(n):
+            sp = math.hypot(ws.vel[i, 0], ws.vel[i, 1])
+            if sp > P.ref_speed_max:
+                s = P.ref_speed_max / sp
+                ws.vel[i, 0] *= s
+                ws.vel[i, 1] *= s
+                clamped[i] = True
+    for i in range(n):
+        vx, vy = ws.vel[i, 0], ws.vel[i, 1]
+        sp = math.hypot(vx, vy)
+        qprev = state[b, 2 * n + i]
+        valid = state[b, 4 * n + i] > 0.5
+        wf = state[b, 3 * n + i]
+        if sp >= P.v_min:
+            qd = math.atan2(vy, vx)
+            if mode == 1:
+                wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / (sp * sp)
+            else:
+                raw = wrap(qd - qprev) / P.dt if valid else 0.0
+                wf += P.omega_alpha * (raw - wf)
+                wd = wf
+        else:
+            qd = qprev if valid else poses[b, i, 2]
+            wf -= P.omega_alpha * wf
+            wd = 0.0
+        new_state[b, 2 * n + i] = qd
+        new_state[b, 3 * n + i] = wf
+        new_state[b, 4 * n + i] = 1.0
+        D.q_d[b, i] = qd
+        D.omega_d[b, i] = wd
+        D.e_q[b, i] = wrap(qd - poses[b, i, 2])
+        D.ref_clamped[b, i] = clamped[i]
+        for k in range(2):
+            D.r_d[b, i, k] = ws.pos[i, k]
+            D.rdot_d[b, i, k] = ws.vel[i, k]
+            D.e[b, i, k] = 0.0 if mode == 3 else ws.pos[i, k] - poses[b, i, k]
+            new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == 1 else ws.vel[i, k] * P.dt)
+    # synchronization errors Δ = S_G e / n and the inner law
+    for i in range(n):
+        for k in range(2):
+            acc = 0.0
+            for j in range(n):
+                acc += P.S_G[i, j] * D.e[b, j, k]
+            D.delta[b, i, k] = acc / n
+        q = poses[b, i, 2]
+        cq, sq = math.cos(q), math.sin(q)
+        ux = ws.vel[i, 0] + P.k * D.delta[b, i, 0]
+        uy = ws.vel[i, 1] + P.k * D.delta[b, i, 1]
+        v = ux * cq + uy * sq
+        w = D.omega_d[b, i] + P.k_q[i] * D.e_q[b, i]
+        D.v_raw[b, i] = v
+        D.omega_raw[b, i] = w
+        v, w, sat = saturate_kernel(v, w, P.v_max, P.omega_max, P.wheel_max, P.wheel_radius,
+                                    P.wheel_separation, P.saturation)
+        D.v[b, i] = v
+        D.omega[b, i] = w
+        D.saturated[b, i] = sat
+        D.wheels[b, i, 0], D.wheels[b, i, 1] = wheel_from_body(v, w, P.wheel_radius,
+                                                               P.wheel_separation)
+        cmd[b, i, 0] = v
+        cmd[b, i, 1] = w
+    # full cluster vectors for the log: c, c_d (φ_id = q_id + θ_cd), e_c
+    th, thd = ws.cpos[2], cd[b, 0, 2]
+    for j in range(3):
+        D.c[b, j] = ws.cpos[j]
+        D.c_d[b, j] = cd[b, 0, j]
+        D.e_c[b, j] = ws.ecp[j]
+    for i in range(n):
+        D.c[b, 3 + i] = wrap(poses[b, i, 2] + th)
+        D.c_d[b, 3 + i] = wrap(D.q_d[b, i] + thd)
+        D.e_c[b, 3 + i] = wrap(D.c_d[b, 3 + i] - D.c[b, 3 + i])
+    for j in range(3, m):
+        D.c[b, n + j] = ws.cpos[j]
+        D.c_d[b, n + j] = cd[b, 0, j]
+        D.e_c[b, n + j] = ws.ecp[j]
+
+
+@njit(cache=True)
+def _step_batch(poses, cd, P, state, new_state, cmd, D):
+    ws = make_workspace(poses.shape[1])
+    for b in range(poses.shape[0]):
+        step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws)
+
+
+@njit(cache=True)
+def _init_batch(poses, state):
+    n = poses.shape[1]
+    for b in range(poses.shape[0]):
+        for i in range(n):
+            state[b, 2 * i] = poses[b, i, 0]
+            state[b, 2 * i + 1] = poses[b, i, 1]
+            state[b, 2 * n + i] = poses[b, i, 2]
+            state[b, 3 * n + i] = 0.0
+            state[b, 4 * n + i] = 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# public API
+
+class StepResult(NamedTuple):
+    """Output of :func:`controller_step`.
+
+    Attributes
+    ----------
+    commands : ndarray, shape (..., n, 2)
+        Saturated (v, ω) per robot (m/s, rad/s), ready for cmd_vel.
+    state : ndarray, shape (..., 5n)
+        The controller state for the next step.
+    diagnostics : Diagnostics
+        Every internal signal, with the same leading batch axes.
+    """
+
+    commands: np.ndarray
+    state: np.ndarray
+    diagnostics: Diagnostics
+
+
+def controller_init(poses: np.ndarray, config: ControllerConfig) -> np.ndarray:
+    """Initial controller state for runs starting at ``poses``.
+
+    Parameters
+    ----------
+    poses : array_like, shape (..., n, 3)
+        Measured initial poses (m, m, rad).
+    config : ControllerConfig
+
+    Returns
+    -------
+    ndarray, shape (..., 5n)
+        References start at the robots' positions (modes A, C: r_d(0) = r(0)); no reference
+        heading is known yet, so the first step uses the tangent heading without a derivative.
+    """
+    P = as_poses(poses, "poses", n=config.n)
+    flat = P.reshape(-1, config.n, 3)
+    state = np.empty((flat.shape[0], state_size(config.n)))
+    _init_batch(flat, state)
+    return state.reshape(*P.shape[:-2], state.shape[-1])
+
+
+def _desired_jets(desired, m: int) -> np.ndarray:
+    if isinstance(desired, (tuple, list)):
+        if len(desired) != 3:
+            raise ShapeError("desired: expected (c_d, c_d_dot, c_d_ddot), got a sequence of "
+                             f"length {len(desired)}")
+        parts = [as_float_array(d, f"desired[{i}]") for i, d in enumerate(desired)]
+        try:
+            shape = np.broadcast_shapes(*(p.shape for p in parts))
+        except ValueError:
+            raise ShapeError("desired: c_d, c_d_dot and c_d_ddot shapes "
+                             f"{[p.shape for p in parts]} do not broadcast") from None
+        arr = np.stack([np.broadcast_to(p, shape) for p in parts], axis=-2)
+    else:
+        arr = as_float_array(desired, "desired")
+    if arr.ndim < 2 or arr.shape[-2:] != (3, m):
+        raise ShapeError(f"desired: expected position-cluster jets of shape (..., 3, {m}) "
+                         f"(value, rate, acceleration of {m} variables), got {arr.shape}")
+    require_finite(arr, "desired")
+    return arr
+
+
+def controller_step(
+    poses: np.ndarray,
+    desired: np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray],
+    state: np.ndarray,
+    config: ControllerConfig,
+    params: ControllerParams | None = None,
+) -> StepResult:
+    """Run one control step for a batch of runs.
+
+    Parameters
+    ----------
+    poses : array_like, shape (..., n, 3)
+        Measured poses (x, y, q): m, m, rad (q CCW from +x).
+    desired : array_like, shape (..., 3, m), or a tuple (c_d, c_d_dot, c_d_ddot) of (..., m)
+        Desired position cluster variables (x_c, y_c, θ_c, p, q, β_c) (m = 6) or
+        (x_c, y_c, θ_c, d) (m = 4) at this instant, with first and second time derivatives,
+        e.g. from :meth:`clustersync.trajectories.ClusterTrajectory.evaluate`. Broadcast
+        against the batch of ``poses``.
+    state : array_like, shape (..., 5n)
+        From :func:`controller_init` or the previous step.
+    config : ControllerConfig
+    params : ControllerParams, optional
+        ``config.params()`` precomputed, to save its cost in a Python loop.
+
+    Returns
+    -------
+    StepResult
+        ``commands`` (..., n, 2), the next ``state`` (..., 5n) and ``diagnostics``.
+
+    Notes
+    -----
+    Poses are not checked for singular formations here (a controller must keep running);
+    :func:`clustersync.kinematics.formation_conditioning` reports them.
+    """
+    n, m = config.n, N_POSITION_VARS[config.n]
+    P = as_poses(poses, "poses", n=n)
+    cd = _desired_jets(desired, m)
+    st = as_float_array(state, "state")
+    if st.ndim < 1 or st.shape[-1] != state_size(n):
+        raise ShapeError(f"state: expected shape (..., {state_size(n)}) for n = {n}, "
+                         f"got {st.shape}")
+    require_finite(st, "state")
+    try:
+        batch = np.broadcast_shapes(P.shape[:-2], cd.shape[:-2], st.shape[:-1])
+    except ValueError:
+        raise ShapeError(f"poses {P.shape}, desired {cd.shape} and state {st.shape} have "
+                         "batch shapes that do not broadcast") from None
+    B = int(np.prod(batch, dtype=np.int64))
+    Pf = np.ascontiguousarray(np.broadcast_to(P, (*batch, n, 3))).reshape(B, n, 3)
+    cdf = np.ascontiguousarray(np.broadcast_to(cd, (*batch, 3, m))).reshape(B, 3, m)
+    sf = np.ascontiguousarray(np.broadcast_to(st, (*batch, st.shape[-1]))).reshape(B, -1)
+    new_state = np.empty_like(sf)
+    cmd = np.empty((B, n, 2))
+    D = empty_diagnostics((B,), n)
+    _step_batch(Pf, cdf, params if params is not None else config.params(), sf, new_state,
+                cmd, D)
+    D = Diagnostics(*(a.reshape(*batch, *a.shape[1:]) for a in D))
+    return StepResult(cmd.reshape(*batch, n, 2), new_state.reshape(*batch, -1), D)
+
+
+def diagnostics_names(n: int = 3) -> dict[str, tuple[str, ...]]:
+    """Column names of the cluster-vector diagnostics (c, c_d, e_c) for ``n`` robots."""
+    return {"c": CLUSTER_NAMES[check_robot_count(n)]}
