@@ -11,6 +11,7 @@ from hypothesis import given
 import clustersync.kinematics as K
 from clustersync.angles import wrap_angle
 from clustersync.errors import ChiralityError, RangeError, ShapeError, SingularFormationError
+
 from conftest import pair_cluster, random_poses, triangle_cluster
 
 ANGLES = {3: [2, 3, 4, 5, 8], 2: [2, 3, 4]}

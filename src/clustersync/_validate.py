@@ -26,7 +26,7 @@ def as_float_array(value: Any, name: str) -> np.ndarray:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ShapeError(f"{name}: expected a numeric array, got {value!r}") from exc
-    return np.ascontiguousarray(arr)
+    return arr if arr.flags.c_contiguous else arr.copy(order="C")
 
 
 def require_finite(arr: np.ndarray, name: str) -> None:
@@ -39,12 +39,15 @@ def require_finite(arr: np.ndarray, name: str) -> None:
         )
 
 
-def as_poses(value: Any, name: str = "poses", n: int | None = None) -> np.ndarray:
-    """Validate robot poses of shape ``(..., n, 3)`` with ``n`` in {2, 3}."""
+def as_poses(value: Any, name: str = "poses", n: int | None = None,
+             any_n: bool = False) -> np.ndarray:
+    """Validate robot poses of shape ``(..., n, 3)``: n in {2, 3}, or the given n, or any."""
     arr = as_float_array(value, name)
     ok_n = (2, 3) if n is None else (n,)
-    if arr.ndim < 2 or arr.shape[-1] != 3 or arr.shape[-2] not in ok_n:
+    bad_n = arr.ndim >= 2 and not any_n and arr.shape[-2] not in ok_n
+    if arr.ndim < 2 or arr.shape[-1] != 3 or bad_n:
         want = "n in {2, 3}" if n is None else f"n = {n}"
+        want = "any n" if any_n else want
         raise ShapeError(
             f"{name}: expected shape (..., n, 3) of (x, y, heading) with {want}, "
             f"got shape {arr.shape}"

@@ -195,7 +195,7 @@ def unicycle_step(poses: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
     Parameters
     ----------
     poses : ndarray, shape (..., n, 3)
-        (x, y, q) per robot: m, m, rad (q counter-clockwise from +x).
+        (x, y, q) per robot, any n: m, m, rad (q counter-clockwise from +x).
     v : ndarray, shape broadcastable to (..., n)
         Linear speeds (m/s).
     omega : ndarray, shape broadcastable to (..., n)
@@ -208,7 +208,7 @@ def unicycle_step(poses: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
     ndarray, shape (..., n, 3)
         Poses after ``dt``; headings wrapped to (-pi, pi].
     """
-    poses = as_poses(poses)
+    poses = as_poses(poses, any_n=True)
     dt = positive(dt, "dt")
     v, w = _commands(v, omega, poses.shape[:-1])
     out = np.empty_like(poses)
