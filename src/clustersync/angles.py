@@ -47,5 +47,16 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
 
 
 def angle_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
-    """Return ``wrap_angle(a - b)``, the signed angle from ``b`` to ``a`` in (-pi, pi] (rad)."""
+    """Signed angle from ``b`` to ``a``: ``wrap_angle(a - b)``.
+
+    Parameters
+    ----------
+    a, b : array_like or float
+        Angles in radians, broadcastable.
+
+    Returns
+    -------
+    ndarray or float
+        a − b wrapped to (-pi, pi] (rad).
+    """
     return wrap_angle(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64))

@@ -232,6 +232,7 @@ class Workspace(NamedTuple):
 
 @njit(cache=True)
 def make_workspace(n):
+    """Allocate the scratch arrays of :func:`step_kernel` for ``n`` robots (kernel)."""
     m = 2 * n
     return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((m, m)),
                      np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)))

@@ -87,7 +87,16 @@ ROBOT_MODELS: dict[str, RobotParams] = {BURGER.name: BURGER, WAFFLE_PI.name: WAF
 
 
 def robot_params(name: str) -> RobotParams:
-    """Return the named robot model (``"burger"`` or ``"waffle_pi"``).
+    """Return a named robot parameter set.
+
+    Parameters
+    ----------
+    name : str
+        ``"burger"`` or ``"waffle_pi"``.
+
+    Returns
+    -------
+    RobotParams
 
     Raises
     ------
@@ -238,7 +247,20 @@ def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER) 
 
 
 def body_velocity(wheels: np.ndarray, robot: RobotParams = BURGER) -> tuple[np.ndarray, np.ndarray]:
-    """Map wheel speeds (..., 2) = (ω_R, ω_L) in rad/s to (v in m/s, ω in rad/s)."""
+    """Map wheel speeds to body velocities: v = r_w(ω_R + ω_L)/2, ω = r_w(ω_R − ω_L)/b.
+
+    Parameters
+    ----------
+    wheels : array_like, shape (..., 2)
+        (ω_R, ω_L) in rad/s.
+    robot : RobotParams
+        Supplies r_w and b.
+
+    Returns
+    -------
+    v, omega : ndarray, shape (...)
+        Linear (m/s) and angular (rad/s) speeds.
+    """
     wh = as_float_array(wheels, "wheels")
     if wh.ndim < 1 or wh.shape[-1] != 2:
         raise RangeError(f"wheels: expected shape (..., 2) of (right, left), got {wh.shape}")

@@ -1,0 +1,135 @@
+"""clustersync — synchronized cluster-space formation control of differential-drive robots.
+
+Implements Arteaga-Escamilla, Castro-Linares & Álvarez-Gallegos, "Synchronization Approach
+to Formation Control of Mobile Robots from the Cluster Space Perspective", J Intell Robot
+Syst 103, 56 (2021), to the project's specification (``spec/controller.md``).
+
+Conventions (used by every function in the package)
+----------------------------------------------------
+Arrays
+    Robots on axis -2, coordinates on axis -1; any leading axes are a batch. Poses are
+    ``(..., n, 3)`` = batch × robot × (x, y, q); cluster vectors are ``(..., 3n)``; robot
+    positions and velocities are ``(..., n, 2)``. n is 3 (triangle) or 2 (pair).
+Units
+    SI and radians everywhere. Degrees only at the user-facing edges, on request.
+Angles
+    Every angle difference is wrapped to (-pi, pi] (:func:`clustersync.angles.wrap_angle`).
+    Robot headings q_i follow REP-103: counter-clockwise from +x.
+Cluster angle θ_c
+    The spec's convention (§2.3): θ_c = atan2(x1 − x_c, y1 − y_c), measured from +y
+    towards +x (clockwise); θ_c = 0 when robot 1 is due north of the centroid.
+Shape angle β_c
+    Signed by default (positive for counter-clockwise robot order 1→2→3). The paper's
+    S_G gains β, β̄ are called ``beta_g``, ``beta_bar`` to avoid the clash.
+Errors
+    desired − actual (e_c = c_d − c, e_i = r_id − r_i, e_qi = wrap(q_id − q_i)).
+
+Bad input raises a :class:`clustersync.errors.ClusterSyncError` (a ``ValueError``) whose
+message names the argument, the expected shape or range, and the value received.
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from .angles import angle_difference, wrap_angle
+from .controllers import (
+    ControllerConfig,
+    Diagnostics,
+    StepResult,
+    controller_init,
+    controller_step,
+)
+from .errors import (
+    ChiralityError,
+    ClusterSyncError,
+    RangeError,
+    ShapeError,
+    SingularFormationError,
+)
+from .gains import Gains
+from .kinematics import (
+    OperationalLimits,
+    check_operational_limits,
+    cluster_error,
+    cluster_forward,
+    cluster_inverse,
+    cluster_jacobian,
+    cluster_jacobian_inverse,
+    formation_conditioning,
+    robot_positions_jet,
+)
+from .robots import (
+    BURGER,
+    WAFFLE_PI,
+    RobotParams,
+    body_velocity,
+    robot_params,
+    saturate,
+    unicycle_step,
+    wheel_speeds,
+)
+from .stability import GainCertificate, admissible_beta_bar, certify_gains
+from .trajectories import (
+    ClusterTrajectory,
+    Signal,
+    check_feasibility,
+    circle,
+    lemniscate,
+    paper_trajectory,
+    robot_references,
+    rotating_formation,
+    straight_line,
+    time_varying_shape,
+)
+
+try:
+    __version__ = version("clustersync")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree
+    __version__ = "0.0.0"
+
+__all__ = [
+    "BURGER",
+    "WAFFLE_PI",
+    "ChiralityError",
+    "ClusterSyncError",
+    "ClusterTrajectory",
+    "ControllerConfig",
+    "Diagnostics",
+    "GainCertificate",
+    "Gains",
+    "OperationalLimits",
+    "RangeError",
+    "RobotParams",
+    "ShapeError",
+    "Signal",
+    "SingularFormationError",
+    "StepResult",
+    "admissible_beta_bar",
+    "angle_difference",
+    "body_velocity",
+    "certify_gains",
+    "check_feasibility",
+    "check_operational_limits",
+    "circle",
+    "cluster_error",
+    "cluster_forward",
+    "cluster_inverse",
+    "cluster_jacobian",
+    "cluster_jacobian_inverse",
+    "controller_init",
+    "controller_step",
+    "formation_conditioning",
+    "lemniscate",
+    "paper_trajectory",
+    "robot_params",
+    "robot_positions_jet",
+    "robot_references",
+    "rotating_formation",
+    "saturate",
+    "straight_line",
+    "time_varying_shape",
+    "unicycle_step",
+    "wheel_speeds",
+    "wrap_angle",
+]
