@@ -267,3 +267,19 @@ def test_bad_input_is_named():
         Gains(k=0.0)
     with pytest.raises(RangeError, match="K"):
         Gains(K=(0.3, -0.1, 0.3, 0.3, 0.3, 0.3))
+
+
+def test_per_run_parameters_equal_separate_runs():
+    cfgs = [C.ControllerConfig(mode=m, gains=Gains(mu_bar=mb, beta_bar=mb))
+            for m, mb in (("A", -0.3), ("B", 0.0), ("C", 0.2), ("classic", -0.1))]
+    P = np.stack([start_poses()] * 4)
+    jets = circle_jets(4.0)
+    state = C.controller_init(P, cfgs[0])
+    batch = C.controller_step(P, jets, state, cfgs[0], C.stack_params(cfgs))
+    for i, cfg in enumerate(cfgs):
+        one = C.controller_step(P[i], jets, state[i], cfg)
+        np.testing.assert_array_equal(batch.commands[i], one.commands)
+    with pytest.raises(ShapeError, match="params"):
+        C.controller_step(P[:3], jets, state[:3], cfgs[0], C.stack_params(cfgs))
+    with pytest.raises(RangeError, match="same n and dt"):
+        C.stack_params([cfgs[0], C.ControllerConfig(dt=0.01)])

@@ -57,24 +57,53 @@ MODES = {"A": MODE_A, "B": MODE_B, "C": MODE_C, "classic": MODE_CLASSIC}
 
 
 class ControllerParams(NamedTuple):
-    """Numeric controller parameters as the compiled kernel takes them (build with
-    :meth:`ControllerConfig.params`)."""
+    """Numeric controller parameters for a batch of R configurations, as the compiled
+    kernel takes them (build with :meth:`ControllerConfig.params` or :func:`stack_params`).
 
-    mode: int
-    k: float
-    S_G: np.ndarray  # (n, n)
-    k_q: np.ndarray  # (n,)
-    K: np.ndarray  # (m,)
+    Every field but ``dt`` has a leading axis of length R; run b of a batch uses row b, or
+    row 0 when R = 1 (one configuration shared by the whole batch).
+
+    Attributes
+    ----------
+    mode : ndarray of int64, (R,)
+        Joining mode code (:data:`MODES`).
+    k : ndarray, (R,)
+        Inner gain k (1/s).
+    S_G : ndarray, (R, n, n)
+        Synchronization matrix.
+    k_q : ndarray, (R, n)
+        Heading gains (1/s).
+    K : ndarray, (R, m)
+        Cluster gains (1/s).
+    dt : float
+        Control period (s), common to the batch.
+    ref_speed_max : ndarray, (R,)
+        Reference speed clamp (m/s).
+    v_min : ndarray, (R,)
+        Reference speed below which the heading is held (m/s).
+    omega_alpha : ndarray, (R,)
+        Filter coefficient 1 − exp(−dt/τ) of the ω_id filter.
+    v_max, omega_max, wheel_max, wheel_radius, wheel_separation : ndarray, (R,)
+        Robot limits (m/s, rad/s, rad/s) and geometry (m).
+    saturation : ndarray of int64, (R,)
+        Saturation mode code.
+    """
+
+    mode: np.ndarray
+    k: np.ndarray
+    S_G: np.ndarray
+    k_q: np.ndarray
+    K: np.ndarray
     dt: float
-    ref_speed_max: float
-    v_min: float
-    omega_alpha: float
-    v_max: float
-    omega_max: float
-    wheel_max: float
-    wheel_radius: float
-    wheel_separation: float
-    saturation: int
+    ref_speed_max: np.ndarray
+    v_min: np.ndarray
+    omega_alpha: np.ndarray
+    v_max: np.ndarray
+    omega_max: np.ndarray
+    wheel_max: np.ndarray
+    wheel_radius: np.ndarray
+    wheel_separation: np.ndarray
+    saturation: np.ndarray
 
 
 class Diagnostics(NamedTuple):
@@ -201,16 +230,55 @@ class ControllerConfig:
         self.gains.cluster_gains(self.n)
 
     def params(self) -> ControllerParams:
-        """Pack the configuration for :func:`step_kernel`."""
-        g, r = self.gains, self.robot
-        tau = self.omega_filter_tau
-        alpha = 1.0 if tau == 0 else 1.0 - math.exp(-self.dt / tau)
-        return ControllerParams(
-            MODES[self.mode], g.k, np.ascontiguousarray(g.sync_matrix(self.n)),
-            g.heading_gains(self.n), g.cluster_gains(self.n), float(self.dt),
-            self.ref_speed_fraction * r.v_max, float(self.v_min), alpha, r.v_max,
-            r.omega_max, r.wheel_speed_max, r.wheel_radius, r.wheel_separation,
-            SATURATION_MODES[self.saturation])
+        """Pack the configuration for :func:`step_kernel` (R = 1).
+
+        Returns
+        -------
+        ControllerParams
+        """
+        return stack_params([self])
+
+
+def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
+    """Pack R configurations into one :class:`ControllerParams` (one row per configuration).
+
+    Parameters
+    ----------
+    configs : list of ControllerConfig
+        Same robot count n and control period dt.
+
+    Returns
+    -------
+    ControllerParams
+
+    Raises
+    ------
+    RangeError
+        Empty list, or configurations that differ in n or dt.
+    """
+    if not configs:
+        raise RangeError("configs: expected at least one ControllerConfig, got none")
+    n, dt = configs[0].n, configs[0].dt
+    for c in configs:
+        if c.n != n or c.dt != dt:
+            raise RangeError(f"configs: all configurations in a batch need the same n and dt, "
+                             f"got n = {c.n}, dt = {c.dt} beside n = {n}, dt = {dt}")
+
+    def col(f, dtype=np.float64):
+        return np.ascontiguousarray(np.array([f(c) for c in configs], dtype=dtype))
+
+    def alpha(c):
+        return 1.0 if c.omega_filter_tau == 0 else 1.0 - math.exp(-c.dt / c.omega_filter_tau)
+
+    return ControllerParams(
+        col(lambda c: MODES[c.mode], np.int64), col(lambda c: c.gains.k),
+        col(lambda c: c.gains.sync_matrix(n)), col(lambda c: c.gains.heading_gains(n)),
+        col(lambda c: c.gains.cluster_gains(n)), float(dt),
+        col(lambda c: c.ref_speed_fraction * c.robot.v_max), col(lambda c: c.v_min),
+        col(alpha), col(lambda c: c.robot.v_max), col(lambda c: c.robot.omega_max),
+        col(lambda c: c.robot.wheel_speed_max), col(lambda c: c.robot.wheel_radius),
+        col(lambda c: c.robot.wheel_separation),
+        col(lambda c: SATURATION_MODES[c.saturation], np.int64))
 
 
 # ---------------------------------------------------------------------------------------
@@ -248,12 +316,12 @@ def _cluster_error_positions(cd0, c, out):
 
 
 @njit(cache=True)
-def _resolved_rate(cd0, cd1, c, P, ws):
-    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel, clamped; returns nothing."""
+def _resolved_rate(cd0, cd1, c, K, ws):
+    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp)."""
     m = c.shape[0]
     _cluster_error_positions(cd0, c, ws.u)
     for j in range(m):
-        ws.u[j] = cd1[j] + P.K[j] * ws.u[j]
+        ws.u[j] = cd1[j] + K[j] * ws.u[j]
     jinv_position_kernel(c, ws.jinv)
     for r in range(m):
         acc = 0.0
@@ -263,20 +331,23 @@ def _resolved_rate(cd0, cd1, c, P, ws):
 
 
 @njit(cache=True)
-def step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws):
+def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     """One control step of run ``b`` (compiled kernel behind :func:`controller_step`).
 
     Parameters
     ----------
     b : int
-        Run index into every batch array.
+        Run index into ``poses``, ``cd``, ``state``, ``new_state``, ``cmd`` and ``P``
+        (row 0 of ``P`` when it holds one configuration).
     poses : (B, n, 3) measured poses; cd : (B, 3, m) desired position-cluster jets
     (value, first, second derivative); P : ControllerParams; state, new_state : (B, 5n);
-    cmd : (B, n, 2) output (v, ω); D : Diagnostics with batch axis B; ws : Workspace.
+    cmd : (B, n, 2) output (v, ω); D : Diagnostics; d : row of ``D`` to write (b for a
+    single step, b + B·k when recording step k); ws : Workspace.
     """
     n = poses.shape[1]
     m = 2 * n
-    mode = P.mode
+    p = b if P.k.shape[0] > 1 else 0
+    mode = P.mode[p]
     # measured cluster (position part) and its error
     fk_position_kernel(poses[b], ws.cpos)
     _cluster_error_positions(cd[b, 0], ws.cpos, ws.ecp)
@@ -290,13 +361,14 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws):
             ws.pos[i, 1] = state[b, 2 * i + 1]
         if mode == 2:
             fk_position_kernel(ws.pos, ws.cv)  # virtual cluster c_v = FK(r_v)
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P, ws)
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], ws)
         else:
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P, ws)
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], ws)
+        vmax_ref = P.ref_speed_max[p]
         for i in range(n):
             sp = math.hypot(ws.vel[i, 0], ws.vel[i, 1])
-            if sp > P.ref_speed_max:
-                s = P.ref_speed_max / sp
+            if sp > vmax_ref:
+                s = vmax_ref / sp
                 ws.vel[i, 0] *= s
                 ws.vel[i, 1] *= s
                 clamped[i] = True
@@ -306,75 +378,75 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws):
         qprev = state[b, 2 * n + i]
         valid = state[b, 4 * n + i] > 0.5
         wf = state[b, 3 * n + i]
-        if sp >= P.v_min:
+        if sp >= P.v_min[p]:
             qd = math.atan2(vy, vx)
             if mode == 1:
                 wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / (sp * sp)
             else:
                 raw = wrap(qd - qprev) / P.dt if valid else 0.0
-                wf += P.omega_alpha * (raw - wf)
+                wf += P.omega_alpha[p] * (raw - wf)
                 wd = wf
         else:
             qd = qprev if valid else poses[b, i, 2]
-            wf -= P.omega_alpha * wf
+            wf -= P.omega_alpha[p] * wf
             wd = 0.0
         new_state[b, 2 * n + i] = qd
         new_state[b, 3 * n + i] = wf
         new_state[b, 4 * n + i] = 1.0
-        D.q_d[b, i] = qd
-        D.omega_d[b, i] = wd
-        D.e_q[b, i] = wrap(qd - poses[b, i, 2])
-        D.ref_clamped[b, i] = clamped[i]
+        D.q_d[d, i] = qd
+        D.omega_d[d, i] = wd
+        D.e_q[d, i] = wrap(qd - poses[b, i, 2])
+        D.ref_clamped[d, i] = clamped[i]
         for k in range(2):
-            D.r_d[b, i, k] = ws.pos[i, k]
-            D.rdot_d[b, i, k] = ws.vel[i, k]
-            D.e[b, i, k] = 0.0 if mode == 3 else ws.pos[i, k] - poses[b, i, k]
+            D.r_d[d, i, k] = ws.pos[i, k]
+            D.rdot_d[d, i, k] = ws.vel[i, k]
+            D.e[d, i, k] = 0.0 if mode == 3 else ws.pos[i, k] - poses[b, i, k]
             new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == 1 else ws.vel[i, k] * P.dt)
     # synchronization errors Δ = S_G e / n and the inner law
     for i in range(n):
         for k in range(2):
             acc = 0.0
             for j in range(n):
-                acc += P.S_G[i, j] * D.e[b, j, k]
-            D.delta[b, i, k] = acc / n
+                acc += P.S_G[p, i, j] * D.e[d, j, k]
+            D.delta[d, i, k] = acc / n
         q = poses[b, i, 2]
         cq, sq = math.cos(q), math.sin(q)
-        ux = ws.vel[i, 0] + P.k * D.delta[b, i, 0]
-        uy = ws.vel[i, 1] + P.k * D.delta[b, i, 1]
+        ux = ws.vel[i, 0] + P.k[p] * D.delta[d, i, 0]
+        uy = ws.vel[i, 1] + P.k[p] * D.delta[d, i, 1]
         v = ux * cq + uy * sq
-        w = D.omega_d[b, i] + P.k_q[i] * D.e_q[b, i]
-        D.v_raw[b, i] = v
-        D.omega_raw[b, i] = w
-        v, w, sat = saturate_kernel(v, w, P.v_max, P.omega_max, P.wheel_max, P.wheel_radius,
-                                    P.wheel_separation, P.saturation)
-        D.v[b, i] = v
-        D.omega[b, i] = w
-        D.saturated[b, i] = sat
-        D.wheels[b, i, 0], D.wheels[b, i, 1] = wheel_from_body(v, w, P.wheel_radius,
-                                                               P.wheel_separation)
+        w = D.omega_d[d, i] + P.k_q[p, i] * D.e_q[d, i]
+        D.v_raw[d, i] = v
+        D.omega_raw[d, i] = w
+        v, w, sat = saturate_kernel(v, w, P.v_max[p], P.omega_max[p], P.wheel_max[p],
+                                    P.wheel_radius[p], P.wheel_separation[p], P.saturation[p])
+        D.v[d, i] = v
+        D.omega[d, i] = w
+        D.saturated[d, i] = sat
+        D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, P.wheel_radius[p],
+                                                               P.wheel_separation[p])
         cmd[b, i, 0] = v
         cmd[b, i, 1] = w
     # full cluster vectors for the log: c, c_d (φ_id = q_id + θ_cd), e_c
     th, thd = ws.cpos[2], cd[b, 0, 2]
     for j in range(3):
-        D.c[b, j] = ws.cpos[j]
-        D.c_d[b, j] = cd[b, 0, j]
-        D.e_c[b, j] = ws.ecp[j]
+        D.c[d, j] = ws.cpos[j]
+        D.c_d[d, j] = cd[b, 0, j]
+        D.e_c[d, j] = ws.ecp[j]
     for i in range(n):
-        D.c[b, 3 + i] = wrap(poses[b, i, 2] + th)
-        D.c_d[b, 3 + i] = wrap(D.q_d[b, i] + thd)
-        D.e_c[b, 3 + i] = wrap(D.c_d[b, 3 + i] - D.c[b, 3 + i])
+        D.c[d, 3 + i] = wrap(poses[b, i, 2] + th)
+        D.c_d[d, 3 + i] = wrap(D.q_d[d, i] + thd)
+        D.e_c[d, 3 + i] = wrap(D.c_d[d, 3 + i] - D.c[d, 3 + i])
     for j in range(3, m):
-        D.c[b, n + j] = ws.cpos[j]
-        D.c_d[b, n + j] = cd[b, 0, j]
-        D.e_c[b, n + j] = ws.ecp[j]
+        D.c[d, n + j] = ws.cpos[j]
+        D.c_d[d, n + j] = cd[b, 0, j]
+        D.e_c[d, n + j] = ws.ecp[j]
 
 
 @njit(cache=True)
 def _step_batch(poses, cd, P, state, new_state, cmd, D):
     ws = make_workspace(poses.shape[1])
     for b in range(poses.shape[0]):
-        step_kernel(b, poses, cd, P, state, new_state, cmd, D, ws)
+        step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws)
 
 
 @njit(cache=True)
@@ -475,7 +547,9 @@ def controller_step(
         From :func:`controller_init` or the previous step.
     config : ControllerConfig
     params : ControllerParams, optional
-        ``config.params()`` precomputed, to save its cost in a Python loop.
+        ``config.params()`` precomputed, to save its cost in a Python loop; or
+        :func:`stack_params` of one configuration per run of the batch (then ``config``
+        supplies only n).
 
     Returns
     -------
@@ -504,11 +578,14 @@ def controller_step(
     Pf = np.ascontiguousarray(np.broadcast_to(P, (*batch, n, 3))).reshape(B, n, 3)
     cdf = np.ascontiguousarray(np.broadcast_to(cd, (*batch, 3, m))).reshape(B, 3, m)
     sf = np.ascontiguousarray(np.broadcast_to(st, (*batch, st.shape[-1]))).reshape(B, -1)
+    prm = config.params() if params is None else params
+    if prm.k.shape[0] not in (1, B) or prm.S_G.shape[1] != n:
+        raise ShapeError(f"params: expected 1 or {B} configurations of n = {n} robots, got "
+                         f"{prm.k.shape[0]} of n = {prm.S_G.shape[1]}")
     new_state = np.empty_like(sf)
     cmd = np.empty((B, n, 2))
     D = empty_diagnostics((B,), n)
-    _step_batch(Pf, cdf, params if params is not None else config.params(), sf, new_state,
-                cmd, D)
+    _step_batch(Pf, cdf, prm, sf, new_state, cmd, D)
     D = Diagnostics(*(a.reshape(*batch, *a.shape[1:]) for a in D))
     return StepResult(cmd.reshape(*batch, n, 2), new_state.reshape(*batch, -1), D)
 
