@@ -1,0 +1,287 @@
+"""The ``clustersync`` command line: run, compare, gains, reproduce, scenarios.
+
+Every command has ``--help``. Bad input (a scenario file with an unknown key, a value out of
+range, an unknown override path …) prints a one-line ``error: …`` naming the field and
+exits with code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import ClusterSyncError
+
+EXIT_USAGE = 2
+
+
+def _table(rows: Sequence[Sequence[object]], header: Sequence[str]) -> str:
+    """A plain aligned text table."""
+    def fmt(x):
+        if isinstance(x, float):
+            if math.isnan(x):
+                return "–"
+            return f"{x:.4g}"
+        return str(x)
+
+    cells = [[fmt(c) for c in header]] + [[fmt(c) for c in r] for r in rows]
+    widths = [max(len(r[j]) for r in cells) for j in range(len(header))]
+    lines = ["  ".join(c.rjust(w) if j else c.ljust(w) for j, (c, w) in
+                       enumerate(zip(r, widths, strict=True))) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def metrics_summary(metrics: dict[str, float]) -> str:
+    """Text table of one run's metrics: a row per error group, then the extras.
+
+    Parameters
+    ----------
+    metrics : dict of str to float
+        From :func:`clustersync.metrics.finalize`.
+
+    Returns
+    -------
+    str
+    """
+    from .metrics import GROUPS, UNITS
+
+    rows = [(g, UNITS[g], metrics[f"{g}_iae"], metrics[f"{g}_rms"], metrics[f"{g}_max"],
+             metrics[f"{g}_final"], metrics[f"{g}_settling_time"]) for g in GROUPS]
+    text = _table(rows, ("error", "unit", "IAE", "RMS", "max", "final", "settling (s)"))
+    extra = (f"saturation time {metrics['saturation_time']:.3g} s, peak wheel speed "
+             f"{metrics['peak_wheel_speed']:.3g} rad/s, Lyapunov V(52) final "
+             f"{metrics['lyapunov_final']:.3g} m², rises on "
+             f"{100 * metrics['lyapunov_rise_fraction']:.1f} % of steps; "
+             f"{'converged' if metrics['converged'] else 'NOT converged'}"
+             f"{' (DIVERGED)' if metrics['diverged'] else ''}")
+    return text + "\n" + extra
+
+
+def _load(name: str | None, sets: Sequence[str] = ()):
+    from .scenario import default_scenario, load_scenario, parse_override, with_overrides
+
+    s = default_scenario() if name is None else load_scenario(name)
+    over = {}
+    for text in sets:
+        path, values = parse_override(text)
+        if len(values) != 1:
+            raise ClusterSyncError(f"--set {path}: expected one value here (lists of values "
+                                   "are for `clustersync compare`)")
+        over[path] = values[0]
+    return with_overrides(s, over) if over else s
+
+
+def _certificate(s):
+    from .stability import certify_gains
+    from .trajectories import check_feasibility
+
+    feas = check_feasibility(s.trajectory_object(), s.duration, robot=s.robot(),
+                             gains=s.controller.gains(), L=s.controller.L)
+    cert = certify_gains(s.controller.gains(), n=s.robots.count, L=s.controller.L,
+                         omega_peak=feas.peak_omega)
+    return cert, feas
+
+
+def cmd_run(args) -> int:
+    from .io import write_run
+    from .sim import simulate
+
+    s = _load(args.scenario, args.set)
+    if args.seed is not None:
+        from dataclasses import replace
+
+        s = replace(s, seed=args.seed)
+    cert, feas = _certificate(s)
+    print(f"scenario {s.name}: {s.description}".rstrip(": "))
+    print(f"gain certificate: {'PASS' if cert.verdict else 'FAIL'} — {cert.reasons[0]}")
+    if not feas.ok:
+        for r in feas.reasons:
+            print(f"feasibility: {r}")
+    result = simulate(s, progress=args.progress)
+    print(metrics_summary(result.metrics[0]))
+    out = Path(args.out) if args.out else Path("clustersync-out") / s.name
+    written = write_run(result, out, figures=not args.no_figures, video=args.video or None)
+    print(f"wrote {len(written)} files to {out}/")
+    return 0
+
+
+def _variants(base, sets: Sequence[str]):
+    from .scenario import parse_override, with_overrides
+
+    parsed = [parse_override(t) for t in sets]
+    if not parsed:
+        raise ClusterSyncError("compare: give at least one --set PATH=VALUE[,VALUE...]")
+    out = []
+    for combo in itertools.product(*(vals for _, vals in parsed)):
+        over = {path: v for (path, _), v in zip(parsed, combo, strict=True)}
+        label = ", ".join(f"{p.split('.')[-1]}={v}" for p, v in over.items())
+        out.append((label, with_overrides(base, over)))
+    return out
+
+
+def cmd_compare(args) -> int:
+    from .plotting import plot_overlay, save_figures
+    from .sim import simulate
+
+    base = _load(args.scenario)
+    variants = _variants(base, args.set)
+    result = simulate([s for _, s in variants], progress=args.progress)
+    keys = ["tracking_iae", "centroid_iae", "orientation_iae", "shape_iae", "sync_iae",
+            "tracking_final", "centroid_final", "shape_final", "tracking_settling_time",
+            "saturation_time", "converged"]
+    rows = [[k, *[result.metrics[i][k] for i in range(len(variants))]] for k in keys]
+    print(_table(rows, ["metric", *[lab for lab, _ in variants]]))
+    out = Path(args.out) if args.out else Path("clustersync-out") / f"compare-{base.name}"
+    fig = plot_overlay([(lab, result, i) for i, (lab, _) in enumerate(variants)])
+    written = save_figures({"overlay": fig}, out, base.outputs.formats)
+    table = result.metrics_table()
+    table.insert(1, "variant", [lab for lab, _ in variants])
+    table.to_csv(out / "metrics.csv", index=False)
+    print(f"wrote {len(written) + 1} files to {out}/")
+    return 0
+
+
+def cmd_gains(args) -> int:
+    s = _load(args.scenario, args.set)
+    cert, feas = _certificate(s)
+    print(cert.summary())
+    print(feas.summary())
+    if args.map:
+        from .gainmap import gain_map
+
+        out = Path(args.out) if args.out else Path("clustersync-out") / f"gains-{s.name}"
+        path, summary = gain_map(s, out, points=args.grid, duration=args.duration,
+                                 progress=args.progress)
+        print(summary)
+        print(f"wrote {path}")
+    return 0 if cert.verdict else 1
+
+
+def cmd_reproduce(args) -> int:
+    from .report import reproduce
+
+    paths = reproduce(Path(args.out), docs=Path(args.docs) if args.docs else None,
+                      quick=args.quick, progress=args.progress)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    from .scenario import list_scenarios
+
+    print(_table(list_scenarios(), ("name", "description")))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``clustersync`` command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    from . import __version__
+
+    p = argparse.ArgumentParser(
+        prog="clustersync",
+        description="Synchronized cluster-space formation control of TurtleBot3 robots "
+                    "(Arteaga-Escamilla et al., JIRS 2021): simulate, compare, certify gains.")
+    p.add_argument("--version", action="version", version=f"clustersync {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def common(sp, scenario_optional=True):
+        if scenario_optional:
+            sp.add_argument("scenario", nargs="?", default=None,
+                            help="scenario file (.toml) or shipped name (see `clustersync "
+                                 "scenarios`); default: the embedded paper experiment")
+        sp.add_argument("--out", help="output directory (default clustersync-out/<name>)")
+        bar = sp.add_mutually_exclusive_group()
+        bar.add_argument("--progress", dest="progress", action="store_true", default=None,
+                         help="always show a progress bar")
+        bar.add_argument("--no-progress", dest="progress", action="store_false",
+                         help="never show a progress bar")
+
+    r = sub.add_parser("run", help="simulate one scenario and write its result directory",
+                       description="Simulate a scenario, print a metrics summary and write "
+                                   "scenario.toml, metrics.json, timeseries.parquet and figures.")
+    common(r)
+    r.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scenario field, e.g. controller.mu_bar=-0.2 (repeatable)")
+    r.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    r.add_argument("--video", action="store_true", help="also write an MP4 (or GIF) animation")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("compare", help="run variants of a scenario side by side",
+                       description="Run the cartesian product of the --set values, print a "
+                                   "side-by-side metrics table and write overlay figures.")
+    c.add_argument("scenario", help="scenario file or shipped name")
+    common(c, scenario_optional=False)
+    c.add_argument("--set", action="append", default=[], metavar="PATH=V1,V2,...",
+                   required=True, help="field and values, e.g. controller.mu_bar=0,-0.3")
+    c.set_defaults(func=cmd_compare)
+
+    g = sub.add_parser("gains", help="print the gain certificate (G1–G6) of a scenario",
+                       description="Evaluate the paper's stability conditions for the "
+                                   "scenario's gains and trajectory. Exit code 1 if they fail.")
+    common(g)
+    g.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scenario field (repeatable)")
+    g.add_argument("--map", action="store_true",
+                   help="draw the (mu_bar, beta_bar) plane: paper interval, true S_G > 0 "
+                        "region and simulated convergence of a grid")
+    g.add_argument("--grid", type=int, default=13, help="grid points per axis for --map")
+    g.add_argument("--duration", type=float, default=150.0,
+                   help="simulated seconds per grid point for --map")
+    g.set_defaults(func=cmd_gains)
+
+    rp = sub.add_parser("reproduce", help="reproduce the paper's claims: S1–S6 × modes A/B × "
+                                          "synchronized/uncoupled, as a report page")
+    rp.add_argument("--out", default="clustersync-out/reproduce",
+                    help="directory for the report and its figures")
+    rp.add_argument("--docs", default=None,
+                    help="also write the Markdown report here (e.g. docs/results.md)")
+    rp.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
+    bar = rp.add_mutually_exclusive_group()
+    bar.add_argument("--progress", dest="progress", action="store_true", default=None)
+    bar.add_argument("--no-progress", dest="progress", action="store_false")
+    rp.set_defaults(func=cmd_reproduce)
+
+    sc = sub.add_parser("scenarios", help="list the shipped scenarios")
+    sc.set_defaults(func=cmd_scenarios)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``clustersync`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit code: 0 success, 1 a check failed (``gains``), 2 bad input.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ClusterSyncError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:  # pragma: no cover - interactive
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,507 @@
+"""Figures like the paper's, built with matplotlib's object API (no global pyplot state).
+
+Every function takes a :class:`~clustersync.sim.SimulationResult` (recorded) and returns
+:class:`matplotlib.figure.Figure` objects; :func:`save_figures` writes them as PNG/SVG/PDF.
+θ_c in the cluster plots is the spec's clockwise-from-+y angle (§2.3); robot headings are
+REP-103 (counter-clockwise from +x). Angles are plotted in radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .errors import RangeError
+from .kinematics import POSITION_INDEX, cluster_inverse
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .sim import SimulationResult
+
+ROBOT_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
+FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_errors",
+                "sync_errors", "velocities")
+
+
+def _check(result: SimulationResult, run: int) -> None:
+    if result.diagnostics is None or result.poses is None:
+        raise RangeError("result: time series were not recorded (simulate(record=False)); "
+                         "figures need record=True")
+    if not 0 <= run < result.n_runs:
+        raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run}")
+
+
+def _figure(rows: int = 1, cols: int = 1, size=(7.0, 4.2), sharex: bool = True):
+    fig = Figure(figsize=size, layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
+    return fig, axes
+
+
+def _desired_formation(result: SimulationResult, run: int, k: int) -> np.ndarray:
+    """Desired robot positions (n, 2) at step k from c_d (IK; φ irrelevant)."""
+    cd = result.diagnostics.c_d[run, k]
+    return cluster_inverse(cd)[:, :2]
+
+
+def _outline(ax, pts: np.ndarray, **kw) -> None:
+    closed = np.vstack([pts, pts[:1]])
+    ax.plot(closed[:, 0], closed[:, 1], **kw)
+
+
+def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> Figure:
+    """Top view: robot paths, desired paths and the formation drawn every ``every`` s.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+        Run index.
+    every : float
+        Interval between drawn formations (s).
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    P = result.poses[run]
+    D = result.diagnostics
+    n = result.n_robots
+    fig, ax = _figure(size=(6.4, 6.0))
+    ax = ax[0, 0]
+    cd = D.c_d[run]
+    desired = cluster_inverse(cd)[..., :2]  # (T, n, 2)
+    for i in range(n):
+        col = ROBOT_COLORS[i]
+        ax.plot(desired[:, i, 0], desired[:, i, 1], "--", color=col, lw=0.9, alpha=0.6)
+        ax.plot(P[:, i, 0], P[:, i, 1], "-", color=col, lw=1.4, label=f"robot {i + 1}")
+        ax.plot(P[0, i, 0], P[0, i, 1], "o", color=col, ms=5, mfc="white")
+    ax.plot(cd[:, 0], cd[:, 1], ":", color="0.4", lw=1.0, label="desired centroid")
+    step = max(1, round(every / result.dt))
+    for k in range(0, len(result.t), step):
+        _outline(ax, P[k, :, :2], color="0.2", lw=0.8, alpha=0.7)
+        _outline(ax, desired[k], color="0.5", lw=0.8, ls="--", alpha=0.7)
+    # final headings as arrows
+    for i in range(n):
+        x, y, q = P[-1, i]
+        ax.annotate("", xy=(x + 0.12 * np.cos(q), y + 0.12 * np.sin(q)), xytext=(x, y),
+                    arrowprops={"arrowstyle": "->", "color": ROBOT_COLORS[i], "lw": 1.5})
+    ax.plot([], [], "-", color="0.2", lw=0.8, label="formation (actual)")
+    ax.plot([], [], "--", color="0.5", lw=0.8, label="formation (desired)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{result.scenarios[run].name}: paths (formation every {every:g} s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    return fig
+
+
+def _time_axes(axes, xlabel="t (s)"):
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel(xlabel)
+
+
+def _disturbance_marks(result: SimulationResult, run: int, axes) -> None:
+    from .scenario import BlockSpec, KickSpec, SlipSpec, VelocitySpec
+
+    for d in result.scenarios[run].disturbances:
+        for ax in axes.ravel():
+            if isinstance(d, KickSpec):
+                ax.axvline(d.time, color="0.5", lw=0.8, ls=":")
+            elif isinstance(d, (BlockSpec, SlipSpec, VelocitySpec)):
+                ax.axvspan(d.start, d.end, color="0.85", alpha=0.5, lw=0)
+
+
+def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
+    """Cluster errors e_c = c_d − c vs time: centroid, θ_c, shape distances, shape angle.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    n = result.n_robots
+    e = result.diagnostics.e_c[run]
+    t = result.t
+    fig, ax = _figure(2, 2, size=(8.0, 5.0))
+    ax[0, 0].plot(t, e[:, 0], label="$e_{x_c}$")
+    ax[0, 0].plot(t, e[:, 1], label="$e_{y_c}$")
+    ax[0, 0].set_ylabel("centroid (m)")
+    ax[0, 1].plot(t, e[:, 2], color="C2", label=r"$e_{\theta_c}$")
+    ax[0, 1].set_ylabel(r"$\theta_c$ (rad, CW from +y)")
+    if n == 3:
+        ax[1, 0].plot(t, e[:, 6], label="$e_p$")
+        ax[1, 0].plot(t, e[:, 7], label="$e_q$")
+        ax[1, 1].plot(t, e[:, 8], color="C3", label=r"$e_{\beta}$")
+        ax[1, 1].set_ylabel(r"shape angle $\beta_c$ (rad)")
+    else:
+        ax[1, 0].plot(t, e[:, 5], label="$e_d$")
+        ax[1, 1].set_visible(False)
+    ax[1, 0].set_ylabel("shape (m)")
+    for a in ax.ravel():
+        if a.get_visible():
+            a.legend(fontsize=8)
+    _time_axes(ax)
+    _disturbance_marks(result, run, ax)
+    fig.suptitle(f"{result.scenarios[run].name}: cluster errors")
+    return fig
+
+
+def _per_robot(result: SimulationResult, run: int, arrays, ylabels, title) -> Figure:
+    t = result.t
+    fig, ax = _figure(len(arrays), 1, size=(7.0, 2.2 * len(arrays) + 0.6))
+    for r, (arr, lab) in enumerate(zip(arrays, ylabels, strict=True)):
+        for i in range(result.n_robots):
+            ax[r, 0].plot(t, arr[:, i], color=ROBOT_COLORS[i], lw=1.2, label=f"robot {i + 1}")
+        ax[r, 0].set_ylabel(lab)
+    ax[0, 0].legend(fontsize=8, ncol=3)
+    _time_axes(ax)
+    _disturbance_marks(result, run, ax)
+    fig.suptitle(f"{result.scenarios[run].name}: {title}")
+    return fig
+
+
+def plot_tracking_errors(result: SimulationResult, run: int = 0) -> Figure:
+    """Robot tracking errors e_xi, e_yi vs time.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    e = result.diagnostics.e[run]
+    return _per_robot(result, run, [e[..., 0], e[..., 1]], ["$e_{x_i}$ (m)", "$e_{y_i}$ (m)"],
+                      "tracking errors")
+
+
+def plot_orientation_errors(result: SimulationResult, run: int = 0) -> Figure:
+    """Heading errors e_qi = wrap(q_id − q_i) vs time.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    return _per_robot(result, run, [result.diagnostics.e_q[run]], ["$e_{q_i}$ (rad)"],
+                      "orientation errors")
+
+
+def plot_sync_errors(result: SimulationResult, run: int = 0) -> Figure:
+    """Synchronization errors Δx_i, Δy_i = (S_G e / n) vs time.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    d = result.diagnostics.delta[run]
+    return _per_robot(result, run, [d[..., 0], d[..., 1]],
+                      [r"$\Delta x_i$ (m)", r"$\Delta y_i$ (m)"], "synchronization errors")
+
+
+def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
+    """Commanded v_i and ω_i with the robot's limits.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+    """
+    _check(result, run)
+    D = result.diagnostics
+    fig = _per_robot(result, run, [D.v[run], D.omega[run]], ["$v_i$ (m/s)", r"$\omega_i$ (rad/s)"],
+                     "velocity commands")
+    robot = result.scenarios[run].robot()
+    for ax, lim in zip(fig.axes, (robot.v_max, robot.omega_max), strict=True):
+        for sgn in (1, -1):
+            ax.axhline(sgn * lim, color="k", ls="--", lw=0.8)
+        ax.text(0.99, 0.02, f"limit ±{lim:g}", transform=ax.transAxes, ha="right", fontsize=7)
+    return fig
+
+
+_MAKERS = {
+    "paths": plot_paths,
+    "cluster_errors": plot_cluster_errors,
+    "tracking_errors": plot_tracking_errors,
+    "orientation_errors": plot_orientation_errors,
+    "sync_errors": plot_sync_errors,
+    "velocities": plot_velocities,
+}
+
+
+def figures(result: SimulationResult, run: int = 0,
+            kinds: Sequence[str] | None = None) -> dict[str, Figure]:
+    """All (or some) of the standard figures of one run.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+        Run index.
+    kinds : sequence of str, optional
+        Names from :data:`FIGURE_KINDS`; default all.
+
+    Returns
+    -------
+    dict of str to Figure
+    """
+    names = list(FIGURE_KINDS if kinds is None else kinds)
+    bad = [k for k in names if k not in _MAKERS]
+    if bad:
+        raise RangeError(f"kinds: unknown figure(s) {bad}; expected some of {list(FIGURE_KINDS)}")
+    return {k: _MAKERS[k](result, run) for k in names}
+
+
+def error_norms(result: SimulationResult, run: int = 0) -> dict[str, np.ndarray]:
+    """Scalar error signals vs time for overlays: tracking, centroid, orientation, shape.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    dict of str to ndarray, each (T,)
+        ``tracking`` sqrt(Σ‖e_i‖²) (m), ``centroid`` ‖(e_xc, e_yc)‖ (m), ``orientation``
+        |e_θc| (rad), ``shape`` ‖(e_p, e_q, e_β)‖ or |e_d|; from the controller's signals.
+    """
+    _check(result, run)
+    D = result.diagnostics
+    pos = list(POSITION_INDEX[result.n_robots])
+    ec = D.e_c[run][:, pos]
+    return {
+        "tracking": np.sqrt(np.sum(D.e[run] ** 2, axis=(-1, -2))),
+        "centroid": np.hypot(ec[:, 0], ec[:, 1]),
+        "orientation": np.abs(ec[:, 2]),
+        "shape": np.linalg.norm(ec[:, 3:], axis=-1),
+    }
+
+
+def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]]) -> Figure:
+    """Overlay of the error norms of several runs (for ``clustersync compare``).
+
+    Parameters
+    ----------
+    runs : sequence of (label, SimulationResult, run index)
+
+    Returns
+    -------
+    Figure
+        Four panels on a log scale: tracking, centroid, orientation, shape error.
+    """
+    if not runs:
+        raise RangeError("runs: expected at least one (label, result, run) to overlay")
+    fig, ax = _figure(2, 2, size=(9.0, 5.6))
+    units = {"tracking": "m", "centroid": "m", "orientation": "rad", "shape": "m, rad"}
+    for j, (label, res, r) in enumerate(runs):
+        norms = error_norms(res, r)
+        for a, (name, sig) in zip(ax.ravel(), norms.items(), strict=True):
+            a.semilogy(res.t, np.maximum(sig, 1e-6), color=f"C{j}", lw=1.1, label=label)
+            a.set_ylabel(f"{name} error ({units[name]})")
+    ax[0, 0].legend(fontsize=8)
+    _time_axes(ax)
+    fig.suptitle("comparison")
+    return fig
+
+
+def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarray,
+                  beta_g: float = 1.0, mu: float = 1.0, L: float = 2.0) -> Figure:
+    """The (μ̄, β̄) plane: the paper's interval (70), the true S_G ≻ 0 region, simulations.
+
+    Parameters
+    ----------
+    mu_bar, beta_bar : ndarray, (A,), (C,)
+        Grid axes.
+    converged : ndarray of bool, (A, C)
+        Simulated outcome per grid point (True = converged).
+    beta_g, mu : float
+        Diagonal S_G gains used.
+    L : float
+        The paper's scaling factor for the printed interval.
+
+    Returns
+    -------
+    Figure
+    """
+    fig, ax = _figure(size=(6.4, 5.4))
+    ax = ax[0, 0]
+    mb = np.linspace(min(mu_bar.min(), -1.2 * beta_g), max(mu_bar.max(), 1.2 * beta_g), 301)
+    bb = np.linspace(min(beta_bar.min(), -1.2 * beta_g), max(beta_bar.max(), 1.2 * beta_g), 301)
+    MB, BB = np.meshgrid(mb, bb, indexing="ij")
+    det = (beta_g - BB) * (mu * (beta_g + BB) - 2 * MB**2)
+    pd_region = (mu > 0) & (mu * beta_g - MB**2 > 0) & (det > 0)
+    ax.contourf(MB, BB, pd_region.astype(float), levels=[0.5, 1.5], colors=["#c7e9c0"],
+                alpha=0.8)
+    ax.contour(MB, BB, pd_region.astype(float), levels=[0.5], colors=["#238b45"],
+               linewidths=1.2)
+    lo, hi = -(L - 1) * beta_g, (L - 1) * beta_g / 2
+    ax.add_patch(__import__("matplotlib.patches", fromlist=["Rectangle"]).Rectangle(
+        (lo, lo), hi - lo, hi - lo, fill=False, ec="#08519c", lw=1.5, ls="--"))
+    A, C = np.meshgrid(mu_bar, beta_bar, indexing="ij")
+    ok = np.asarray(converged, bool)
+    ax.scatter(A[ok], C[ok], marker="o", s=18, c="#238b45", label="simulated: converged")
+    ax.scatter(A[~ok], C[~ok], marker="x", s=22, c="#cb181d", label="simulated: not converged")
+    ax.plot([], [], color="#238b45", lw=1.2, label=r"$S_G \succ 0$ (true region)")
+    ax.plot([], [], color="#08519c", lw=1.5, ls="--", label=f"paper's interval (70), L = {L:g}")
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.axvline(0, color="0.6", lw=0.6)
+    ax.set_xlabel(r"$\bar\mu$")
+    ax.set_ylabel(r"$\bar\beta$")
+    ax.set_title(rf"gain map ($\mu$ = {mu:g}, $\beta$ = {beta_g:g})")
+    ax.legend(fontsize=7, loc="lower left")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def save_figures(figs: dict[str, Figure], directory: str | Path,
+                 formats: Sequence[str] = ("png", "svg"), dpi: int = 150) -> dict[str, Path]:
+    """Write figures as ``<directory>/<name>.<format>``.
+
+    Parameters
+    ----------
+    figs : dict of str to Figure
+    directory : str or Path
+        Created if missing.
+    formats : sequence of str
+        Any of png, svg, pdf.
+    dpi : int
+        Raster resolution.
+
+    Returns
+    -------
+    dict of str to Path
+        ``"<name>.<format>"`` → path.
+    """
+    bad = [f for f in formats if f not in ("png", "svg", "pdf")]
+    if bad:
+        raise RangeError(f"formats: expected some of png, svg, pdf, got {bad}")
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for name, fig in figs.items():
+        for fmt in formats:
+            p = out / f"{name}.{fmt}"
+            fig.savefig(p, dpi=dpi)
+            written[f"{name}.{fmt}"] = p
+    return written
+
+
+def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
+            speedup: float = 10.0, tail: float = 20.0) -> Path:
+    """Top-view animation: robots as triangles, actual and desired formation outlines.
+
+    Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    path_stem : str or Path
+        Output path without suffix.
+    run : int
+        Run index.
+    fps : int
+        Frames per second of the video.
+    speedup : float
+        Simulated seconds per video second.
+    tail : float
+        Length of the path trail drawn behind each robot (s).
+
+    Returns
+    -------
+    Path
+        The written file (``.mp4`` or ``.gif``).
+    """
+    from matplotlib import animation
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    _check(result, run)
+    P = result.poses[run]
+    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
+    n = result.n_robots
+    fig = Figure(figsize=(5.0, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    pad = 0.3
+    allx = np.concatenate([P[..., 0].ravel(), desired[..., 0].ravel()])
+    ally = np.concatenate([P[..., 1].ravel(), desired[..., 1].ravel()])
+    ax.set_xlim(allx.min() - pad, allx.max() + pad)
+    ax.set_ylim(ally.min() - pad, ally.max() + pad)
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0)
+    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0)
+    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0)[0] for i in range(n)]
+    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i])[0] for i in range(n)]
+    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
+    frame_dt = speedup / fps
+    step = max(1, round(frame_dt / result.dt))
+    frames = range(0, len(result.t), step)
+    tail_steps = int(tail / result.dt)
+    size = 0.06
+
+    def draw(k):
+        for i in range(n):
+            x, y, q = P[k, i]
+            pts = np.array([[x + 2 * size * np.cos(q), y + 2 * size * np.sin(q)],
+                            [x + size * np.cos(q + 2.5), y + size * np.sin(q + 2.5)],
+                            [x + size * np.cos(q - 2.5), y + size * np.sin(q - 2.5)]])
+            bodies[i].set_xy(pts)
+            k0 = max(0, k - tail_steps)
+            trails[i].set_data(P[k0:k + 1, i, 0], P[k0:k + 1, i, 1])
+        a = np.vstack([P[k, :, :2], P[k, :1, :2]])
+        d = np.vstack([desired[k], desired[k, :1]])
+        actual_line.set_data(a[:, 0], a[:, 1])
+        desired_line.set_data(d[:, 0], d[:, 1])
+        label.set_text(f"{result.scenarios[run].name}  t = {result.t[k]:6.1f} s")
+        return [*bodies, *trails, actual_line, desired_line, label]
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import imageio_ffmpeg
+        from matplotlib import rcParams
+
+        rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+        path = stem.with_suffix(".mp4")
+        anim.save(path, writer=animation.FFMpegWriter(fps=fps, bitrate=1800))
+    except (ImportError, RuntimeError, OSError, FileNotFoundError):
+        path = stem.with_suffix(".gif")
+        anim.save(path, writer=animation.PillowWriter(fps=fps))
+    return path
