@@ -14,6 +14,7 @@ the chunking or the executor.
 from __future__ import annotations
 
 import math
+import types
 from typing import NamedTuple
 
 import numpy as np
@@ -242,45 +243,61 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
             st.poses[b, i, 2] = wrap(q + wa * h)
 
 
-def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
-                st, D, record, rec_poses, rec_measured):
-    B = st.poses.shape[0]
+@njit(cache=True)
+def _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
+               st, D, record, rec_poses, rec_measured, sig, ws):
+    """Advance run b from step k0 to k1 (the whole closed loop of one run)."""
     n = st.poses.shape[1]
     h = dt / n_sub
-    sig = np.empty((B, 6))
-    for b in prange(B):
-        ws = make_workspace(n)
-        key = keys[b]
-        for k in range(k0, k1):
-            t = k * dt
-            for r in range(dists.shape[1]):  # kicks act at the first step at or after t0
-                dist = dists[b, r]
-                if int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt:
-                    i = int(dist[1])
-                    st.poses[b, i, 0] += dist[4]
-                    st.poses[b, i, 1] += dist[5]
-                    st.poses[b, i, 2] = wrap(st.poses[b, i, 2] + dist[6])
-            _capture(st, b, k, dt, h, n_sub, sensing[b], key)
-            eval_trajectory_kernel(coeffs[b], t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
-            d = b * n_steps + k if record else b
-            step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
-            for j in range(st.ctrl.shape[1]):
-                st.ctrl[b, j] = st.ctrl_next[b, j]
-            V = _signals(b, d, st, D, P, sig[b])
-            sat = False
-            wpk = 0.0
-            for i in range(n):
-                sat = sat or D.saturated[d, i]
-                wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
-            M.update(st.acc[b], t, dt, sig[b], sat, wpk, V)
-            if record:
-                for i in range(n):
-                    for c in range(3):
-                        rec_poses[b, k, i, c] = st.poses[b, i, c]
-                        rec_measured[b, k, i, c] = st.measured[b, i, c]
-            if k < n_steps - 1:
-                _plant(st, b, k, dt, n_sub, plant[b], dists[b], delay[b])
+    for k in range(k0, k1):
+        t = k * dt
+        for r in range(dists.shape[0]):  # kicks act at the first step at or after t0
+            dist = dists[r]
+            if int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt:
+                i = int(dist[1])
+                st.poses[b, i, 0] += dist[4]
+                st.poses[b, i, 1] += dist[5]
+                st.poses[b, i, 2] = wrap(st.poses[b, i, 2] + dist[6])
+        _capture(st, b, k, dt, h, n_sub, sensing, key)
+        eval_trajectory_kernel(coeffs, t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
+        d = b * n_steps + k if record else b
+        step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
+        st.ctrl[b, :] = st.ctrl_next[b, :]
+        V = _signals(b, d, st, D, P, sig)
+        sat = False
+        wpk = 0.0
+        for i in range(n):
+            sat = sat or D.saturated[d, i]
+            wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
+        M.update(st.acc[b], t, dt, sig, sat, wpk, V)
+        if record:
+            rec_poses[b, k] = st.poses[b]
+            rec_measured[b, k] = st.measured[b]
+        if k < n_steps - 1:
+            _plant(st, b, k, dt, n_sub, plant, dists, delay)
 
 
-advance_serial = njit(cache=True)(_advance_py)
-advance_parallel = njit(cache=True, parallel=True)(_advance_py)
+def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
+                st, D, record, rec_poses, rec_measured):
+    # the prange body only calls compiled helpers: parfor transforms nothing inside them
+    for run in prange(st.poses.shape[0]):
+        b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
+        _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs[b], P, plant[b], sensing[b],
+                   dists[b], delay[b], keys[b], st, D, record, rec_poses, rec_measured,
+                   np.empty(6), make_workspace(st.poses.shape[1]))
+
+
+def _renamed(func, name: str):
+    """The same function under another name: numba's on-disk cache keys entries by the
+    function's qualified name and signature, not by the compile flags, so the serial and
+    the parallel build of one source need distinct names or they overwrite each other."""
+    f = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__,
+                           func.__closure__)
+    f.__qualname__ = name
+    f.__module__ = func.__module__
+    return f
+
+
+#: The loop compiled for one core, and with runs spread over cores by ``prange``.
+advance_serial = njit(cache=True)(_renamed(_advance_py, "advance_serial"))
+advance_parallel = njit(cache=True, parallel=True)(_renamed(_advance_py, "advance_parallel"))

@@ -88,6 +88,7 @@ def _certificate(s):
 
 
 def cmd_run(args) -> int:
+    """`clustersync run`: simulate one scenario, print metrics, write its directory."""
     from .io import write_run
     from .sim import simulate
 
@@ -125,6 +126,7 @@ def _variants(base, sets: Sequence[str]):
 
 
 def cmd_compare(args) -> int:
+    """`clustersync compare`: run the variants of --set side by side."""
     from .plotting import plot_overlay, save_figures
     from .sim import simulate
 
@@ -147,6 +149,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_gains(args) -> int:
+    """`clustersync gains`: print the certificate; with --map, the gain map."""
     s = _load(args.scenario, args.set)
     cert, feas = _certificate(s)
     print(cert.summary())
@@ -163,6 +166,7 @@ def cmd_gains(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    """`clustersync reproduce`: the reproduction report."""
     from .report import reproduce
 
     paths = reproduce(Path(args.out), docs=Path(args.docs) if args.docs else None,
@@ -173,6 +177,7 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_scenarios(args) -> int:
+    """`clustersync scenarios`: list the shipped scenarios."""
     from .scenario import list_scenarios
 
     print(_table(list_scenarios(), ("name", "description")))

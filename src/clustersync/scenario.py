@@ -1,0 +1,1439 @@
+"""Scenario files: an experiment described in TOML, validated into frozen dataclasses.
+
+A scenario says which robots start where, which desired cluster trajectory they fly, which
+controller and gains drive them, how sensing and actuation are degraded, which disturbances
+hit them and what is written out. It is a TOML file (a user edits it instead of code) or a
+plain dict; :func:`scenario_from_dict` turns either into a :class:`Scenario`, checking every
+field. Units are SI and radians throughout (headings may be given in degrees on request,
+``robots.heading_degrees = true``; they are converted at load and stored in radians).
+
+Layout of a file (every key optional; unknown keys are rejected at every level)::
+
+    name = "paper"          description = "..."     duration = 150.0    seed = 0
+    [robots]                model, count, initial_poses | initial_offset, heading_degrees
+    [trajectory]            preset = "S1" .. "S6" | "none"
+    [trajectory.variables.p] offset, rate, terms = [[amplitude, period, phase], ...]
+    [controller]            mode, k, mu, mu_bar, beta_g, beta_bar, k_q, K, rate_hz, ...
+    [sensing]               position_noise, heading_noise, latency, capture_rate_hz, dropout
+    [actuation]             limits, motor_lag, command_delay
+    [[disturbances]]        type = "kick" | "block" | "slip" | "velocity", robot (1-based), ...
+    [outputs]               figures, formats, timeseries, video
+
+The shipped scenarios live in ``clustersync/scenarios/*.toml`` (:func:`list_scenarios`);
+``paper.toml`` equals :func:`default_scenario`. Copy one as a template.
+
+Errors are :class:`ScenarioError`: one line naming the field by its dotted path, the value
+and the allowed range, e.g. ``controller.k: expected a number > 0, got -1.0 (in s1.toml)``.
+
+Examples
+--------
+>>> from clustersync.scenario import load_scenario, with_overrides
+>>> s = load_scenario("s3")
+>>> s.trajectory.preset, s.robots.count, s.duration
+('S3', 3, 150.0)
+>>> with_overrides(s, {"controller.mu_bar": 0.0}).controller.mu_bar
+0.0
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from functools import partial
+from importlib import resources
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .angles import wrap_angle
+from .controllers import MODES, ControllerConfig
+from .errors import ChiralityError, ClusterSyncError, SingularFormationError
+from .gains import N_POSITION_VARS, Gains
+from .kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
+from .robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
+from .trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
+
+__all__ = [
+    "DEFAULT_INITIAL_OFFSET",
+    "PAIR_HALF_DISTANCE",
+    "ActuationSpec",
+    "BlockSpec",
+    "ControllerSpec",
+    "KickSpec",
+    "OutputsSpec",
+    "RobotsSpec",
+    "Scenario",
+    "ScenarioError",
+    "SensingSpec",
+    "SignalSpec",
+    "SlipSpec",
+    "TrajectorySpec",
+    "VelocitySpec",
+    "default_scenario",
+    "dump_scenario",
+    "list_scenarios",
+    "load_scenario",
+    "parse_override",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "with_overrides",
+]
+
+#: Offsets (dx m, dy m, dheading rad) added to the desired formation at t = 0 when a
+#: scenario gives neither ``initial_poses`` nor ``initial_offset`` (spec §3.5: "about
+#: 0.1–0.2 m off and 0.4 rad off in heading"); the first ``count`` rows are used.
+DEFAULT_INITIAL_OFFSET: tuple[tuple[float, float, float], ...] = (
+    (0.1, 0.15, 0.4), (-0.15, 0.1, 0.4), (0.2, -0.1, 0.4))
+
+#: Half distance d (m) of a 2-robot formation flying a paper preset (the presets are
+#: triangles; for n = 2 their p, q, β_c are replaced by this constant d).
+PAIR_HALF_DISTANCE = 0.25
+
+#: Position cluster variables a trajectory defines, per robot count.
+_VARIABLES = {n: tuple(CLUSTER_NAMES[n][i] for i in POSITION_INDEX[n]) for n in (2, 3)}
+_ALL_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d")
+_PRESETS = ("S1", "S2", "S3", "S4", "S5", "S6")
+_NO_PRESET = "none"  # TOML has no null: this word means preset = None
+_FORMATS = ("png", "svg", "pdf")
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_SCENARIO_DIR = "scenarios"
+
+
+# ---------------------------------------------------------------------------------------
+# the error and its path bookkeeping
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix and name else prefix or name
+
+
+class ScenarioError(ClusterSyncError):
+    """An invalid scenario: a one-line message naming the field, the value and the range.
+
+    The message is ``"<field>: <detail> (in <source>)"``, e.g. ``"controller.k: expected a
+    number > 0, got -1.0 (in s1.toml)"``; a CLI prints it as is, without a traceback.
+    Errors raised while a spec dataclass is constructed directly name the field relative to
+    it (``k``); :func:`scenario_from_dict`, :class:`Scenario` and the spec methods name it
+    from the top of the scenario (``controller.k``).
+
+    Parameters
+    ----------
+    detail : str
+        What is wrong and what is allowed (whitespace is collapsed to keep one line).
+    field : str
+        Dotted path of the offending field, e.g. ``"disturbances.0.time"``; empty when the
+        error concerns the whole input (a TOML syntax error, a missing file).
+    source : str
+        Where the input came from (a file name); empty for none.
+
+    Attributes
+    ----------
+    detail, field, source : str
+        As given.
+    """
+
+    def __init__(self, detail: str, field: str = "", source: str = "") -> None:
+        self.detail = " ".join(str(detail).split())
+        self.field = field
+        self.source = source
+        message = f"{field}: {self.detail}" if field else self.detail
+        super().__init__(f"{message} (in {source})" if source else message)
+
+    def within(self, prefix: str) -> ScenarioError:
+        """Return the same error with ``prefix`` put in front of its field path.
+
+        Parameters
+        ----------
+        prefix : str
+            Dotted path of the enclosing table, e.g. ``"controller"``.
+
+        Returns
+        -------
+        ScenarioError
+        """
+        return ScenarioError(self.detail, _join(prefix, self.field), self.source)
+
+    def located(self, source: str) -> ScenarioError:
+        """Return the same error naming ``source`` (a file name) as its origin.
+
+        Parameters
+        ----------
+        source : str
+            File name or description of the input.
+
+        Returns
+        -------
+        ScenarioError
+        """
+        return ScenarioError(self.detail, self.field, source)
+
+
+@contextmanager
+def _at(prefix: str) -> Iterator[None]:
+    """Prefix the field path of any ScenarioError raised inside the block."""
+    try:
+        yield
+    except ScenarioError as exc:
+        raise exc.within(prefix) from None
+
+
+@contextmanager
+def _translated(prefix: str) -> Iterator[None]:
+    """Turn another ClusterSyncError ("name: detail") into a ScenarioError under ``prefix``."""
+    try:
+        yield
+    except ScenarioError:
+        raise
+    except ClusterSyncError as exc:
+        name, sep, detail = str(exc).partition(": ")
+        if sep and name.isidentifier():
+            raise ScenarioError(detail, _join(prefix, name)) from None
+        raise ScenarioError(str(exc), prefix) from None
+
+
+def _describe(value: Any) -> str:
+    return f"{value!r} ({type(value).__name__})"
+
+
+def _suggest(word: object, options: Sequence[str]) -> str:
+    close = difflib.get_close_matches(str(word), list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _listing(options: Sequence[str]) -> str:
+    return ", ".join(repr(o) for o in options)
+
+
+# ---------------------------------------------------------------------------------------
+# field checkers: each takes a raw (TOML-like) value, returns it normalised or raises a
+# ScenarioError with an empty field (the caller's _at adds the path)
+
+
+@dataclass(frozen=True)
+class _Range:
+    """Interval of allowed values; ``str`` gives the wording used in messages."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+    def __str__(self) -> str:
+        lo_inf, hi_inf = math.isinf(self.lo), math.isinf(self.hi)
+        if lo_inf and hi_inf:
+            return ""
+        if hi_inf:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if lo_inf:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return (f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
+                f"{')' if self.hi_open else ']'}")
+
+
+_ANY = _Range()
+_POSITIVE = _Range(0.0, lo_open=True)
+_NONNEGATIVE = _Range(0.0)
+
+
+def _want(what: str, rng: _Range) -> str:
+    return f"{what} {rng}" if str(rng) else what
+
+
+def _number(value: Any, rng: _Range = _ANY) -> float:
+    """A finite real number (not a bool) inside ``rng``, as float."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ScenarioError(f"expected {_want('a number', rng)}, got {_describe(value)}")
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond float range
+        x = math.inf if value > 0 else -math.inf
+    if not math.isfinite(x):
+        raise ScenarioError(f"expected {_want('a finite number', rng)}, got {x!r}")
+    if x not in rng:
+        raise ScenarioError(f"expected {_want('a number', rng)}, got {value!r}")
+    return x
+
+
+def _integer(value: Any, rng: _Range = _ANY) -> int:
+    """An integer (not a bool, not a float) inside ``rng``."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise ScenarioError(f"expected {_want('an integer', rng)}, got {_describe(value)}")
+    if value not in rng:
+        raise ScenarioError(f"expected {_want('an integer', rng)}, got {value!r}")
+    return int(value)
+
+
+def _boolean(value: Any) -> bool:
+    """true or false."""
+    if not isinstance(value, bool):
+        raise ScenarioError(f"expected true or false, got {_describe(value)}")
+    return value
+
+
+def _string(value: Any) -> str:
+    """Any string."""
+    if not isinstance(value, str):
+        raise ScenarioError(f"expected a string, got {_describe(value)}")
+    return value
+
+
+def _choice(value: Any, options: Sequence[str]) -> str:
+    """One of ``options`` (exact spelling)."""
+    if not isinstance(value, str) or value not in options:
+        hint = _suggest(value, options) if isinstance(value, str) else ""
+        raise ScenarioError(f"expected one of {_listing(options)}, got {_describe(value)}"
+                            f"{hint}")
+    return value
+
+
+def _name(value: Any) -> str:
+    """A scenario name usable as a file or folder name."""
+    if not isinstance(value, str) or not _NAME_RE.fullmatch(value):
+        raise ScenarioError("expected a name of letters, digits, '_', '.' and '-' starting "
+                            f"with a letter or digit (it names output folders), got "
+                            f"{_describe(value)}")
+    return value
+
+
+def _sequence(value: Any, what: str) -> list:
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
+        raise ScenarioError(f"expected {what}, got {_describe(value)}")
+    return list(value)
+
+
+def _numbers(value: Any, rng: _Range = _ANY, size: int | None = None,
+             what: str | None = None) -> tuple[float, ...]:
+    """An array of numbers inside ``rng`` (of exactly ``size`` items if given)."""
+    what = what or (f"an array of {size} numbers" if size else "an array of numbers")
+    items = _sequence(value, what)
+    if (size is not None and len(items) != size) or not items:
+        raise ScenarioError(f"expected {what}, got {value!r}")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            out.append(_number(item, rng))
+    return tuple(out)
+
+
+def _number_or_numbers(value: Any, rng: _Range) -> float | tuple[float, ...]:
+    """A number, or a non-empty array of numbers, inside ``rng``."""
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return _numbers(value, rng, what=_want("an array of numbers", rng))
+    return _number(value, rng)
+
+
+def _triples(value: Any, what: str) -> tuple[tuple[float, ...], ...]:
+    """An array of arrays of 3 numbers, e.g. poses [[x, y, heading], ...]."""
+    items = _sequence(value, f"an array of {what}")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            out.append(_numbers(item, size=3, what=what))
+    return tuple(out)
+
+
+def _optional(check: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    return lambda value: None if value is None else check(value)
+
+
+def _formats(value: Any) -> tuple[str, ...]:
+    """A subset of png, svg, pdf without repeats."""
+    items = _sequence(value, f"an array of formats from {_listing(_FORMATS)}")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            fmt = _choice(item, _FORMATS)
+            if fmt in out:
+                raise ScenarioError(f"format {fmt!r} listed twice")
+            out.append(fmt)
+    return tuple(out)
+
+
+def _terms(value: Any) -> tuple[tuple[float, float, float], ...]:
+    """Sinusoid terms [[amplitude, period s > 0, phase rad], ...]."""
+    terms = _triples(value, "[amplitude, period s, phase rad] (3 numbers)")
+    for i, (_, period, _) in enumerate(terms):
+        with _at(f"{i}.1"):
+            _number(period, _POSITIVE)
+    return terms
+
+
+def _preset(value: Any) -> str | None:
+    """A paper preset S1..S6 (case-insensitive), or None / "none"."""
+    if value is None or (isinstance(value, str) and value.lower() == _NO_PRESET):
+        return None
+    if isinstance(value, str) and value.upper() in _PRESETS:
+        return value.upper()
+    hint = _suggest(value, _PRESETS) if isinstance(value, str) else ""
+    raise ScenarioError(f"expected one of {_listing(_PRESETS)} or {_NO_PRESET!r} (every "
+                        f"variable given), got {_describe(value)}{hint}")
+
+
+def _variables(value: Any) -> dict[str, SignalSpec]:
+    """A table {variable name: SignalSpec or table}, in the canonical variable order."""
+    if not isinstance(value, Mapping):
+        raise ScenarioError(f"expected a table of cluster variables, got {_describe(value)}")
+    for name in value:
+        if name not in _ALL_VARIABLES:
+            raise ScenarioError(f"unknown cluster variable{_suggest(name, _ALL_VARIABLES)}; "
+                                f"allowed: {', '.join(_ALL_VARIABLES)}", str(name))
+    out = {}
+    for name in _ALL_VARIABLES:
+        if name in value:
+            with _at(name):
+                out[name] = _build(SignalSpec, value[name])
+    return out
+
+
+def _check_fields(obj: Any) -> None:
+    """Run every field's checker (``metadata["check"]``) and store the normalised value."""
+    for f in fields(obj):
+        check = f.metadata.get("check")
+        if check is not None:
+            with _at(f.name):
+                object.__setattr__(obj, f.name, check(getattr(obj, f.name)))
+
+
+def _build(cls: type, value: Any, ignore: tuple[str, ...] = ()) -> Any:
+    """Build dataclass ``cls`` from a table (unknown or missing keys named), or pass an
+    instance through. Keys in ``ignore`` are allowed and dropped."""
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, Mapping):
+        raise ScenarioError(f"expected a table, got {_describe(value)}")
+    allowed = [*ignore, *(f.name for f in fields(cls))]
+    for key in value:
+        if key not in allowed:
+            raise ScenarioError(f"unknown key{_suggest(key, allowed)}; allowed: "
+                                f"{', '.join(allowed)}", str(key))
+    for f in fields(cls):
+        if f.default is MISSING and f.default_factory is MISSING and f.name not in value:
+            kind = getattr(cls, "kind", None)
+            raise ScenarioError("required" + (f" for a {kind!r} disturbance" if kind else ""),
+                                f.name)
+    return cls(**{k: v for k, v in value.items() if k not in ignore})
+
+
+def _table(cls: type) -> dict[str, Any]:
+    return {"check": partial(_build, cls)}
+
+
+def _field(default: Any = MISSING, check: Callable[[Any], Any] | None = None,
+           **metadata: Any) -> Any:
+    return field(default=default, metadata={"check": check, **metadata})
+
+
+def _num(default: Any = MISSING, rng: _Range = _ANY) -> Any:
+    return _field(default, partial(_number, rng=rng))
+
+
+def _flag(default: bool) -> Any:
+    return _field(default, _boolean)
+
+
+class _Spec:
+    """Mixin: validate the fields (their checkers), then the cross-field rules."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field rules inside this table (after every field passed)."""
+
+
+# ---------------------------------------------------------------------------------------
+# sections
+
+
+@dataclass(frozen=True)
+class RobotsSpec(_Spec):
+    """``[robots]``: robot model, count and start.
+
+    Parameters
+    ----------
+    model : str
+        A key of :data:`clustersync.robots.ROBOT_MODELS` (``"burger"``, ``"waffle_pi"``).
+    count : int
+        Number of robots, 2 or 3.
+    initial_poses : tuple of (float, float, float), optional
+        Explicit start (x m, y m, heading rad counter-clockwise from +x), one per robot.
+    initial_offset : tuple of (float, float, float), optional
+        Used when ``initial_poses`` is None: (dx m, dy m, dheading rad) added per robot to
+        the desired formation at t = 0. None means :data:`DEFAULT_INITIAL_OFFSET`.
+    heading_degrees : bool
+        If true, the headings given in ``initial_poses`` / ``initial_offset`` are in
+        degrees. They are converted at construction, so the stored headings are in radians
+        and the stored flag is False.
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range, a pose list does not have ``count`` entries,
+        or both ``initial_poses`` and ``initial_offset`` are given.
+    """
+
+    model: str = _field("burger", partial(_choice, options=tuple(ROBOT_MODELS)))
+    count: int = _field(3, partial(_integer, rng=_Range(2, 3)))
+    initial_poses: tuple[tuple[float, float, float], ...] | None = _field(
+        None, _optional(partial(_triples, what="[x m, y m, heading] (3 numbers)")))
+    initial_offset: tuple[tuple[float, float, float], ...] | None = _field(
+        None, _optional(partial(_triples, what="[dx m, dy m, dheading] (3 numbers)")))
+    heading_degrees: bool = _flag(False)
+
+    def _check(self) -> None:
+        if self.initial_poses is not None and self.initial_offset is not None:
+            raise ScenarioError("give initial_poses or initial_offset, not both (the offset "
+                                "applies to the desired formation)", "initial_offset")
+        for name in ("initial_poses", "initial_offset"):
+            rows = getattr(self, name)
+            if rows is None:
+                continue
+            if len(rows) != self.count:
+                what = "poses" if name == "initial_poses" else "offsets"
+                raise ScenarioError(f"expected {self.count} {what} (robots.count), got "
+                                    f"{len(rows)}", name)
+            if self.heading_degrees:
+                object.__setattr__(self, name, tuple((x, y, math.radians(h))
+                                                     for x, y, h in rows))
+        object.__setattr__(self, "heading_degrees", False)
+
+
+@dataclass(frozen=True)
+class SignalSpec(_Spec):
+    """One cluster variable s(t) = offset + rate·t + Σ amplitude·sin(2πt/period + phase).
+
+    Parameters
+    ----------
+    offset : float
+        Value at t = 0 of the polynomial part (m for x_c, y_c, p, q, d; rad for θ_c, β_c).
+    rate : float
+        Constant slope (unit of the variable per s).
+    terms : tuple of (float, float, float)
+        Sinusoids (amplitude in the variable's unit, period s > 0, phase rad).
+
+    Raises
+    ------
+    ScenarioError
+        A number is not finite or a period is not positive.
+    """
+
+    offset: float = _num(0.0)
+    rate: float = _num(0.0)
+    terms: tuple[tuple[float, float, float], ...] = _field((), _terms)
+
+    def signal(self) -> Signal:
+        """The :class:`clustersync.trajectories.Signal` this describes.
+
+        Returns
+        -------
+        Signal
+            With angular frequencies ω = 2π/period (rad/s).
+        """
+        return Signal(self.offset, self.rate,
+                      tuple((a, 2.0 * math.pi / period, ph) for a, period, ph in self.terms))
+
+
+@dataclass(frozen=True)
+class TrajectorySpec(_Spec):
+    """``[trajectory]``: the desired cluster trajectory, a paper preset and/or variables.
+
+    Parameters
+    ----------
+    preset : str or None
+        ``"S1"`` … ``"S6"`` (spec §3.5, :func:`clustersync.trajectories.paper_trajectory`;
+        case-insensitive, stored upper-case), or None (written ``"none"`` in TOML) when
+        ``variables`` defines every variable. The presets are triangles: with 2 robots their
+        x_c, y_c, θ_c are kept and p, q, β_c are replaced by d = :data:`PAIR_HALF_DISTANCE`.
+    variables : dict of str to SignalSpec
+        Per-variable replacements of the preset's signals (a whole signal, not an addition),
+        or the full definition when ``preset`` is None. Keys: x_c, y_c, theta_c, p, q,
+        beta_c (3 robots) or x_c, y_c, theta_c, d (2 robots); θ_c is clockwise from +y
+        (spec §2.3). Tables are converted to :class:`SignalSpec`.
+
+    Raises
+    ------
+    ScenarioError
+        Bad preset name or unknown variable. Whether the variables fit the robot count and
+        give a valid formation is checked by :meth:`build`.
+    """
+
+    preset: str | None = _field("S1", _preset, null=_NO_PRESET)
+    variables: dict[str, SignalSpec] = field(default_factory=dict,
+                                             metadata={"check": _variables})
+
+    def __hash__(self) -> int:
+        return hash((self.preset, tuple(self.variables.items())))
+
+    def build(self, n: int) -> ClusterTrajectory:
+        """Build the desired trajectory for ``n`` robots.
+
+        Parameters
+        ----------
+        n : int
+            Robot count, 2 or 3.
+
+        Returns
+        -------
+        ClusterTrajectory
+
+        Raises
+        ------
+        ScenarioError
+            A variable does not belong to an n-robot formation, a variable is missing
+            without a preset, or the formation is invalid (e.g. p can reach 0); the message
+            names ``trajectory.variables.<name>``.
+        """
+        with _at("trajectory"):
+            if n not in _VARIABLES:
+                raise ScenarioError(f"robot count must be 2 or 3, got {n!r}")
+            names = _VARIABLES[n]
+            for name in self.variables:
+                if name not in names:
+                    raise ScenarioError(f"not a variable of a {n}-robot formation; allowed: "
+                                        f"{', '.join(names)}", f"variables.{name}")
+            if self.preset is None:
+                missing = [v for v in names if v not in self.variables]
+                if missing:
+                    raise ScenarioError(f"preset = {_NO_PRESET!r} needs every variable of a "
+                                        f"{n}-robot formation ({', '.join(names)}); missing: "
+                                        f"{', '.join(missing)}", "variables")
+                signals: dict[str, Signal] = {}
+            else:
+                base = paper_trajectory(self.preset)
+                signals = {v: getattr(base, v) for v in _VARIABLES[2] if v != "d"}
+                if n == 3:
+                    signals.update(p=base.p, q=base.q, beta_c=base.beta_c)
+                else:
+                    signals["d"] = Signal(PAIR_HALF_DISTANCE)
+            signals.update({name: spec.signal() for name, spec in self.variables.items()})
+            with _translated("variables"):
+                return ClusterTrajectory(**signals)
+
+
+_GAIN = _Range(0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ControllerSpec(_Spec):
+    """``[controller]``: controller mode, gains (spec §3.4) and implementation settings.
+
+    Parameters
+    ----------
+    mode : str
+        Joining mode (spec §2.10): ``"A"`` (cascade), ``"B"``, ``"C"`` or ``"classic"``.
+    k : float
+        Inner-loop gain k > 0 (1/s).
+    mu, mu_bar, beta_g, beta_bar : float
+        Entries μ, μ̄, β, β̄ of the synchronization matrix S_G (32), dimensionless, any sign
+        (the gain certificate judges them; it is not run here).
+    k_q : float or tuple of float
+        Heading gains k_qi > 0 (1/s): one for all robots, or one per robot.
+    K : float or tuple of float
+        Cluster gain diagonal > 0 (1/s): one value, or 6 (n = 3) / 4 (n = 2) values in the
+        order (x_c, y_c, θ_c, p, q, β_c) / (x_c, y_c, θ_c, d).
+    rate_hz : float
+        Control rate (Hz), in (0, 1000].
+    saturation : str
+        ``"curvature"`` (scale v and ω together), ``"clip"`` or ``"none"``.
+    ref_speed_fraction : float
+        Reference speed clamp as a fraction of v_max, in (0, 1].
+    omega_filter_tau : float
+        Time constant (s, >= 0) of the ω_id derivative filter; 0 disables it.
+    v_min : float
+        Reference speed (m/s, > 0) below which the tangent heading is held.
+    signed_beta : bool
+        Signed shape angle (default). False is the paper's unsigned β, which refuses
+        clockwise starts and clockwise desired formations.
+    L : float
+        The paper's scaling factor in ω̄ = Lkβ/(2n), in (1, 3], for the gain certificate.
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range (vector lengths are checked against the robot
+        count by :class:`Scenario`).
+    """
+
+    mode: str = _field("A", partial(_choice, options=tuple(MODES)))
+    k: float = _num(1.0, _GAIN)
+    mu: float = _num(1.0)
+    mu_bar: float = _num(-0.3)
+    beta_g: float = _num(1.0)
+    beta_bar: float = _num(-0.3)
+    k_q: float | tuple[float, ...] = _field(1.5, partial(_number_or_numbers, rng=_GAIN))
+    K: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_GAIN))
+    rate_hz: float = _num(50.0, _Range(0.0, 1000.0, lo_open=True))
+    saturation: str = _field("curvature", partial(_choice, options=tuple(SATURATION_MODES)))
+    ref_speed_fraction: float = _num(0.9, _Range(0.0, 1.0, lo_open=True))
+    omega_filter_tau: float = _num(0.2, _NONNEGATIVE)
+    v_min: float = _num(0.005, _POSITIVE)
+    signed_beta: bool = _flag(True)
+    L: float = _num(2.0, _Range(1.0, 3.0, lo_open=True))
+
+    @property
+    def dt(self) -> float:
+        """Control period 1/rate_hz (s)."""
+        return 1.0 / self.rate_hz
+
+    def gains(self) -> Gains:
+        """The controller gains.
+
+        Returns
+        -------
+        Gains
+            k, μ, μ̄, β, β̄, k_q and K as given.
+        """
+        with _translated("controller"):
+            return Gains(k=self.k, mu=self.mu, mu_bar=self.mu_bar, beta_g=self.beta_g,
+                         beta_bar=self.beta_bar, k_q=self.k_q, K=self.K)
+
+    def config(self, n: int, robot: RobotParams) -> ControllerConfig:
+        """The controller configuration for ``n`` robots of model ``robot``.
+
+        Parameters
+        ----------
+        n : int
+            Robot count, 2 or 3.
+        robot : RobotParams
+            Robot model (limits for saturation and the reference clamp).
+
+        Returns
+        -------
+        ControllerConfig
+            With dt = 1/rate_hz (s).
+
+        Raises
+        ------
+        ScenarioError
+            ``k_q`` or ``K`` does not fit ``n`` (named ``controller.k_q`` / ``controller.K``).
+        """
+        gains = self.gains()
+        with _translated("controller"):
+            return ControllerConfig(mode=self.mode, gains=gains, n=n, robot=robot, dt=self.dt,
+                                    ref_speed_fraction=self.ref_speed_fraction,
+                                    v_min=self.v_min, omega_filter_tau=self.omega_filter_tau,
+                                    saturation=self.saturation)
+
+
+@dataclass(frozen=True)
+class SensingSpec(_Spec):
+    """``[sensing]``: motion-capture imperfections.
+
+    Parameters
+    ----------
+    position_noise : float
+        Standard deviation (m) of Gaussian noise on x and y, in [0, 1).
+    heading_noise : float
+        Standard deviation (rad) of Gaussian noise on the heading, in [0, π).
+    latency : float
+        Measurement delay (s), in [0, 5).
+    capture_rate_hz : float or None
+        Motion-capture rate (Hz), in (0, 10000]; None means the control rate.
+    dropout : float
+        Probability that a capture sample of a robot is lost, in [0, 1).
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range.
+    """
+
+    position_noise: float = _num(0.0, _Range(0.0, 1.0, hi_open=True))
+    heading_noise: float = _num(0.0, _Range(0.0, math.pi, hi_open=True))
+    latency: float = _num(0.0, _Range(0.0, 5.0, hi_open=True))
+    capture_rate_hz: float | None = _field(
+        None, _optional(partial(_number, rng=_Range(0.0, 1e4, lo_open=True))))
+    dropout: float = _num(0.0, _Range(0.0, 1.0, hi_open=True))
+
+
+@dataclass(frozen=True)
+class ActuationSpec(_Spec):
+    """``[actuation]``: the plant's actuation.
+
+    Parameters
+    ----------
+    limits : bool
+        Apply the robot's wheel, v and ω limits in the plant.
+    motor_lag : float
+        Time constant (s) of a first-order lag on the wheel speeds, in [0, 5); 0 = none.
+    command_delay : float
+        Delay (s) between a command and its effect, in [0, 5).
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range.
+    """
+
+    limits: bool = _flag(True)
+    motor_lag: float = _num(0.0, _Range(0.0, 5.0, hi_open=True))
+    command_delay: float = _num(0.0, _Range(0.0, 5.0, hi_open=True))
+
+
+@dataclass(frozen=True)
+class OutputsSpec(_Spec):
+    """``[outputs]``: what a run writes.
+
+    Parameters
+    ----------
+    figures : bool
+        Write figures.
+    formats : tuple of str
+        Figure formats, a subset of ``"png"``, ``"svg"``, ``"pdf"``.
+    timeseries : bool
+        Write the logged time series.
+    video : bool
+        Write an animation.
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or an unknown format.
+    """
+
+    figures: bool = _flag(True)
+    formats: tuple[str, ...] = _field(("png", "svg"), _formats)
+    timeseries: bool = _flag(True)
+    video: bool = _flag(False)
+
+
+# ---------------------------------------------------------------------------------------
+# disturbances ([[disturbances]] tables; robot is 1-based)
+
+_ROBOT = _Range(1)
+_TIME = _NONNEGATIVE
+
+
+class _Disturbance(_Spec):
+    """Shared rules of the disturbance specs: robot index and times vs the scenario."""
+
+    kind: ClassVar[str]
+    _times: ClassVar[tuple[str, ...]] = ("start", "end")
+
+    def _check(self) -> None:
+        start, end = getattr(self, "start", None), getattr(self, "end", None)
+        if start is not None and not end > start:
+            raise ScenarioError(f"expected a time > start = {start:g} s, got {end!r}", "end")
+
+    def check_against(self, count: int, duration: float) -> None:
+        """Check the robot index against the robot count and the times against the duration.
+
+        Parameters
+        ----------
+        count : int
+            Robot count (robots.count).
+        duration : float
+            Scenario duration (s).
+
+        Returns
+        -------
+        None
+
+        Raises
+        ------
+        ScenarioError
+            ``robot`` > count, or a time > duration (field relative to the disturbance).
+        """
+        if self.robot > count:
+            raise ScenarioError(f"expected an integer in [1, {count}] (robots.count), got "
+                                f"{self.robot!r}", "robot")
+        for name in self._times:
+            t = getattr(self, name)
+            if t > duration:
+                raise ScenarioError(f"expected a time in [0, {duration:g}] s (duration), got "
+                                    f"{t!r}", name)
+
+
+@dataclass(frozen=True)
+class KickSpec(_Disturbance):
+    """``type = "kick"``: robot displaced instantly (a push), spec S6.
+
+    Parameters
+    ----------
+    robot : int
+        Robot index, 1-based (1..count).
+    time : float
+        When (s), in [0, duration].
+    dx, dy : float
+        Displacement (m), world frame.
+    dtheta : float
+        Heading change (rad).
+    """
+
+    kind = "kick"  # the TOML type (a class attribute, not a field)
+    _times = ("time",)
+    robot: int = _field(check=partial(_integer, rng=_ROBOT))
+    time: float = _num(rng=_TIME)
+    dx: float = _num(0.0)
+    dy: float = _num(0.0)
+    dtheta: float = _num(0.0)
+
+
+@dataclass(frozen=True)
+class BlockSpec(_Disturbance):
+    """``type = "block"``: robot held still (blocked) on [start, end].
+
+    Parameters
+    ----------
+    robot : int
+        Robot index, 1-based (1..count).
+    start, end : float
+        Interval (s), 0 <= start < end <= duration.
+    """
+
+    kind = "block"  # the TOML type (a class attribute, not a field)
+    robot: int = _field(check=partial(_integer, rng=_ROBOT))
+    start: float = _num(rng=_TIME)
+    end: float = _num(rng=_TIME)
+
+
+@dataclass(frozen=True)
+class SlipSpec(_Disturbance):
+    """``type = "slip"``: one wheel's speed scaled by ``factor`` on [start, end].
+
+    Parameters
+    ----------
+    robot : int
+        Robot index, 1-based (1..count).
+    start, end : float
+        Interval (s), 0 <= start < end <= duration.
+    wheel : str
+        ``"left"`` or ``"right"``.
+    factor : float
+        Wheel speed scale, >= 0 (0 = that wheel stalls).
+    """
+
+    kind = "slip"  # the TOML type (a class attribute, not a field)
+    robot: int = _field(check=partial(_integer, rng=_ROBOT))
+    start: float = _num(rng=_TIME)
+    end: float = _num(rng=_TIME)
+    wheel: str = _field("left", partial(_choice, options=("left", "right")))
+    factor: float = _num(0.5, _NONNEGATIVE)
+
+
+@dataclass(frozen=True)
+class VelocitySpec(_Disturbance):
+    """``type = "velocity"``: an additive world-frame velocity on [start, end] (e.g. a drift).
+
+    Parameters
+    ----------
+    robot : int
+        Robot index, 1-based (1..count).
+    start, end : float
+        Interval (s), 0 <= start < end <= duration.
+    vx, vy : float
+        Added velocity (m/s), world frame.
+    omega : float
+        Added turn rate (rad/s).
+    """
+
+    kind = "velocity"  # the TOML type (a class attribute, not a field)
+    robot: int = _field(check=partial(_integer, rng=_ROBOT))
+    start: float = _num(rng=_TIME)
+    end: float = _num(rng=_TIME)
+    vx: float = _num(0.0)
+    vy: float = _num(0.0)
+    omega: float = _num(0.0)
+
+
+Disturbance = KickSpec | BlockSpec | SlipSpec | VelocitySpec
+_DISTURBANCES: dict[str, type] = {c.kind: c for c in (KickSpec, BlockSpec, SlipSpec,
+                                                      VelocitySpec)}
+
+
+def _disturbance(value: Any) -> Disturbance:
+    """One disturbance: a spec instance, or a table with ``type``."""
+    if isinstance(value, tuple(_DISTURBANCES.values())):
+        return value
+    if not isinstance(value, Mapping):
+        raise ScenarioError(f"expected a table with a 'type' key, got {_describe(value)}")
+    if "type" not in value:
+        raise ScenarioError(f"required; expected one of {_listing(list(_DISTURBANCES))}",
+                            "type")
+    with _at("type"):
+        kind = _choice(value["type"], tuple(_DISTURBANCES))
+    return _build(_DISTURBANCES[kind], value, ignore=("type",))
+
+
+def _disturbances(value: Any) -> tuple[Disturbance, ...]:
+    items = _sequence(value, "an array of disturbance tables ([[disturbances]])")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            out.append(_disturbance(item))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------------------------
+# the scenario
+
+
+def _length(value: float | tuple[float, ...], size: int, what: str) -> None:
+    if isinstance(value, tuple) and len(value) != size:
+        raise ScenarioError(f"expected a number or {size} values ({what}), got {len(value)} "
+                            "values")
+
+
+@dataclass(frozen=True)
+class Scenario(_Spec):
+    """A complete, validated experiment description.
+
+    Construct with :func:`scenario_from_dict`, :func:`load_scenario` or directly (sections
+    may be given as spec instances or as tables). Construction checks every field, then the
+    cross-field rules: gain vector lengths against the robot count, the desired trajectory
+    (:meth:`TrajectorySpec.build`), disturbance robots and times, and a non-singular start
+    (clockwise starts refused with ``controller.signed_beta = false``).
+
+    Parameters
+    ----------
+    name : str
+        Short name (letters, digits, ``_ . -``); names output folders.
+    description : str
+        One-line description.
+    duration : float
+        Simulated time (s), in (0, 1e5].
+    seed : int
+        Random seed (>= 0) for noise and dropout.
+    robots : RobotsSpec
+        Robot model, count and start.
+    trajectory : TrajectorySpec
+        Desired cluster trajectory.
+    controller : ControllerSpec
+        Controller mode, gains and settings.
+    sensing : SensingSpec
+        Measurement noise, latency, capture rate and dropout.
+    actuation : ActuationSpec
+        Plant limits, motor lag and command delay.
+    disturbances : tuple of KickSpec, BlockSpec, SlipSpec or VelocitySpec
+        Disturbances, in any order.
+    outputs : OutputsSpec
+        What a run writes.
+
+    Raises
+    ------
+    ScenarioError
+        Any field or rule fails; the message names the dotted field path.
+    """
+
+    name: str = _field("paper", _name)
+    description: str = _field("", _string)
+    duration: float = _num(150.0, _Range(0.0, 1e5, lo_open=True))
+    seed: int = _field(0, partial(_integer, rng=_NONNEGATIVE))
+    robots: RobotsSpec = field(default_factory=RobotsSpec, metadata=_table(RobotsSpec))
+    trajectory: TrajectorySpec = field(default_factory=TrajectorySpec,
+                                       metadata=_table(TrajectorySpec))
+    controller: ControllerSpec = field(default_factory=ControllerSpec,
+                                       metadata=_table(ControllerSpec))
+    sensing: SensingSpec = field(default_factory=SensingSpec, metadata=_table(SensingSpec))
+    actuation: ActuationSpec = field(default_factory=ActuationSpec, metadata=_table(ActuationSpec))
+    disturbances: tuple[Disturbance, ...] = _field((), _disturbances)
+    outputs: OutputsSpec = field(default_factory=OutputsSpec, metadata=_table(OutputsSpec))
+
+    def _check(self) -> None:
+        n, c = self.robots.count, self.controller
+        with _at("controller.k_q"):
+            _length(c.k_q, n, f"one per robot, robots.count = {n}")
+        with _at("controller.K"):
+            _length(c.K, N_POSITION_VARS[n],
+                    f"one per cluster variable {', '.join(_VARIABLES[n])}")
+        traj = self.trajectory.build(n)
+        for i, dist in enumerate(self.disturbances):
+            with _at(f"disturbances.{i}"):
+                dist.check_against(n, self.duration)
+        if not c.signed_beta and traj.beta_c is not None and traj.beta_c.bounds()[1] < 0:
+            raise ScenarioError("false (the paper's unsigned β) refuses a clockwise desired "
+                                "formation (trajectory beta_c < 0); use signed_beta = true",
+                                "controller.signed_beta")
+        start = "robots.initial_poses" if self.robots.initial_poses else "robots.initial_offset"
+        try:
+            cluster_forward(self._start(traj), signed_beta=c.signed_beta)
+        except ChiralityError:
+            raise ScenarioError("false (the paper's unsigned β) refuses a clockwise start "
+                                "(robots in clockwise order 1→2→3 at t = 0); use signed_beta "
+                                "= true or renumber the robots",
+                                "controller.signed_beta") from None
+        except SingularFormationError as exc:
+            detail = str(exc).partition(": ")[2].replace(" at batch index ()", "")
+            raise ScenarioError(f"the start is singular: {detail}", start) from None
+
+    def robot(self) -> RobotParams:
+        """The robot model.
+
+        Returns
+        -------
+        RobotParams
+            ``ROBOT_MODELS[robots.model]``.
+        """
+        return ROBOT_MODELS[self.robots.model]
+
+    def trajectory_object(self) -> ClusterTrajectory:
+        """The desired cluster trajectory for ``robots.count`` robots.
+
+        Returns
+        -------
+        ClusterTrajectory
+        """
+        return self.trajectory.build(self.robots.count)
+
+    def controller_config(self) -> ControllerConfig:
+        """The controller configuration for this scenario's robots.
+
+        Returns
+        -------
+        ControllerConfig
+            :meth:`ControllerSpec.config` with ``robots.count`` and :meth:`robot`.
+        """
+        return self.controller.config(self.robots.count, self.robot())
+
+    def initial_poses(self) -> np.ndarray:
+        """Robot poses at t = 0.
+
+        Returns
+        -------
+        ndarray, shape (count, 3)
+            (x m, y m, heading rad counter-clockwise from +x) per robot:
+            ``robots.initial_poses`` as given, else the desired formation at t = 0 (exact
+            IK; heading = the desired tangent heading q_id(0)) plus ``robots.initial_offset``
+            (default :data:`DEFAULT_INITIAL_OFFSET`), headings wrapped to (−π, π].
+        """
+        return self._start(self.trajectory_object())
+
+    def _start(self, traj: ClusterTrajectory) -> np.ndarray:
+        rob = self.robots
+        if rob.initial_poses is not None:
+            return np.array(rob.initial_poses, dtype=np.float64)
+        ref = robot_references(traj, 0.0)
+        poses = np.column_stack([ref.positions, ref.heading])
+        offset = rob.initial_offset or DEFAULT_INITIAL_OFFSET[:rob.count]
+        poses += np.array(offset)
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        return poses
+
+
+# ---------------------------------------------------------------------------------------
+# dict / TOML conversion
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate a scenario given as a (TOML-shaped) mapping.
+
+    Parameters
+    ----------
+    data : mapping
+        Top-level keys name, description, duration (s), seed, robots, trajectory,
+        controller, sensing, actuation, disturbances (array of tables with ``type``),
+        outputs; any may be missing (defaults of :class:`Scenario`).
+    source : str
+        Origin named in error messages (``" (in <source>)"``); ``"<dict>"`` adds nothing.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Unknown key, wrong type, out-of-range or non-finite value, missing required key,
+        inconsistent fields; the one-line message names the dotted field path.
+    """
+    try:
+        return _build(Scenario, data)
+    except ScenarioError as exc:
+        raise exc.located("" if source == "<dict>" else source) from None
+
+
+def _plain(value: Any) -> Any:
+    """Dataclasses → dicts (None omitted; a field's ``null`` word written instead), tuples
+    → lists, disturbances get their ``type``."""
+    if is_dataclass(value):
+        kind = getattr(type(value), "kind", None)
+        out: dict[str, Any] = {"type": kind} if kind else {}
+        for f in fields(value):
+            v = getattr(value, f.name)
+            v = f.metadata.get("null") if v is None else v
+            if v is not None:
+                out[f.name] = _plain(v)
+        return out
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """The TOML-shaped dict form of a scenario (the inverse of :func:`scenario_from_dict`).
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    dict
+        Every field, nested tables as dicts, arrays as lists, disturbances as a list of
+        tables with ``type``; None values omitted (``trajectory.preset = None`` is written
+        ``"none"``), headings in radians. ``scenario_from_dict(scenario_to_dict(s)) == s``.
+    """
+    return _plain(s)
+
+
+def dump_scenario(s: Scenario) -> str:
+    """Write a scenario as TOML text.
+
+    Parameters
+    ----------
+    s : Scenario
+        The scenario.
+
+    Returns
+    -------
+    str
+        TOML text with every field (SI units, radians) that loads back to an equal scenario:
+        ``scenario_from_dict(tomllib.loads(dump_scenario(s))) == s``.
+    """
+    import tomli_w  # only needed for writing
+
+    return (f"# clustersync scenario {s.name!r}: SI units, radians\n"
+            + tomli_w.dumps(scenario_to_dict(s)))
+
+
+# ---------------------------------------------------------------------------------------
+# files and shipped scenarios
+
+
+def _shipped() -> dict[str, Any]:
+    """Shipped scenario files by stem."""
+    folder = resources.files(__package__).joinpath(_SCENARIO_DIR)
+    return {Path(p.name).stem: p for p in folder.iterdir() if p.name.endswith(".toml")}
+
+
+def _parse_toml(text: str, source: str) -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
+    return scenario_from_dict(data, source)
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Load and validate a scenario file, or a shipped scenario by name.
+
+    Parameters
+    ----------
+    path_or_name : str or Path
+        A path to a ``.toml`` file (a Path, or a string ending in ``.toml`` or containing a
+        directory separator), or the name of a shipped scenario (:func:`list_scenarios`),
+        e.g. ``"paper"``, ``"s3"``, ``"far-start"``.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        No such file or shipped name (the message lists the shipped names), unreadable
+        file, TOML syntax error (with line and column), or invalid content.
+    """
+    text = str(path_or_name)
+    is_path = (isinstance(path_or_name, Path) or text.endswith(".toml") or "/" in text
+               or "\\" in text)
+    shipped = _shipped()
+    names = ", ".join(sorted(shipped))
+    if not is_path:
+        if text not in shipped:
+            raise ScenarioError(f"unknown scenario {text!r}{_suggest(text, list(shipped))}: "
+                                f"not a shipped name and not a .toml path; shipped: {names}")
+        return _parse_toml(shipped[text].read_text(encoding="utf-8"), f"{text}.toml")
+    path = Path(path_or_name)
+    try:
+        content = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"no such scenario file; shipped scenarios (load by name): "
+                            f"{names}", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"cannot read the scenario file: {exc}", source=str(path)) \
+            from None
+    return _parse_toml(content, str(path))
+
+
+def list_scenarios() -> list[tuple[str, str]]:
+    """The shipped scenarios.
+
+    Returns
+    -------
+    list of (str, str)
+        (name, description) of every file in ``clustersync/scenarios/``, sorted by name.
+        Each file is loaded (and so validated).
+    """
+    return sorted((s.name, s.description) for s in map(load_scenario, _shipped()))
+
+
+def default_scenario() -> Scenario:
+    """The paper experiment (also shipped as ``scenarios/paper.toml``).
+
+    Three TurtleBot3 Burgers, the spec §3.4 gains (k = 1, μ = β = 1, μ̄ = β̄ = −0.3,
+    k_q = 1.5, K = 0.3, L = 2), mode A at 50 Hz, the S1 circle for 150 s, the default start
+    (:data:`DEFAULT_INITIAL_OFFSET`) and the S6 perturbation: robot 2 displaced by
+    (0.15, 0.10) m at t = 60 s.
+
+    Returns
+    -------
+    Scenario
+    """
+    return Scenario(
+        name="paper",
+        description="The paper experiment: three Burgers on the S1 circle with the spec §3.4 "
+                    "gains; robot 2 kicked by (0.15, 0.10) m at t = 60 s",
+        disturbances=(KickSpec(robot=2, time=60.0, dx=0.15, dy=0.10),),
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# overrides
+
+
+_PATH_RE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*")
+
+
+def _split_items(text: str) -> list[str]:
+    """Split at commas outside brackets, braces and quotes."""
+    items, depth, quote, start, i = [], 0, "", 0, 0
+    while i < len(text):
+        ch = text[i]
+        if quote:
+            if ch == "\\" and quote == '"':
+                i += 1
+            elif ch == quote:
+                quote = ""
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+        i += 1
+    items.append(text[start:])
+    return [item.strip() for item in items]
+
+
+def _parse_value(item: str, path: str) -> object:
+    try:
+        return tomllib.loads(f"v = {item}")["v"]
+    except tomllib.TOMLDecodeError as exc:
+        if item and not any(ch in item for ch in "\"'[]{}=#\n"):
+            return item  # a bare word: a string
+        reason = "empty value" if not item else f"not a TOML value ({exc})"
+        raise ScenarioError(f"cannot parse {item!r}: {reason}", path) from None
+
+
+def parse_override(text: str) -> tuple[str, list[object]]:
+    """Parse a command-line override ``PATH=VALUE[,VALUE...]``.
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"controller.mu_bar=0,-0.3"``, ``"trajectory.preset=S3"``,
+        ``"controller.K=[0.3,0.3,0.3,0.3,0.3,0.3]"``. Each comma-separated item (commas
+        inside brackets or quotes do not split) is a TOML value (number, true/false, quoted
+        string, array, inline table); a bare word that is not TOML is taken as a string.
+
+    Returns
+    -------
+    (str, list)
+        The dotted path and the parsed values (several values = a sweep), e.g.
+        ``("controller.mu_bar", [0, -0.3])``.
+
+    Raises
+    ------
+    ScenarioError
+        No ``=``, a malformed path, or an item that is neither TOML nor a bare word.
+    """
+    path, sep, values = text.partition("=")
+    path = path.strip()
+    if not sep or not _PATH_RE.fullmatch(path):
+        raise ScenarioError(f"override {text!r}: expected PATH=VALUE[,VALUE...] with a dotted "
+                            "path, e.g. controller.mu_bar=0,-0.3")
+    return path, [_parse_value(item, path) for item in _split_items(values)]
+
+
+def _set_path(data: dict[str, Any], path: str, value: object) -> None:
+    """Set (or, for None, remove) the value at a dotted path in the dict form."""
+    parts = path.split(".")
+    if not all(parts):
+        raise ScenarioError("expected a dotted path like controller.k", path)
+    node: Any = data
+    for depth, part in enumerate(parts):
+        here = ".".join(parts[:depth])
+        last = depth == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ScenarioError(f"expected a 0-based index into {here} (length "
+                                    f"{len(node)}), got {part!r}", path)
+            key: Any = int(part)
+        elif isinstance(node, dict):
+            key = part
+        else:
+            raise ScenarioError(f"{here} is a value, not a table", path)
+        if not last:
+            if isinstance(node, dict) and key not in node:
+                node[key] = {}
+            node = node[key]
+        elif value is None and isinstance(node, dict):
+            node.pop(key, None)
+        else:
+            node[key] = value
+
+
+def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:
+    """Apply dotted-path overrides to a scenario and validate the result.
+
+    Parameters
+    ----------
+    s : Scenario
+        The base scenario.
+    overrides : mapping of str to object
+        Dotted path (as in the TOML, list entries by 0-based index) → new value in the
+        dict form, e.g. ``{"controller.mu_bar": -0.3, "duration": 60,
+        "trajectory.preset": "S3", "disturbances.0.time": 30}``. Missing tables on the way
+        are created (``"trajectory.variables.p.offset"``); None removes the key (back to its
+        default). Headings are radians unless ``robots.heading_degrees`` is set too.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        An unknown path, an index out of range, or a value the field does not accept; the
+        message names the path.
+    """
+    data = scenario_to_dict(s)
+    for path, value in overrides.items():
+        _set_path(data, str(path), value)
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as exc:
+        near = [p for p in overrides if exc.field and (p == exc.field or
+                p.startswith(exc.field + ".") or exc.field.startswith(p + "."))]
+        what = f"override {near[0]} = {overrides[near[0]]!r}" if near else "overrides"
+        raise exc.located(f"{what} of scenario {s.name!r}") from None
