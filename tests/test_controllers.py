@@ -145,7 +145,8 @@ def test_mode_a_reference_clamp():
 
 def test_mode_c_virtual_cluster_converges_at_rate_k():
     K = 0.5
-    cfg = C.ControllerConfig(mode="C", gains=Gains(K=K), dt=0.01)
+    # no leash: the robots are held still on purpose, the virtual cluster must run free
+    cfg = C.ControllerConfig(mode="C", gains=Gains(K=K), dt=0.01, reference_leash=0.0)
     P = start_poses()
     jets = np.zeros((3, 6))
     jets[0] = [0.1, 0.05, 0.05, 0.45, 0.55, 1.1]  # constant desired cluster near the start
@@ -283,3 +284,22 @@ def test_per_run_parameters_equal_separate_runs():
         C.controller_step(P[:3], jets, state[:3], cfgs[0], C.stack_params(cfgs))
     with pytest.raises(RangeError, match="same n and dt"):
         C.stack_params([cfgs[0], C.ControllerConfig(dt=0.01)])
+
+
+@pytest.mark.parametrize("mode", ["A", "C"])
+def test_reference_leash_bounds_windup_of_a_held_robot(mode):
+    cfg = C.ControllerConfig(mode=mode, reference_leash=0.25)
+    free = C.ControllerConfig(mode=mode, reference_leash=0.0)
+    P = start_poses()
+    far = []
+    for c in (cfg, free):
+        state = C.controller_init(P, c)
+        jets = circle_jets(0.0)
+        jets[0, 0] += 2.0  # the desired cluster is 2 m away and the robots never move
+        for _ in range(500):
+            state = C.controller_step(P, jets, state, c).state
+        far.append(np.hypot(*(state[:6].reshape(3, 2) - P[:, :2]).T).max())
+    assert far[0] <= 0.25 + 1e-12
+    assert far[1] > 1.0  # without the leash the references run away (windup)
+    with pytest.raises(RangeError, match="reference_leash"):
+        C.ControllerConfig(reference_leash=-1.0)

@@ -66,7 +66,8 @@ def test_every_shipped_scenario_loads_and_is_documented(name):
     assert data["description"] and s.description == data["description"]
     assert "\n" not in s.description
     assert text.lstrip().startswith("#"), f"{name}.toml has no leading comment"
-    assert s.duration == 150.0
+    # perturbation scenarios run longer so modes A and B both recover in the run
+    assert s.duration == (240.0 if name in ("s6", "blocked") else 150.0)
     assert load_scenario(SHIPPED_DIR.joinpath(f"{name}.toml")) == s  # by path too
     s.trajectory_object()
     assert s.initial_poses().shape == (s.robots.count, 3)

@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="clustersync-out/reproduce",
                     help="directory for the report and its figures")
     rp.add_argument("--docs", default=None,
-                    help="also write the Markdown report here (e.g. docs/results.md)")
+                    help="also write results.md and its figures into this directory "
+                         "(e.g. docs)")
     rp.add_argument("--quick", action="store_true", help="shorter runs (for tests)")
     bar = rp.add_mutually_exclusive_group()
     bar.add_argument("--progress", dest="progress", action="store_true", default=None)

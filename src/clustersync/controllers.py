@@ -87,6 +87,8 @@ class ControllerParams(NamedTuple):
         Robot limits (m/s, rad/s, rad/s) and geometry (m).
     saturation : ndarray of int64, (R,)
         Saturation mode code.
+    leash : ndarray, (R,)
+        Reference leash radius (m); 0 = off.
     """
 
     mode: np.ndarray
@@ -104,6 +106,7 @@ class ControllerParams(NamedTuple):
     wheel_radius: np.ndarray
     wheel_separation: np.ndarray
     saturation: np.ndarray
+    leash: np.ndarray
 
 
 class Diagnostics(NamedTuple):
@@ -198,6 +201,12 @@ class ControllerConfig:
         modes A, C and classic; 0 disables filtering. Default 0.2.
     saturation : {"curvature", "clip", "none"}
         Saturation mode (see :func:`clustersync.robots.saturate`).
+    reference_leash : float
+        Anti-windup of the integrated references of modes A and C (m, ≥ 0; 0 disables):
+        after each step a reference farther than this from its measured robot is pulled
+        back onto the circle of that radius. Without it a blocked robot's reference keeps
+        running at the clamp speed (2 m in 10 s) and the team needs minutes to recover.
+        Default 0.3 m, far above the errors of normal tracking. [D] (not in the paper.)
     """
 
     mode: str = "A"
@@ -209,6 +218,7 @@ class ControllerConfig:
     v_min: float = 5e-3
     omega_filter_tau: float = 0.2
     saturation: str = "curvature"
+    reference_leash: float = 0.3
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -225,6 +235,7 @@ class ControllerConfig:
             raise RangeError(f"ref_speed_fraction: expected a value in (0, 1], got {f!r}")
         positive(self.v_min, "v_min")
         positive(self.omega_filter_tau, "omega_filter_tau", allow_zero=True)
+        positive(self.reference_leash, "reference_leash", allow_zero=True)
         # resolve per-robot / per-variable gain vectors now so a bad length fails here
         self.gains.heading_gains(self.n)
         self.gains.cluster_gains(self.n)
@@ -278,7 +289,8 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
         col(alpha), col(lambda c: c.robot.v_max), col(lambda c: c.robot.omega_max),
         col(lambda c: c.robot.wheel_speed_max), col(lambda c: c.robot.wheel_radius),
         col(lambda c: c.robot.wheel_separation),
-        col(lambda c: SATURATION_MODES[c.saturation], np.int64))
+        col(lambda c: SATURATION_MODES[c.saturation], np.int64),
+        col(lambda c: c.reference_leash))
 
 
 # ---------------------------------------------------------------------------------------
@@ -402,6 +414,14 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             D.rdot_d[d, i, k] = ws.vel[i, k]
             D.e[d, i, k] = 0.0 if mode == 3 else ws.pos[i, k] - poses[b, i, k]
             new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == 1 else ws.vel[i, k] * P.dt)
+        leash = P.leash[p]
+        if leash > 0 and mode != 1:  # anti-windup: keep the reference near its robot
+            dx = new_state[b, 2 * i] - poses[b, i, 0]
+            dy = new_state[b, 2 * i + 1] - poses[b, i, 1]
+            dist = math.hypot(dx, dy)
+            if dist > leash:
+                new_state[b, 2 * i] = poses[b, i, 0] + dx * (leash / dist)
+                new_state[b, 2 * i + 1] = poses[b, i, 1] + dy * (leash / dist)
     # synchronization errors Δ = S_G e / n and the inner law
     for i in range(n):
         for k in range(2):

@@ -654,6 +654,9 @@ class ControllerSpec(_Spec):
         Time constant (s, >= 0) of the ω_id derivative filter; 0 disables it.
     v_min : float
         Reference speed (m/s, > 0) below which the tangent heading is held.
+    reference_leash : float
+        Anti-windup of modes A and C (m, >= 0; 0 disables): the integrated references stay
+        within this distance of the measured robots.
     signed_beta : bool
         Signed shape angle (default). False is the paper's unsigned β, which refuses
         clockwise starts and clockwise desired formations.
@@ -680,6 +683,7 @@ class ControllerSpec(_Spec):
     ref_speed_fraction: float = _num(0.9, _Range(0.0, 1.0, lo_open=True))
     omega_filter_tau: float = _num(0.2, _NONNEGATIVE)
     v_min: float = _num(0.005, _POSITIVE)
+    reference_leash: float = _num(0.3, _NONNEGATIVE)
     signed_beta: bool = _flag(True)
     L: float = _num(2.0, _Range(1.0, 3.0, lo_open=True))
 
@@ -725,7 +729,8 @@ class ControllerSpec(_Spec):
             return ControllerConfig(mode=self.mode, gains=gains, n=n, robot=robot, dt=self.dt,
                                     ref_speed_fraction=self.ref_speed_fraction,
                                     v_min=self.v_min, omega_filter_tau=self.omega_filter_tau,
-                                    saturation=self.saturation)
+                                    saturation=self.saturation,
+                                    reference_leash=self.reference_leash)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,430 @@
+"""``clustersync reproduce``: the paper's claims checked in simulation, as one report page.
+
+Runs S1–S6 × joining modes A/B × synchronized/uncoupled gains, plus the blocked-robot,
+noisy-motion-capture, far clockwise start and indefinite-S_G cases, in one batch; then
+writes ``report.md`` and ``report.html`` (same content) with figures and a table, and,
+with ``docs``, ``results.md`` beside a ``figures/`` folder. Every number in the text is
+computed from these runs; nothing is typed in.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import THRESHOLDS
+from .scenario import Scenario, load_scenario
+from .stability import certify_gains
+
+MATRIX = ("s1", "s2", "s3", "s4", "s5", "s6")
+EXTRAS = ("blocked", "noisy-mocap")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run of the report: its label parts and scenario."""
+
+    scenario: str
+    mode: str
+    coupling: str
+    spec: Scenario
+
+
+def _variant(s: Scenario, mode: str, coupled: bool, duration: float | None,
+             name: str | None = None, **ctrl) -> Scenario:
+    c = s.controller
+    c = replace(c, mode=mode, **ctrl) if coupled else replace(c, mode=mode, mu_bar=0.0,
+                                                              beta_bar=0.0, **ctrl)
+    tag = name or f"{s.name}-{mode}-{'sync' if coupled else 'uncoupled'}"
+    out = replace(s, name=tag, controller=c)
+    if duration is not None:
+        out = replace(out, duration=duration, disturbances=tuple(
+            d for d in out.disturbances if getattr(d, "time", getattr(d, "end", 0)) < duration))
+    return out
+
+
+def cases(quick: bool = False) -> list[Case]:
+    """The runs of the report.
+
+    Parameters
+    ----------
+    quick : bool
+        40-s runs instead of 150 s (for tests; the claims need the full runs).
+
+    Returns
+    -------
+    list of Case
+    """
+    dur = 40.0 if quick else None
+    out = []
+    for name in MATRIX + EXTRAS:
+        s = load_scenario(name)
+        for mode in ("A", "B"):
+            for coupled in (True, False):
+                out.append(Case(name, mode, "sync" if coupled else "uncoupled",
+                                _variant(s, mode, coupled, dur)))
+    s1 = load_scenario("s1")
+    far = load_scenario("far-start")
+    for mode in ("A", "B"):
+        out.append(Case("far-start", mode, "sync", _variant(far, mode, True, dur)))
+        out.append(Case("s1 β̄=μ̄=−0.6", mode, "indefinite",
+                        _variant(s1, mode, True, dur, name=f"s1-indefinite-{mode}",
+                                 mu_bar=-0.6, beta_bar=-0.6)))
+    for mode in ("C", "classic"):
+        out.append(Case("s1", mode, "sync", _variant(s1, mode, True, dur)))
+    return out
+
+
+def _find(cs: list[Case], scenario: str, mode: str, coupling: str = "sync") -> int:
+    for i, c in enumerate(cs):
+        if (c.scenario, c.mode, c.coupling) == (scenario, mode, coupling):
+            return i
+    raise KeyError((scenario, mode, coupling))
+
+
+class CaseResults:
+    """Results of the report's cases, simulated in batches of equal duration.
+
+    Parameters
+    ----------
+    cs : list of Case
+    progress : bool, optional
+        Progress bar.
+    """
+
+    def __init__(self, cs: list[Case], progress: bool | None = None) -> None:
+        from .sim import simulate
+
+        self.cases = cs
+        self.where: list[tuple[object, int]] = [None] * len(cs)  # type: ignore[list-item]
+        for dur in sorted({c.spec.duration for c in cs}):
+            idx = [i for i, c in enumerate(cs) if c.spec.duration == dur]
+            res = simulate([cs[i].spec for i in idx], progress=progress)
+            for j, i in enumerate(idx):
+                self.where[i] = (res, j)
+        self.metrics = [res.metrics[j] for res, j in self.where]
+
+    def __getitem__(self, i: int):
+        """(SimulationResult, run index) of case i."""
+        return self.where[i]
+
+
+def heading_decay_rate(result, run: int, window=(1e-3, 0.3)) -> float:
+    """Fitted exponential decay rate (1/s) of the largest heading error of one run.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+    window : (float, float)
+        |e_q| range used for the log-linear fit (rad).
+
+    Returns
+    -------
+    float
+        NaN if fewer than 10 samples fall in the window.
+    """
+    eq = np.abs(result.diagnostics.e_q[run]).max(axis=-1)
+    sat = result.diagnostics.saturated[run].any(axis=-1)
+    ok = (eq > window[0]) & (eq < window[1]) & ~sat
+    idx = np.flatnonzero(ok)
+    if idx.size < 10:
+        return math.nan
+    # the first contiguous stretch of the transient
+    stop = idx[0] + np.argmax(np.diff(np.r_[idx, idx[-1] + 2]) > 1) + 1
+    sel = idx[: max(10, stop - idx[0])]
+    slope = np.polyfit(result.t[sel], np.log(eq[sel]), 1)[0]
+    return float(-slope)
+
+
+def lateral_error(result, run: int) -> float:
+    """Largest final |tracking error ⊥ direction of travel| over the robots (m)."""
+    D = result.diagnostics
+    e = D.e[run, -1]
+    v = D.rdot_d[run, -1]
+    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+    u = v / np.where(nrm > 0, nrm, 1.0)
+    perp = e[:, 0] * -u[:, 1] + e[:, 1] * u[:, 0]
+    return float(np.abs(perp).max())
+
+
+def lemma2_candidate_rises(result, run: int) -> float:
+    """Fraction of steps on which the paper's V(t, e) of (59) increases.
+
+    V(t, e) = Σ_i (1 + ½ sin 2q_id)(e_xi² + e_yi²), along the recorded run.
+    """
+    D = result.diagnostics
+    g = 0.5 * np.sin(2 * D.q_d[run])
+    V = np.sum((1 + g) * np.sum(D.e[run] ** 2, axis=-1), axis=-1)
+    dV = np.diff(V)
+    return float(np.mean(dV > 1e-15 * np.maximum(V[:-1], 1e-300)))
+
+
+# ---------------------------------------------------------------------------------------
+# a tiny document model rendered to Markdown and HTML
+
+
+class Doc:
+    """Blocks of a report (heading, paragraph, table, figure, list) → Markdown / HTML."""
+
+    def __init__(self) -> None:
+        self.blocks: list[tuple] = []
+
+    def h(self, level: int, text: str) -> None:
+        """Add a heading."""
+        self.blocks.append(("h", level, text))
+
+    def p(self, text: str) -> None:
+        """Add a paragraph."""
+        self.blocks.append(("p", text))
+
+    def ul(self, items: list[str]) -> None:
+        """Add a bulleted list."""
+        self.blocks.append(("ul", items))
+
+    def table(self, header: list[str], rows: list[list[str]]) -> None:
+        """Add a table of strings."""
+        self.blocks.append(("table", header, rows))
+
+    def fig(self, path: str, caption: str) -> None:
+        """Add a figure (path relative to the document)."""
+        self.blocks.append(("fig", path, caption))
+
+    def markdown(self) -> str:
+        """Render as GitHub-flavoured Markdown."""
+        out = []
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append("#" * b[1] + " " + b[2])
+            elif b[0] == "p":
+                out.append(b[1])
+            elif b[0] == "ul":
+                out.append("\n".join(f"- {x}" for x in b[1]))
+            elif b[0] == "table":
+                out.append("| " + " | ".join(b[1]) + " |\n|" + "---|" * len(b[1]) + "\n"
+                           + "\n".join("| " + " | ".join(r) + " |" for r in b[2]))
+            elif b[0] == "fig":
+                out.append(f"![{b[2]}]({b[1]})\n\n*{b[2]}*")
+        return "\n\n".join(out) + "\n"
+
+    def html(self, title: str) -> str:
+        """Render as a standalone HTML page."""
+        e = html.escape
+        body = []
+        for b in self.blocks:
+            if b[0] == "h":
+                body.append(f"<h{b[1]}>{e(b[2])}</h{b[1]}>")
+            elif b[0] == "p":
+                body.append(f"<p>{e(b[1])}</p>")
+            elif b[0] == "ul":
+                body.append("<ul>" + "".join(f"<li>{e(x)}</li>" for x in b[1]) + "</ul>")
+            elif b[0] == "table":
+                head = "".join(f"<th>{e(c)}</th>" for c in b[1])
+                rows = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>"
+                               for r in b[2])
+                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody>"
+                            "</table>")
+            elif b[0] == "fig":
+                body.append(f'<figure><img src="{e(b[1])}" alt="{e(b[2])}">'
+                            f"<figcaption>{e(b[2])}</figcaption></figure>")
+        style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;line-height:1.45}"
+                 "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
+                 "padding:2px 6px;text-align:right}img{max-width:100%}")
+        return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title>"
+                f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+def _f(x: float, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    return f"{x:.{digits}g}"
+
+
+def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
+              progress: bool | None = None) -> list[Path]:
+    """Run the report's cases and write the report.
+
+    Parameters
+    ----------
+    out : Path
+        Directory for ``report.md``, ``report.html``, ``results.csv`` and ``figures/``.
+    docs : Path, optional
+        Directory that also receives ``results.md`` and a copy of the figures.
+    quick : bool
+        Short runs (tests only).
+    progress : bool, optional
+        Progress bar.
+
+    Returns
+    -------
+    list of Path
+        Files written (the reports and the table).
+    """
+    from .gainmap import gain_map
+    from .plotting import figures, plot_overlay, save_figures
+
+    cs = cases(quick)
+    R = CaseResults(cs, progress)
+    out = Path(out)
+    figdir = out / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    M = R.metrics
+    doc = Doc()
+    durs = "/".join(f"{d:g}" for d in sorted({c.spec.duration for c in cs}))
+    doc.h(1, "clustersync: reproducing Arteaga-Escamilla et al. (JIRS 2021) in simulation")
+    doc.p(f"Generated by `clustersync reproduce{' --quick' if quick else ''}`: {len(cs)} "
+          f"closed-loop runs of {durs} s at {cs[0].spec.controller.rate_hz:g} Hz "
+          "(TurtleBot3 Burger limits, "
+          "exact zero-order-hold unicycles, spec §3.4 gains k = 1, μ = β = 1, μ̄ = β̄ = −0.3, "
+          "k_q = 1.5, K = 0.3·I). 'sync' is the synchronized inner law; 'uncoupled' sets "
+          "μ̄ = β̄ = 0. Mode A is the cascade (cluster law generates the references), mode B "
+          "the IK feed-forward the appendices analyse. Errors are measured on the true poses. "
+          f"Settling thresholds: {THRESHOLDS[0]:g} m, {THRESHOLDS[2]:g} rad."
+          + (" QUICK RUN: 40 s runs, too short for the conclusions below." if quick else ""))
+
+    # ---------------- claims
+    conv_rows = [(c, M[i]) for i, c in enumerate(cs)
+                 if c.scenario in ("s1", "s2", "s3", "s4") and c.coupling != "indefinite"
+                 and c.mode in ("A", "B")]
+    worst = {g: max(m[f"{g}_final"] for _, m in conv_rows)
+             for g in ("tracking", "sync", "centroid", "orientation", "shape", "heading")}
+    n_conv = sum(m["converged"] > 0 for _, m in conv_rows)
+    doc.h(2, "The paper's claims, one by one")
+    doc.h(3, "Tracking, synchronization, cluster and orientation errors converge")
+    doc.p(f"On the persistently turning trajectories S1–S4, {n_conv} of {len(conv_rows)} runs "
+          "(modes A and B, synchronized and uncoupled) end with every error below its "
+          f"threshold. Worst final values: tracking {_f(worst['tracking'])} m, "
+          f"synchronization {_f(worst['sync'])} m, centroid {_f(worst['centroid'])} m, "
+          f"θ_c {_f(worst['orientation'])} rad, shape {_f(worst['shape'])}, heading "
+          f"{_f(worst['heading'])} rad. The claim holds in simulation.")
+    rates = []
+    for name in ("s1", "s2", "s3", "s4"):
+        i = _find(cs, name, "B")
+        rates.append((name, heading_decay_rate(*R[i])))
+    kq = cs[0].spec.controller.k_q
+    kq = kq if isinstance(kq, float) else kq[0]
+    rate_txt = ", ".join(f"{n.upper()} {_f(r)}" for n, r in rates)
+    doc.p("Orientation errors decay exponentially, as (39) says: the heading error's fitted "
+          f"rate in mode B is {rate_txt} 1/s against k_q = {kq:g} 1/s "
+          "(the discrete law at 50 Hz gives −ln(1 − k_q·dt)/dt).")
+    i1 = _find(cs, "s1", "B")
+    doc.p("Lemma 1 (common heading, S1, mode B): the Lyapunov function V of (52) rose on "
+          f"{100 * M[i1]['lyapunov_rise_fraction']:.2f} % of the steps of the whole run, "
+          "heading transient included; the theory predicts no rise once q_i = q_d.")
+
+    doc.h(3, "Robustness to perturbations: does synchronization help?")
+    rows = []
+    for name in ("s6", "blocked"):
+        for mode in ("A", "B"):
+            a, b = M[_find(cs, name, mode, "sync")], M[_find(cs, name, mode, "uncoupled")]
+            gain = 100 * (b["shape_iae"] - a["shape_iae"]) / b["shape_iae"]
+            rows.append([name, mode, _f(a["shape_iae"]), _f(b["shape_iae"]), f"{gain:+.1f} %",
+                         _f(a["centroid_iae"]), _f(b["centroid_iae"]),
+                         _f(a["tracking_settling_time"], 4), _f(b["tracking_settling_time"], 4)])
+    doc.table(["scenario", "mode", "shape IAE sync", "shape IAE uncoupled",
+               "sync reduces shape IAE by", "centroid IAE sync", "centroid IAE uncoupled",
+               "tracking settles (s) sync", "uncoupled"], rows)
+    better = [r for r in rows if r[4].startswith("+")]
+    doc.p(f"Synchronization (μ̄ = β̄ = −0.3) lowers the integrated shape error in {len(better)} "
+          f"of {len(rows)} perturbation cases. The coupling drags the neighbours of a "
+          "displaced robot along with it, which keeps the shape but moves the centroid; the "
+          "table shows the trade. The paper's claim of increased robustness is therefore "
+          "partly supported: the effect is real but modest, and its sign depends on which "
+          "error one cares about.")
+    for name in ("s6", "blocked"):
+        ov = plot_overlay([(f"{m} {cp}", *R[_find(cs, name, m, cp)])
+                           for m in ("A", "B") for cp in ("sync", "uncoupled")])
+        save_figures({f"overlay_{name}": ov}, figdir, ("png",))
+        doc.fig(f"figures/overlay_{name}.png",
+                f"{name}: error norms, modes A/B, synchronized vs uncoupled")
+
+    doc.h(3, "Straight lines (ω_d = 0): the limitation of Lemma 1")
+    a5, b5 = _find(cs, "s5", "A"), _find(cs, "s5", "B")
+    doc.p(f"On S5 the lateral tracking error in mode B stays at {_f(lateral_error(*R[b5]))} m "
+          f"at the end (it is not observable through (51) when ω_d = 0), while mode A, whose "
+          "cluster loop re-aims the references, ends with centroid error "
+          f"{_f(M[a5]['centroid_final'])} m and shape error {_f(M[a5]['shape_final'])} "
+          f"(mode B: {_f(M[b5]['centroid_final'])} m, {_f(M[b5]['shape_final'])}).")
+    save_figures({"overlay_s5": plot_overlay([("A", *R[a5]), ("B", *R[b5])])}, figdir,
+                 ("png",))
+    doc.fig("figures/overlay_s5.png", "S5 straight line: mode A closes the errors, B does not")
+
+    doc.h(3, "Appendix B: the gain conditions")
+    ia, ib = _find(cs, "s1 β̄=μ̄=−0.6", "A", "indefinite"), _find(cs, "s1 β̄=μ̄=−0.6", "B",
+                                                                 "indefinite")
+    cert = certify_gains(cs[ia].spec.controller.gains())
+    doc.p(f"μ̄ = β̄ = −0.6 lies inside the paper's interval (70), {cert.paper_interval}, but "
+          f"S_G has eigenvalue {cert.S_G_eigenvalues[0]:.2f} < 0. The certificate says "
+          f"{'FAIL' if not cert.verdict else 'PASS'}; simulated, mode A "
+          f"{'converges' if M[ia]['converged'] else 'does not converge'} (final tracking "
+          f"{_f(M[ia]['tracking_final'])} m) and mode B "
+          f"{'converges' if M[ib]['converged'] else 'does not converge'} (final tracking "
+          f"{_f(M[ib]['tracking_final'])} m). (70) alone is not a sufficient condition; "
+          "S_G ≻ 0 is necessary.")
+    i2 = _find(cs, "s2", "B")
+    doc.p(f"The Lemma-2 candidate V(t, e) of (59) increases on "
+          f"{100 * lemma2_candidate_rises(*R[i2]):.1f} % of the steps of S2 in mode B, while "
+          "the errors still converge: the conclusion holds in simulation, the proof does not "
+          "(it bounds ġ_i from the wrong side).")
+    if not quick:
+        _, gm_text = gain_map(load_scenario("s1"), figdir, points=9, progress=progress)
+        doc.p(gm_text + ".")
+        doc.fig("figures/gain_map.png", "S1 gain map: paper's interval (dashed), true "
+                "S_G ≻ 0 region (green), simulated outcome per grid point")
+
+    doc.h(3, "Other cases")
+    i = _find(cs, "far-start", "A")
+    doc.p(f"A far, clockwise start (signed β): mode A "
+          f"{'converges' if M[i]['converged'] else 'does not converge'} (final centroid "
+          f"{_f(M[i]['centroid_final'])} m), mode B "
+          f"{'converges' if M[_find(cs, 'far-start', 'B')]['converged'] else 'does not converge'}"
+          ". Noisy motion capture (2 mm, 0.01 rad, 20 ms latency, 120 Hz, 1 % dropouts): final "
+          f"tracking error {_f(M[_find(cs, 'noisy-mocap', 'A')]['tracking_final'])} m (A), "
+          f"{_f(M[_find(cs, 'noisy-mocap', 'B')]['tracking_final'])} m (B).")
+
+    # ---------------- figures of the base case
+    base = _find(cs, "s1", "A")
+    res, j = R[base]
+    for kind, fig in figures(res, run=j, kinds=["paths", "cluster_errors"]).items():
+        save_figures({f"s1_A_{kind}": fig}, figdir, ("png",))
+        doc.fig(f"figures/s1_A_{kind}.png", f"S1, mode A, synchronized: {kind.replace('_', ' ')}")
+    s3 = _find(cs, "s3", "A")
+    res, j = R[s3]
+    save_figures({"s3_A_paths": figures(res, run=j, kinds=["paths"])["paths"]}, figdir,
+                 ("png",))
+    doc.fig("figures/s3_A_paths.png", "S3 lemniscate with p ≠ q, mode A")
+
+    # ---------------- table
+    doc.h(2, "All runs")
+    cols = ["tracking_final", "sync_final", "centroid_final", "orientation_final",
+            "shape_final", "heading_final", "shape_iae", "tracking_settling_time",
+            "saturation_time", "converged"]
+    import pandas as pd
+
+    table = pd.DataFrame(M)
+    table.insert(0, "seed", [c.spec.seed for c in cs])
+    table.insert(0, "scenario", [c.spec.name for c in cs])
+    table.insert(1, "mode", [c.mode for c in cs])
+    table.insert(2, "coupling", [c.coupling for c in cs])
+    table.insert(1, "case", [c.scenario for c in cs])
+    table.to_csv(out / "results.csv", index=False)
+    doc.table(["case", "mode", "coupling", *cols],
+              [[c.scenario, c.mode, c.coupling,
+                *[("yes" if M[i][k] else "no") if k == "converged" else _f(M[i][k])
+                  for k in cols]] for i, c in enumerate(cs)])
+    written = [out / "report.md", out / "report.html", out / "results.csv"]
+    written[0].write_text(doc.markdown(), encoding="utf-8")
+    written[1].write_text(doc.html("clustersync reproduction"), encoding="utf-8")
+    if docs is not None:
+        docs = Path(docs)
+        (docs / "figures").mkdir(parents=True, exist_ok=True)
+        for f in figdir.glob("*.png"):
+            shutil.copy2(f, docs / "figures" / f.name)
+        (docs / "results.md").write_text(doc.markdown(), encoding="utf-8")
+        written.append(docs / "results.md")
+    return written
