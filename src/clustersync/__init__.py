@@ -69,6 +69,15 @@ from .robots import (
     unicycle_step,
     wheel_speeds,
 )
+from .scenario import (
+    Scenario,
+    ScenarioError,
+    default_scenario,
+    list_scenarios,
+    load_scenario,
+    with_overrides,
+)
+from .sim import SimulationResult, simulate
 from .stability import GainCertificate, admissible_beta_bar, certify_gains
 from .trajectories import (
     ClusterTrajectory,
@@ -101,8 +110,11 @@ __all__ = [
     "OperationalLimits",
     "RangeError",
     "RobotParams",
+    "Scenario",
+    "ScenarioError",
     "ShapeError",
     "Signal",
+    "SimulationResult",
     "SingularFormationError",
     "StepResult",
     "admissible_beta_bar",
@@ -119,17 +131,22 @@ __all__ = [
     "cluster_jacobian_inverse",
     "controller_init",
     "controller_step",
+    "default_scenario",
     "formation_conditioning",
     "lemniscate",
+    "list_scenarios",
+    "load_scenario",
     "paper_trajectory",
     "robot_params",
     "robot_positions_jet",
     "robot_references",
     "rotating_formation",
     "saturate",
+    "simulate",
     "straight_line",
     "time_varying_shape",
     "unicycle_step",
     "wheel_speeds",
+    "with_overrides",
     "wrap_angle",
 ]
