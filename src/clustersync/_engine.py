@@ -128,14 +128,15 @@ def _capture(st, b, k, dt, h, n_sub, sensing, key):
 
 
 @njit(cache=True)
-def _signals(b, d, st, D, P, out):
-    """Metric signals of run b from the true poses and the step's references."""
+def _signals(b, d, st, D, P, out, ws):
+    """Metric signals of run b from the true poses and the step's references (uses the
+    controller workspace's cv and u as scratch: the step is done with them)."""
     n = st.poses.shape[1]
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
-    cpos = np.empty(m)
+    cpos = ws.cv
     fk_position_kernel(st.poses[b], cpos)
-    ec = np.empty(m)
+    ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]
     for j in range(3, m):
@@ -263,7 +264,7 @@ def _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, 
         d = b * n_steps + k if record else b
         step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
         st.ctrl[b, :] = st.ctrl_next[b, :]
-        V = _signals(b, d, st, D, P, sig)
+        V = _signals(b, d, st, D, P, sig, ws)
         sat = False
         wpk = 0.0
         for i in range(n):

@@ -364,7 +364,8 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     fk_position_kernel(poses[b], ws.cpos)
     _cluster_error_positions(cd[b, 0], ws.cpos, ws.ecp)
     # reference velocities and positions
-    clamped = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        D.ref_clamped[d, i] = False
     if mode == 1:
         ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], ws.pos, ws.vel, ws.acc)
     else:
@@ -383,7 +384,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
                 s = vmax_ref / sp
                 ws.vel[i, 0] *= s
                 ws.vel[i, 1] *= s
-                clamped[i] = True
+                D.ref_clamped[d, i] = True
     for i in range(n):
         vx, vy = ws.vel[i, 0], ws.vel[i, 1]
         sp = math.hypot(vx, vy)
@@ -408,7 +409,6 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         D.q_d[d, i] = qd
         D.omega_d[d, i] = wd
         D.e_q[d, i] = wrap(qd - poses[b, i, 2])
-        D.ref_clamped[d, i] = clamped[i]
         for k in range(2):
             D.r_d[d, i, k] = ws.pos[i, k]
             D.rdot_d[d, i, k] = ws.vel[i, k]
