@@ -232,8 +232,10 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
                     wa += dist[6]
             v = 0.5 * rw * (wr + wl)
             w = rw * (wr - wl) / wb
-            if blocked:
+            if blocked:  # held by hand: the wheels stand still too
                 v = w = vx = vy = wa = 0.0
+                st.wheels[b, i, 0] = 0.0
+                st.wheels[b, i, 1] = 0.0
             rec = st.history[b, sub % H, i]
             x, y, q = st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
             rec[0], rec[1], rec[2], rec[3], rec[4] = x, y, q, v, w
@@ -283,7 +285,7 @@ def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, de
     # the prange body only calls compiled helpers: parfor transforms nothing inside them
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
-        _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs[b], P, plant[b], sensing[b],
+        _run_steps(b, k0, k1, n_steps, dt, n_sub[b], coeffs[b], P, plant[b], sensing[b],
                    dists[b], delay[b], keys[b], st, D, record, rec_poses, rec_measured,
                    np.empty(6), make_workspace(st.poses.shape[1]))
 

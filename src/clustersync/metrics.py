@@ -100,7 +100,7 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
     dt : float
         Control period (s).
     duration : float
-        Simulated time (s), for the RMS.
+        Simulated time (s); unused by the RMS, which divides by (steps × dt).
 
     Returns
     -------
@@ -117,7 +117,8 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
         iae, ise, mx, final, last = acc[g * _PER: g * _PER + _PER]
         out[f"{name}_iae"] = float(iae)
         out[f"{name}_ise"] = float(ise)
-        out[f"{name}_rms"] = float(math.sqrt(ise / duration)) if duration > 0 else 0.0
+        span = acc[I_STEPS] * dt  # ISE sums T samples of dt each: T·dt of time
+        out[f"{name}_rms"] = float(math.sqrt(ise / span)) if span > 0 else 0.0
         out[f"{name}_max"] = float(mx)
         out[f"{name}_final"] = float(final)
         above_at_end = abs(final) >= THRESHOLDS[g]

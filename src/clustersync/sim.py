@@ -41,8 +41,11 @@ class CompiledBatch:
         One per run.
     seeds : ndarray of int64, (B,)
         Seed of each run.
-    n, n_steps, n_sub : int
-        Robots per run, control steps (including t = 0) and plant substeps per step.
+    n, n_steps : int
+        Robots per run and control steps (including t = 0).
+    n_sub : ndarray of int64, (B,)
+        Plant substeps per control step of each run (1, or dt / 2 ms with a motor lag);
+        per run, so a run integrates the same whatever its batch mates.
     dt : float
         Control period (s).
     coeffs : ndarray, (B, m, W)
@@ -65,7 +68,7 @@ class CompiledBatch:
     seeds: np.ndarray
     n: int
     n_steps: int
-    n_sub: int
+    n_sub: np.ndarray
     dt: float
     coeffs: np.ndarray
     params: object
@@ -155,13 +158,17 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                 "scenarios: a batch needs one robot count, control rate and duration; got "
                 f"{s.name!r} with ({s.robots.count}, {s.controller.rate_hz} Hz, {s.duration} s) "
                 f"beside ({n}, {rate} Hz, {dur} s)")
-    sd = np.array([s.seed for s in scen] if seeds is None else list(seeds), dtype=np.int64)
-    if sd.shape != (len(scen),):
-        raise RangeError(f"seeds: expected {len(scen)} seeds, got {sd.size}")
+    raw = [s.seed for s in scen] if seeds is None else list(seeds)
+    if len(raw) != len(scen):
+        raise RangeError(f"seeds: expected {len(scen)} seeds (one per scenario), got {len(raw)}")
+    for x in raw:
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
+            raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
+    sd = np.array(raw, dtype=np.int64)
     dt = 1.0 / rate
     n_steps = round(dur / dt) + 1
-    lag = any(s.actuation.motor_lag > 0 for s in scen)
-    n_sub = max(1, math.ceil(dt / LAG_SUBSTEP)) if lag else 1
+    n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
+                      for s in scen], dtype=np.int64)
     robots = [s.robot() for s in scen]
     configs = [s.controller.config(n, r) for s, r in zip(scen, robots, strict=True)]
     coeff_rows = [s.trajectory_object().coefficients() for s in scen]
@@ -181,13 +188,21 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     for b, r in enumerate(rows):
         if r:
             dists[b, : len(r)] = r
-    delay = np.array([round(s.actuation.command_delay / dt) for s in scen], dtype=np.int64)
+    steps = [s.actuation.command_delay / dt for s in scen]
+    for s, x in zip(scen, steps, strict=True):
+        if abs(x - round(x)) > 1e-6:
+            raise RangeError(
+                f"actuation.command_delay: expected a multiple of the control period "
+                f"{dt:g} s, got {s.actuation.command_delay:g} s (in {s.name}); the engine "
+                "applies commands at control instants")
+    delay = np.array([round(x) for x in steps], dtype=np.int64)
     poses = np.stack([s.initial_poses() for s in scen])
     for s, p in zip(scen, poses, strict=True):
         _check_chirality(s, p)
     max_latency = max(s.sensing.latency for s in scen)
     max_capture = float(sensing[:, E.S_CAPTURE_PERIOD].max())
-    history = math.ceil((max_latency + max_capture + 2 * dt) / (dt / n_sub)) + 2 * n_sub
+    nmax = int(n_sub.max())
+    history = math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, stack_params(configs),
                          plant, sensing, dists, delay,
                          np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
