@@ -176,6 +176,26 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """`clustersync sweep`: run (or resume) a parameter sweep."""
+    from .sweep import describe, load_sweep, run_sweep
+
+    spec = load_sweep(args.sweep)
+    print(describe(spec))
+    if args.scheduler and args.dask_local:
+        raise ClusterSyncError("--scheduler and --dask-local: give one or the other")
+    out = Path(args.out) if args.out else Path("clustersync-out") / f"sweep-{spec.name}"
+    res = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler,
+                    dask_local=args.dask_local, progress=args.progress is not False)
+    import pandas as pd
+
+    table = pd.read_parquet(res.table)
+    print(f"{len(table)} runs ({res.ran} chunk(s) simulated, {res.skipped} already done): "
+          f"{int(table.converged.sum())} converged, {int(table.diverged.sum())} diverged")
+    print(f"wrote {res.table} and {len(res.figures)} figure files to {out}/")
+    return 0
+
+
 def cmd_scenarios(args) -> int:
     """`clustersync scenarios`: list the shipped scenarios."""
     from .scenario import list_scenarios
@@ -258,6 +278,25 @@ def build_parser() -> argparse.ArgumentParser:
     bar.add_argument("--progress", dest="progress", action="store_true", default=None)
     bar.add_argument("--no-progress", dest="progress", action="store_false")
     rp.set_defaults(func=cmd_reproduce)
+
+    sw = sub.add_parser("sweep", help="run a parameter sweep (grid and/or random) over any "
+                                      "scenario field",
+                        description="Run a sweep file: a base scenario, a grid and/or random "
+                                    "samples over dotted scenario fields, N seeds per point. "
+                                    "Results go to results.parquet (a row per run); rerunning "
+                                    "skips the chunks already on disk.")
+    sw.add_argument("sweep", help="sweep file (.toml); see clustersync.sweep for the format")
+    sw.add_argument("--out", help="output directory (default clustersync-out/sweep-<name>)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="local worker processes (default: CPU count; 1 = in this process)")
+    sw.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                    help="run the chunks on an existing Dask scheduler")
+    sw.add_argument("--dask-local", type=int, metavar="N",
+                    help="start a Dask LocalCluster of N workers on 127.0.0.1")
+    bar = sw.add_mutually_exclusive_group()
+    bar.add_argument("--progress", dest="progress", action="store_true", default=None)
+    bar.add_argument("--no-progress", dest="progress", action="store_false")
+    sw.set_defaults(func=cmd_sweep)
 
     sc = sub.add_parser("scenarios", help="list the shipped scenarios")
     sc.set_defaults(func=cmd_scenarios)

@@ -1,0 +1,648 @@
+"""Parameter sweeps: a base scenario × a grid and/or random samples × N seeds.
+
+A sweep file (TOML)::
+
+    name = "coupling"                 # output folder name
+    base = "s1"                       # shipped scenario name, or a path relative to this file
+    seeds = 2                         # seeds per point: base seed + 0 .. seeds − 1
+    chunk_size = 250                  # runs per chunk (unit of work, of resumption, of memory)
+
+    [overrides]                       # applied to the base first
+    duration = 120.0
+
+    [grid]                            # cartesian product; a list, or {start, stop, num}
+    "controller.mu_bar" = [-0.4, -0.2, 0.0]
+    "controller.beta_bar" = { start = -0.4, stop = 0.4, num = 9 }
+
+    [random]                          # random points (numpy Generator seeded by `seed`)
+    samples = 20
+    seed = 1
+    "sensing.position_noise" = { uniform = [0.0, 0.005] }
+    "disturbances.0.time" = { uniform = [30.0, 90.0] }
+
+    [summary]                         # figures
+    heatmap = { x = "controller.mu_bar", y = "controller.beta_bar", metric = "shape_iae" }
+    distributions = ["tracking_final", "shape_iae"]
+
+Points are the grid's product (one empty point without a grid) × the random samples (one
+without). Any scenario field can be varied by its dotted path (``robots.initial_offset.1.0``
+moves robot 2's start in x). Every distinct value is validated against the scenario schema
+before anything runs, so a bad field fails in a second, naming it.
+
+Runs are simulated in chunks with metrics only (no trajectories), so memory is bounded by
+the chunk size. Each finished chunk is written to ``chunks/chunk-NNNNNN.parquet`` at once;
+rerunning the same sweep skips chunks already on disk, so a killed sweep loses at most the
+chunks in flight. ``results.parquet`` holds one row per run: the varied values, the seed,
+every metric of :mod:`clustersync.metrics` (``diverged`` and ``converged`` among them).
+
+The counter-based noise of the engine makes a run depend only on its scenario and seed, so
+the same rows come out whichever executor (in-process, local processes, Dask) ran them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .scenario import Scenario, ScenarioError, load_scenario, scenario_to_dict
+
+_TOP_KEYS = ("name", "base", "seeds", "chunk_size", "overrides", "grid", "random", "summary")
+_FIXED = ("robots.count", "controller.rate_hz", "duration")  # shared by a batch; grouped
+
+
+class SweepError(ScenarioError):
+    """A sweep file is invalid; the message names the field (a ``ClusterSyncError``)."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep.
+
+    Attributes
+    ----------
+    name : str
+        Output folder name.
+    base : Scenario
+        The base scenario with ``[overrides]`` applied.
+    fields : tuple of str
+        The varied dotted paths (grid fields, then random fields).
+    points : tuple of tuple
+        One tuple of values (in ``fields`` order) per point.
+    seeds : int
+        Seeds per point.
+    chunk_size : int
+        Runs per chunk.
+    heatmap : dict or None
+        ``{"x", "y", "metric"}`` of the heatmap figure.
+    distributions : tuple of str
+        Metrics whose distributions are drawn.
+    text : str
+        Canonical JSON of the sweep (its fingerprint decides whether chunks on disk belong
+        to it).
+    """
+
+    name: str
+    base: Scenario
+    fields: tuple[str, ...]
+    points: tuple[tuple[Any, ...], ...]
+    seeds: int
+    chunk_size: int
+    heatmap: dict | None
+    distributions: tuple[str, ...]
+    text: str
+
+    @property
+    def n_runs(self) -> int:
+        """Total runs: points × seeds."""
+        return len(self.points) * self.seeds
+
+    @property
+    def n_chunks(self) -> int:
+        """Number of chunks."""
+        return math.ceil(self.n_runs / self.chunk_size)
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of :attr:`text` (first 16 hex digits)."""
+        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+
+    def run_overrides(self, run: int) -> tuple[dict[str, Any], int]:
+        """The overrides and seed of global run index ``run``.
+
+        Parameters
+        ----------
+        run : int
+            0 ≤ run < n_runs; run = point · seeds + seed offset.
+
+        Returns
+        -------
+        dict, int
+        """
+        point, k = divmod(run, self.seeds)
+        return dict(zip(self.fields, self.points[point], strict=True)), self.base.seed + k
+
+
+def _err(field: str, detail: str, source: str) -> SweepError:
+    return SweepError(detail, field, source)
+
+
+def _axis(field: str, spec: Any, source: str) -> list[Any]:
+    if isinstance(spec, list):
+        values = spec
+    elif isinstance(spec, dict):
+        unknown = set(spec) - {"start", "stop", "num"}
+        if unknown or not {"start", "stop", "num"} <= set(spec):
+            raise _err(f"grid.{field}", "expected a list of values or a table "
+                       "{start, stop, num}", source)
+        num = spec["num"]
+        if not isinstance(num, int) or isinstance(num, bool) or num < 1:
+            raise _err(f"grid.{field}.num", f"expected an integer >= 1, got {num!r}", source)
+        try:
+            values = [float(x) for x in np.linspace(float(spec["start"]), float(spec["stop"]),
+                                                    num)]
+        except (TypeError, ValueError):
+            raise _err(f"grid.{field}", "start and stop must be numbers", source) from None
+    else:
+        raise _err(f"grid.{field}", f"expected a list of values or {{start, stop, num}}, got "
+                   f"{spec!r}", source)
+    if not values:
+        raise _err(f"grid.{field}", "empty grid: give at least one value", source)
+    return values
+
+
+def _sampler(field: str, spec: Any, source: str) -> Callable[[np.random.Generator, int], list]:
+    if not isinstance(spec, dict) or len(spec) != 1:
+        raise _err(f"random.{field}", "expected one distribution: { uniform = [lo, hi] }, "
+                   "{ normal = [mean, std] } or { choice = [v1, v2, ...] }", source)
+    (kind, args), = spec.items()
+    if kind in ("uniform", "normal"):
+        if (not isinstance(args, list) or len(args) != 2
+                or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                           for a in args) or not all(math.isfinite(a) for a in args)):
+            raise _err(f"random.{field}.{kind}", f"expected two finite numbers, got {args!r}",
+                       source)
+        a, b = float(args[0]), float(args[1])
+        if kind == "uniform" and not a < b:
+            raise _err(f"random.{field}.uniform", f"expected lo < hi, got {args!r}", source)
+        if kind == "normal" and not b > 0:
+            raise _err(f"random.{field}.normal", f"expected std > 0, got {b!r}", source)
+        if kind == "uniform":
+            return lambda g, n: [float(x) for x in g.uniform(a, b, n)]
+        return lambda g, n: [float(x) for x in g.normal(a, b, n)]
+    if kind == "choice":
+        if not isinstance(args, list) or not args:
+            raise _err(f"random.{field}.choice", "expected a non-empty list", source)
+        return lambda g, n: [args[int(i)] for i in g.integers(0, len(args), n)]
+    raise _err(f"random.{field}", f"unknown distribution {kind!r}; expected uniform, normal "
+               "or choice", source)
+
+
+def _materialize(base: Scenario) -> dict[str, Any]:
+    """The base's dict form with the default start offsets spelled out, so that paths like
+    robots.initial_offset.1.0 exist."""
+    from .scenario import DEFAULT_INITIAL_OFFSET
+
+    data = scenario_to_dict(base)
+    rob = data.setdefault("robots", {})
+    if "initial_poses" not in rob and "initial_offset" not in rob:
+        rob["initial_offset"] = [list(x) for x in DEFAULT_INITIAL_OFFSET[:base.robots.count]]
+    return data
+
+
+def _apply(base: Scenario, data: dict[str, Any], over: Mapping[str, Any], seed: int | None,
+           tag: str) -> Scenario:
+    from .scenario import _set_path, scenario_from_dict
+
+    d = json.loads(json.dumps(data))  # deep copy of plain data
+    for path, value in over.items():
+        _set_path(d, path, value)
+    d["name"] = tag
+    if seed is not None:
+        d["seed"] = seed
+    try:
+        return scenario_from_dict(d)
+    except ScenarioError as exc:
+        near = [p for p in over if exc.field and (p == exc.field or p.startswith(exc.field + ".")
+                                                  or exc.field.startswith(p + "."))]
+        where = (f"sweep value {near[0]} = {over[near[0]]!r}" if near else "sweep overrides")
+        raise SweepError(exc.detail, exc.field, where) from None
+
+
+def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | None = None
+                ) -> SweepSpec:
+    """Validate a sweep given as a TOML-shaped mapping.
+
+    Parameters
+    ----------
+    data : mapping
+        See the module docstring.
+    source : str
+        Named in error messages.
+    root : Path, optional
+        Directory against which a relative ``base`` path is resolved.
+
+    Returns
+    -------
+    SweepSpec
+
+    Raises
+    ------
+    SweepError
+        Unknown key, unknown scenario field, empty grid, a value outside the field's allowed
+        range, bad distribution; the one-line message names the field.
+    """
+    unknown = sorted(set(data) - set(_TOP_KEYS))
+    if unknown:
+        raise _err(unknown[0], f"unknown key; allowed: {', '.join(_TOP_KEYS)}", source)
+    name = data.get("name", "sweep")
+    if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_.-" for c in name):
+        raise _err("name", f"expected a folder name of letters, digits, '_', '.', '-', got "
+                   f"{name!r}", source)
+    base_ref = data.get("base", "paper")
+    if not isinstance(base_ref, str):
+        raise _err("base", f"expected a scenario name or path, got {base_ref!r}", source)
+    path = Path(base_ref)
+    if root is not None and not path.is_absolute() and (root / path).exists():
+        path = root / path
+    base = load_scenario(path if path.suffix == ".toml" else base_ref)
+
+    def integer(key, default, lo):
+        v = data.get(key, default)
+        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+            raise _err(key, f"expected an integer >= {lo}, got {v!r}", source)
+        return v
+
+    seeds = integer("seeds", 1, 1)
+    chunk = integer("chunk_size", 250, 1)
+    over = data.get("overrides", {})
+    if not isinstance(over, dict):
+        raise _err("overrides", "expected a table of dotted paths", source)
+    base = _apply(base, _materialize(base), _flatten(over), None, base.name) if over else base
+    grid = data.get("grid", {})
+    rand = dict(data.get("random", {}))
+    if not isinstance(grid, dict) or not isinstance(rand, dict):
+        raise _err("grid" if not isinstance(grid, dict) else "random", "expected a table",
+                   source)
+    axes = {f: _axis(f, v, source) for f, v in grid.items()}
+    samples = rand.pop("samples", 1 if rand else 0)
+    rseed = rand.pop("seed", 0)
+    if not isinstance(samples, int) or isinstance(samples, bool) or samples < (1 if rand else 0):
+        raise _err("random.samples", f"expected an integer >= 1, got {samples!r}", source)
+    if not isinstance(rseed, int) or isinstance(rseed, bool) or rseed < 0:
+        raise _err("random.seed", f"expected an integer >= 0, got {rseed!r}", source)
+    samplers = {f: _sampler(f, v, source) for f, v in rand.items()}
+    both = set(axes) & set(samplers)
+    if both:
+        raise _err(f"random.{sorted(both)[0]}", "a field is either on the grid or random, "
+                   "not both", source)
+    # every distinct value checked against the schema before anything runs
+    data0 = _materialize(base)
+    g = np.random.default_rng(rseed)
+    draws = {f: s(g, samples) for f, s in samplers.items()}
+    for f, values in {**axes, **draws}.items():
+        for key in dict.fromkeys(json.dumps(v) for v in values):  # each distinct value once
+            _apply(base, data0, {f: json.loads(key)}, None, base.name)
+    fields = tuple(axes) + tuple(draws)
+    grid_points = list(itertools.product(*axes.values())) if axes else [()]
+    rand_points = list(zip(*draws.values(), strict=True)) if draws else [()]
+    points = tuple(gp + rp for gp in grid_points for rp in rand_points)
+    summary = data.get("summary", {})
+    if not isinstance(summary, dict) or set(summary) - {"heatmap", "distributions"}:
+        raise _err("summary", "expected a table with heatmap and/or distributions", source)
+    heat = summary.get("heatmap")
+    from .metrics import metric_names
+
+    names = metric_names()
+    if heat is not None:
+        if not isinstance(heat, dict) or set(heat) != {"x", "y", "metric"}:
+            raise _err("summary.heatmap", "expected { x = FIELD, y = FIELD, metric = NAME }",
+                       source)
+        for k in ("x", "y"):
+            if heat[k] not in fields:
+                raise _err(f"summary.heatmap.{k}", f"expected a varied field ({', '.join(fields)}"
+                           f"), got {heat[k]!r}", source)
+        if heat["metric"] not in names:
+            raise _err("summary.heatmap.metric", f"unknown metric {heat['metric']!r}", source)
+    dists = summary.get("distributions", ["tracking_final", "shape_iae"])
+    if not isinstance(dists, list) or any(d not in names for d in dists):
+        raise _err("summary.distributions", f"expected metric names from {names[:4]}…, got "
+                   f"{dists!r}", source)
+    canon = json.dumps({"base": scenario_to_dict(base), "fields": fields,
+                        "points": [list(p) for p in points], "seeds": seeds,
+                        "chunk_size": chunk}, sort_keys=True, default=str)
+    return SweepSpec(name, base, fields, points, seeds, chunk, heat, tuple(dists), canon)
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"controller": {"k": 1}} and {"controller.k": 1} both → {"controller.k": 1}."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out |= _flatten(v, key + ".")
+        else:
+            out[key] = v
+    return out
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Load and validate a sweep file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.toml`` sweep file.
+
+    Returns
+    -------
+    SweepSpec
+
+    Raises
+    ------
+    SweepError
+        Missing file, TOML syntax error, or an invalid field (named).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SweepError(f"cannot read sweep file: {exc.strerror}", "", str(p)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"TOML syntax error: {exc}", "", p.name) from None
+    return parse_sweep(data, p.name, p.parent)
+
+
+# ---------------------------------------------------------------------------------------
+# running
+
+
+def chunk_runs(spec: SweepSpec, chunk: int) -> range:
+    """Global run indices of chunk ``chunk``."""
+    return range(chunk * spec.chunk_size, min(spec.n_runs, (chunk + 1) * spec.chunk_size))
+
+
+def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
+    """Simulate one chunk (metrics only) and return its rows as columns.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    chunk : int
+        Chunk index.
+
+    Returns
+    -------
+    dict of str to list
+        Columns ``run``, ``point``, ``seed``, each varied field, every metric.
+    """
+    from .sim import simulate
+
+    runs = list(chunk_runs(spec, chunk))
+    data0 = _materialize(spec.base)
+    scen = []
+    for r in runs:
+        over, seed = spec.run_overrides(r)
+        scen.append(_apply(spec.base, data0, over, seed, f"{spec.base.name}-run{r}"))
+    # a batch shares robot count, rate and duration: simulate each group on its own
+    groups: dict[tuple, list[int]] = {}
+    for j, s in enumerate(scen):
+        groups.setdefault((s.robots.count, s.controller.rate_hz, s.duration), []).append(j)
+    metrics: list[dict | None] = [None] * len(scen)
+    for idx in groups.values():
+        res = simulate([scen[j] for j in idx], record=False, progress=False, parallel=False)
+        for j, m in zip(idx, res.metrics, strict=True):
+            metrics[j] = m
+    cols: dict[str, list] = {"run": runs, "point": [r // spec.seeds for r in runs],
+                             "seed": [spec.run_overrides(r)[1] for r in runs]}
+    for i, f in enumerate(spec.fields):
+        cols[f] = [spec.points[r // spec.seeds][i] for r in runs]
+    for k in metrics[0]:
+        cols[k] = [m[k] for m in metrics]
+    return cols
+
+
+def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
+    return chunk, run_chunk(spec, chunk)
+
+
+def _chunk_path(out: Path, chunk: int) -> Path:
+    return out / "chunks" / f"chunk-{chunk:06d}.parquet"
+
+
+def _write_chunk(out: Path, chunk: int, cols: dict[str, list]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({k: _column(v) for k, v in cols.items()})
+    final = _chunk_path(out, chunk)
+    tmp = final.with_suffix(".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, final)  # atomic: a chunk file is complete or absent
+
+
+def _column(values: list):
+    import pyarrow as pa
+
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return pa.array(values, type=pa.float64() if any(isinstance(v, float) for v in values)
+                        else pa.int64())
+    return pa.array([json.dumps(v) if isinstance(v, (list, dict)) else v for v in values])
+
+
+def _prepare(spec: SweepSpec, out: Path) -> list[int]:
+    """Create the output folder, check the manifest, and list the chunks still to run."""
+    (out / "chunks").mkdir(parents=True, exist_ok=True)
+    man = out / "manifest.json"
+    info = {"name": spec.name, "fingerprint": spec.fingerprint, "runs": spec.n_runs,
+            "chunks": spec.n_chunks, "chunk_size": spec.chunk_size, "fields": spec.fields}
+    if man.exists():
+        old = json.loads(man.read_text())
+        if old.get("fingerprint") != spec.fingerprint:
+            raise SweepError(f"{out} holds chunks of a different sweep (fingerprint "
+                             f"{old.get('fingerprint')} ≠ {spec.fingerprint}); use another "
+                             "--out or delete it", "out")
+    else:
+        man.write_text(json.dumps(info, indent=2) + "\n")
+    for tmp in (out / "chunks").glob("*.tmp"):
+        tmp.unlink()
+    return [c for c in range(spec.n_chunks) if not _chunk_path(out, c).exists()]
+
+
+def _executor_iter(spec: SweepSpec, todo: list[int], workers: int, scheduler: str | None,
+                   dask_local: int | None) -> Iterable[tuple[int, dict[str, list]]]:
+    if scheduler or dask_local:
+        yield from _dask_iter(spec, todo, scheduler, dask_local)
+    elif workers <= 1 or len(todo) <= 1:
+        for c in todo:
+            yield _chunk_task(spec, c)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futs = [pool.submit(_chunk_task, spec, c) for c in todo]
+            for f in as_completed(futs):
+                yield f.result()
+
+
+def _dask_iter(spec, todo, scheduler, dask_local):
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:  # pragma: no cover - dask is a test dependency
+        raise SweepError("Dask is not installed: pip install 'dask[distributed]'",
+                         "--scheduler") from None
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout="10s")
+    else:
+        # every socket on loopback: scheduler, workers and dashboard
+        cluster = LocalCluster(n_workers=int(dask_local), threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               worker_dashboard_address="127.0.0.1:0")
+        client = Client(cluster)
+    try:
+        futs = [client.submit(_chunk_task, spec, c, pure=False) for c in todo]
+        for f in as_completed(futs):
+            yield f.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Where a sweep's outputs are and what it did.
+
+    Attributes
+    ----------
+    out : Path
+        Output folder.
+    table : Path
+        ``results.parquet``.
+    ran, skipped : int
+        Chunks simulated now / found finished on disk.
+    figures : dict of str to Path
+        Summary figures written.
+    """
+
+    out: Path
+    table: Path
+    ran: int
+    skipped: int
+    figures: dict
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, dask_local: int | None = None,
+              progress: bool = True, figures: bool = True) -> SweepResult:
+    """Run (or resume) a sweep.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    out : str or Path
+        Output folder (chunks, results.parquet, manifest.json, figures).
+    workers : int, optional
+        Local worker processes (default: the CPU count); 1 runs in this process.
+    scheduler : str, optional
+        Address ``tcp://HOST:PORT`` of an existing Dask scheduler to run the chunks on.
+    dask_local : int, optional
+        Start a Dask LocalCluster of this many workers on 127.0.0.1 (dashboard on loopback).
+    progress : bool
+        Progress bar (runs/s and ETA).
+    figures : bool
+        Write the summary figures.
+
+    Returns
+    -------
+    SweepResult
+    """
+    import pandas as pd
+
+    out = Path(out)
+    todo = _prepare(spec, out)
+    done = spec.n_chunks - len(todo)
+    nw = workers or os.cpu_count() or 1
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=spec.n_runs, initial=done and sum(
+            len(chunk_runs(spec, c)) for c in range(spec.n_chunks) if c not in set(todo)),
+            unit="run", desc=f"sweep {spec.name}", smoothing=0.1)
+    for chunk, cols in _executor_iter(spec, todo, nw, scheduler, dask_local):
+        _write_chunk(out, chunk, cols)
+        if bar is not None:
+            bar.update(len(cols["run"]))
+    if bar is not None:
+        bar.close()
+    frames = [pd.read_parquet(_chunk_path(out, c)) for c in range(spec.n_chunks)]
+    table = pd.concat(frames, ignore_index=True).sort_values("run", kind="stable")
+    table.to_parquet(out / "results.parquet", index=False)
+    figs = summary_figures(spec, table, out) if figures else {}
+    return SweepResult(out, out / "results.parquet", len(todo), done, figs)
+
+
+def summary_figures(spec: SweepSpec, table, out: Path) -> dict[str, Path]:
+    """Heatmap, convergence map and distributions of a sweep's table.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    table : pandas.DataFrame
+        ``results.parquet`` content.
+    out : Path
+        Folder for the PNG/SVG files.
+
+    Returns
+    -------
+    dict of str to Path
+    """
+    from matplotlib.figure import Figure
+
+    from .plotting import save_figures
+
+    figs = {}
+    heat = spec.heatmap
+    if heat is None and len(spec.fields) >= 2:
+        heat = {"x": spec.fields[0], "y": spec.fields[1], "metric": spec.distributions[-1]}
+    if heat is not None:
+        for key, metric, title in (("heatmap", heat["metric"], f"mean {heat['metric']}"),
+                                   ("convergence", "converged", "fraction converged")):
+            piv = table.pivot_table(index=heat["y"], columns=heat["x"], values=metric,
+                                    aggfunc="mean")
+            fig = Figure(figsize=(6.0, 4.8), layout="constrained")
+            ax = fig.subplots()
+            xs, ys = piv.columns.to_numpy(float), piv.index.to_numpy(float)
+            im = ax.pcolormesh(xs, ys, piv.to_numpy(float), shading="nearest",
+                               cmap="viridis" if key == "heatmap" else "RdYlGn")
+            fig.colorbar(im, ax=ax, label=title)
+            ax.set_xlabel(heat["x"])
+            ax.set_ylabel(heat["y"])
+            ax.set_title(f"{spec.name}: {title} ({spec.seeds} seed(s) per cell)")
+            figs[key] = fig
+    fig = Figure(figsize=(4.0 * len(spec.distributions), 3.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(spec.distributions)))
+    for ax, metric in zip(axes, spec.distributions, strict=True):
+        vals = table[metric].to_numpy(float)
+        vals = vals[np.isfinite(vals)]
+        ax.hist(vals, bins=min(50, max(5, len(vals) // 10)), color="C0")
+        ax.set_xlabel(metric)
+        ax.set_ylabel("runs")
+    fig.suptitle(f"{spec.name}: distributions over {len(table)} runs")
+    figs["distributions"] = fig
+    return save_figures(figs, out, ("png", "svg"))
+
+
+def describe(spec: SweepSpec) -> str:
+    """One-paragraph description of a sweep (fields, points, seeds, chunks).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+
+    Returns
+    -------
+    str
+    """
+    return (f"sweep {spec.name}: base {spec.base.name!r}, {len(spec.points)} point(s) × "
+            f"{spec.seeds} seed(s) = {spec.n_runs} runs of {spec.base.duration:g} s in "
+            f"{spec.n_chunks} chunk(s) of {spec.chunk_size}; varied: "
+            f"{', '.join(spec.fields) or 'nothing'}")
+
+
+__all__ = ["SweepError", "SweepResult", "SweepSpec", "describe", "load_sweep", "parse_sweep",
+           "run_chunk", "run_sweep", "summary_figures"]
