@@ -18,9 +18,10 @@ import types
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from . import metrics as M
+from ._jit import kernel
 from .angles import wrap
 from .controllers import make_workspace, step_kernel
 from .kinematics import fk_position_kernel
@@ -58,21 +59,21 @@ class EngineState(NamedTuple):
     acc: np.ndarray  # (B, metrics.SIZE) metric accumulators
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _mix(z):
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _uniform(key, counter):
     """U[0, 1) from (key, counter): splitmix64, 53-bit mantissa."""
     z = _mix(key + np.uint64(counter) * np.uint64(0x9E3779B97F4A7C15))
     return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _normal(key, counter):
     """Standard normal from two uniforms (Box–Muller) at counters 2c and 2c + 1."""
     u1 = 1.0 - _uniform(key, 2 * counter)
@@ -80,12 +81,12 @@ def _normal(key, counter):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _active(dist, t):
     return dist[2] - _EPS_T <= t < dist[3] - _EPS_T
 
 
-@njit(cache=True)
+@kernel
 def _pose_at(st, b, i, tau, h, sub_now):
     """True pose of robot i at time tau ≤ now, exact from the substep history."""
     s = math.floor(tau / h + _EPS_T)
@@ -101,7 +102,7 @@ def _pose_at(st, b, i, tau, h, sub_now):
     return x + rec[5] * dtau, y + rec[6] * dtau, wrap(q + rec[7] * dtau)
 
 
-@njit(cache=True)
+@kernel
 def _capture(st, b, k, dt, h, n_sub, sensing, key):
     """Process every capture sample available at control step k (after the latency)."""
     n = st.poses.shape[1]
@@ -127,7 +128,7 @@ def _capture(st, b, k, dt, h, n_sub, sensing, key):
         st.next_capture[b] = j + 1
 
 
-@njit(cache=True)
+@kernel
 def _signals(b, d, st, D, P, out, ws):
     """Metric signals of run b from the true poses and the step's references (uses the
     controller workspace's cv and u as scratch: the step is done with them)."""
@@ -178,7 +179,7 @@ def _signals(b, d, st, D, P, out, ws):
     return 0.5 * tr
 
 
-@njit(cache=True)
+@kernel
 def _plant(st, b, k, dt, n_sub, plant, dists, delay):
     """Integrate run b's plant over [t_k, t_k + dt) with the delayed command."""
     n = st.poses.shape[1]
@@ -246,7 +247,7 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
             st.poses[b, i, 2] = wrap(q + wa * h)
 
 
-@njit(cache=True)
+@kernel
 def _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
                st, D, record, rec_poses, rec_measured, sig, ws):
     """Advance run b from step k0 to k1 (the whole closed loop of one run)."""
@@ -302,5 +303,5 @@ def _renamed(func, name: str):
 
 
 #: The loop compiled for one core, and with runs spread over cores by ``prange``.
-advance_serial = njit(cache=True)(_renamed(_advance_py, "advance_serial"))
-advance_parallel = njit(cache=True, parallel=True)(_renamed(_advance_py, "advance_parallel"))
+advance_serial = kernel(_renamed(_advance_py, "advance_serial"))
+advance_parallel = kernel(_renamed(_advance_py, "advance_parallel"), parallel=True)

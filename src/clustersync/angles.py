@@ -9,12 +9,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import vectorize
+
+from ._jit import kernel
 
 TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def wrap(a: float) -> float:
     """Wrap a scalar angle to (-pi, pi] (numba kernel; use :func:`wrap_angle` from Python)."""
     r = math.pi - ((math.pi - a) % TWO_PI)

@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from ._jit import kernel
 from ._validate import as_float_array, as_poses, positive, require_finite
 from .angles import wrap
 from .errors import RangeError, ShapeError
@@ -310,7 +310,7 @@ class Workspace(NamedTuple):
     acc: np.ndarray
 
 
-@njit(cache=True)
+@kernel
 def make_workspace(n):
     """Allocate the scratch arrays of :func:`step_kernel` for ``n`` robots (kernel)."""
     m = 2 * n
@@ -318,7 +318,7 @@ def make_workspace(n):
                      np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)))
 
 
-@njit(cache=True)
+@kernel
 def _cluster_error_positions(cd0, c, out):
     for j in range(c.shape[0]):
         out[j] = cd0[j] - c[j]
@@ -327,7 +327,7 @@ def _cluster_error_positions(cd0, c, out):
         out[5] = wrap(out[5])
 
 
-@njit(cache=True)
+@kernel
 def _resolved_rate(cd0, cd1, c, K, ws):
     """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp)."""
     m = c.shape[0]
@@ -342,7 +342,7 @@ def _resolved_rate(cd0, cd1, c, K, ws):
         ws.vel[r // 2, r % 2] = acc
 
 
-@njit(cache=True)
+@kernel
 def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     """One control step of run ``b`` (compiled kernel behind :func:`controller_step`).
 
@@ -462,14 +462,14 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         D.e_c[d, n + j] = ws.ecp[j]
 
 
-@njit(cache=True)
+@kernel
 def _step_batch(poses, cd, P, state, new_state, cmd, D):
     ws = make_workspace(poses.shape[1])
     for b in range(poses.shape[0]):
         step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws)
 
 
-@njit(cache=True)
+@kernel
 def _init_batch(poses, state):
     n = poses.shape[1]
     for b in range(poses.shape[0]):

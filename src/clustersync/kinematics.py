@@ -33,9 +33,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from ._jets import jadd, jatan2, jcos, jmul, jscale, jsin, jsqrt, jsub
+from ._jit import kernel
 from ._validate import as_cluster, as_poses
 from .angles import wrap
 from .errors import ChiralityError, RangeError, SingularFormationError
@@ -59,7 +59,7 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # ---------------------------------------------------------------------------------------
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
-@njit(cache=True)
+@kernel
 def fk_position_kernel(X, out):
     """Position cluster variables of one formation into ``out`` (4 or 6,)."""
     n = X.shape[0]
@@ -82,7 +82,7 @@ def fk_position_kernel(X, out):
         out[3] = 0.5 * math.hypot(x1 - x2, y1 - y2)
 
 
-@njit(cache=True)
+@kernel
 def fk_kernel(P, out):
     """Full cluster vector (3n,) of one formation of poses P (n, 3) into ``out``."""
     n = P.shape[0]
@@ -96,7 +96,7 @@ def fk_kernel(P, out):
         out[n + j] = pos[j]
 
 
-@njit(cache=True)
+@kernel
 def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
     """Exact IK of one formation on jets.
 
@@ -137,7 +137,7 @@ def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
             acc[i, k] = j[2]
 
 
-@njit(cache=True)
+@kernel
 def jinv_position_kernel(c, out):
     """Closed-form ∂(robot positions)/∂(position cluster variables) into ``out`` (2n, 2n).
 
@@ -191,7 +191,7 @@ def jinv_position_kernel(c, out):
     out[5, 4] -= k3
 
 
-@njit(cache=True)
+@kernel
 def _jacobian_kernel(P, out):
     """Full J = ∂c/∂r (3n, 3n) of one formation; rows c order, columns (x1, y1, q1, ...)."""
     n = P.shape[0]
@@ -240,13 +240,13 @@ def _jacobian_kernel(P, out):
 # ---------------------------------------------------------------------------------------
 # batch loops
 
-@njit(cache=True)
+@kernel
 def _fk_batch(P, out):
     for b in range(P.shape[0]):
         fk_kernel(P[b], out[b])
 
 
-@njit(cache=True)
+@kernel
 def _ik_batch(c, pos_idx, phi_idx, out):
     n = out.shape[1]
     m = pos_idx.shape[0]
@@ -264,19 +264,19 @@ def _ik_batch(c, pos_idx, phi_idx, out):
             out[b, i, 2] = wrap(c[b, phi_idx[i]] - c[b, 2])
 
 
-@njit(cache=True)
+@kernel
 def _ik_jet_batch(c0, c1, c2, pos, vel, acc):
     for b in range(c0.shape[0]):
         ik_jet_kernel(c0[b], c1[b], c2[b], pos[b], vel[b], acc[b])
 
 
-@njit(cache=True)
+@kernel
 def _jacobian_batch(P, out):
     for b in range(P.shape[0]):
         _jacobian_kernel(P[b], out[b])
 
 
-@njit(cache=True)
+@kernel
 def _jinv_batch(c, pos_idx, phi_idx, out):
     n = phi_idx.shape[0]
     m = pos_idx.shape[0]

@@ -30,7 +30,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ._jit import kernel
 
 #: Error groups, their units and settling thresholds.
 GROUPS = ("tracking", "centroid", "orientation", "shape", "heading", "sync")
@@ -55,7 +56,7 @@ def empty_accumulators(batch: int) -> np.ndarray:
     return acc
 
 
-@njit(cache=True)
+@kernel
 def update(acc, t, dt, signals, saturated, wheel_peak, V):
     """Add one control step to a run's accumulator (kernel).
 

@@ -14,8 +14,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from ._jit import kernel
 from ._validate import as_float_array, as_poses, positive, require_finite
 from .angles import wrap
 from .errors import RangeError
@@ -113,14 +113,14 @@ def robot_params(name: str) -> RobotParams:
 # ---------------------------------------------------------------------------------------
 # numba kernels (scalar; the batched wrappers below and the simulator call these)
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _sinc(u: float) -> float:
     if abs(u) < 1e-4:
         return 1.0 - u * u / 6.0  # next term u^4/120 < 1e-18
     return math.sin(u) / u
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def unicycle_arc(x: float, y: float, q: float, v: float, w: float, dt: float):
     """Exact ZOH step of one unicycle (kernel). Returns (x, y, q) with q wrapped."""
     half = 0.5 * w * dt
@@ -129,13 +129,13 @@ def unicycle_arc(x: float, y: float, q: float, v: float, w: float, dt: float):
     return x + s * math.cos(mid), y + s * math.sin(mid), wrap(q + w * dt)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def wheel_from_body(v: float, w: float, r_w: float, b: float):
     """(v, ω) → (ω_R, ω_L) in rad/s (kernel)."""
     return (v + 0.5 * b * w) / r_w, (v - 0.5 * b * w) / r_w
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def saturate_kernel(v: float, w: float, v_max: float, w_max: float, wheel_max: float,
                     r_w: float, b: float, mode: int):
     """Saturate one command (kernel). Returns (v, ω, saturated: bool).
@@ -168,14 +168,14 @@ def saturate_kernel(v: float, w: float, v_max: float, w_max: float, wheel_max: f
     return vc, wc, (vc != v) or (wc != w)
 
 
-@njit(cache=True)
+@kernel
 def _unicycle_batch(poses, v, w, dt, out):
     for i in range(poses.shape[0]):
         out[i, 0], out[i, 1], out[i, 2] = unicycle_arc(poses[i, 0], poses[i, 1], poses[i, 2],
                                                         v[i], w[i], dt)
 
 
-@njit(cache=True)
+@kernel
 def _saturate_batch(v, w, v_max, w_max, wheel_max, r_w, b, mode, vo, wo, flag):
     for i in range(v.shape[0]):
         vo[i], wo[i], flag[i] = saturate_kernel(v[i], w[i], v_max, w_max, wheel_max, r_w, b,

@@ -34,8 +34,8 @@ from dataclasses import dataclass, field, fields
 from numbers import Real
 
 import numpy as np
-from numba import njit
 
+from ._jit import kernel
 from ._validate import as_float_array, finite, positive, require_finite
 from .errors import RangeError, ShapeError
 from .gains import Gains
@@ -75,7 +75,7 @@ TWO_PI = 2.0 * math.pi
 # compiled evaluation (the only implementation)
 
 
-@njit(cache=True)
+@kernel
 def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
     """Evaluate m signals and their first two derivatives at one time (numba kernel).
 
@@ -108,7 +108,7 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
         c2[i] = d2
 
 
-@njit(cache=True)
+@kernel
 def _eval_batch(coeffs, t, c0, c1, c2):
     for b in range(t.shape[0]):
         eval_trajectory_kernel(coeffs, t[b], c0[b], c1[b], c2[b])
