@@ -248,7 +248,7 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
 
 
 @kernel
-def _run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
+def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
                st, D, record, rec_poses, rec_measured, sig, ws):
     """Advance run b from step k0 to k1 (the whole closed loop of one run)."""
     n = st.poses.shape[1]
@@ -286,7 +286,7 @@ def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, de
     # the prange body only calls compiled helpers: parfor transforms nothing inside them
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
-        _run_steps(b, k0, k1, n_steps, dt, n_sub[b], coeffs[b], P, plant[b], sensing[b],
+        run_steps(b, k0, k1, n_steps, dt, n_sub[b], coeffs[b], P, plant[b], sensing[b],
                    dists[b], delay[b], keys[b], st, D, record, rec_poses, rec_measured,
                    np.empty(6), make_workspace(st.poses.shape[1]))
 

@@ -22,7 +22,14 @@ import numpy as np
 
 from . import _engine as E
 from . import metrics as M
-from .controllers import Diagnostics, controller_init, empty_diagnostics, stack_params, state_size
+from .controllers import (
+    Diagnostics,
+    controller_init,
+    empty_diagnostics,
+    make_workspace,
+    stack_params,
+    state_size,
+)
 from .errors import ChiralityError, RangeError
 from .gains import N_POSITION_VARS
 from .kinematics import cluster_forward
@@ -358,6 +365,49 @@ class SimulationResult:
         return figures(self, run=run, kinds=kinds)
 
 
+def simulate_stepwise(scenarios: Scenario | Sequence[Scenario],
+                      seeds: Sequence[int] | None = None) -> SimulationResult:
+    """The same closed loop driven one run and one control step at a time from Python.
+
+    The reference (and benchmark baseline) for :func:`simulate`: a plain Python loop over
+    runs and steps calling the engine's per-run step function, so results must be equal.
+
+    Parameters
+    ----------
+    scenarios : Scenario or sequence of Scenario
+    seeds : sequence of int, optional
+
+    Returns
+    -------
+    SimulationResult
+        Recorded.
+    """
+    scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    batch = compile_batch(scen, seeds)
+    B, T = len(batch.scenarios), batch.n_steps
+    st, D = new_state(batch, B * T)
+    rec_p, rec_m = np.zeros((B, T, batch.n, 3)), np.zeros((B, T, batch.n, 3))
+    sig = np.empty(6)
+    ws = make_workspace(batch.n)
+    for b in range(B):
+        args = (batch.n_sub[b], batch.coeffs[b], batch.params, batch.plant[b],
+                batch.sensing[b], batch.dists[b], batch.delay[b], batch.keys[b])
+        for k in range(T):
+            E.run_steps(b, k, k + 1, T, batch.dt, *args, st, D, True, rec_p, rec_m, sig, ws)
+    return _result(batch, st, D, True, rec_p, rec_m)
+
+
+def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m) -> SimulationResult:
+    B, T = len(batch.scenarios), batch.n_steps
+    duration = (T - 1) * batch.dt
+    mets = tuple(M.finalize(st.acc[b], batch.dt, duration) for b in range(B))
+    t = np.arange(T) * batch.dt
+    if not record:
+        return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
+    diag = Diagnostics(*(a.reshape(B, T, *a.shape[1:]) for a in D))
+    return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets)
+
+
 def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | None = None, *,
              record: bool = True, progress: bool | None = None, parallel: bool | None = None,
              chunk_steps: int = 1500) -> SimulationResult:
@@ -411,10 +461,4 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
             bar.update(B * (k1 - k0))
     if bar is not None:
         bar.close()
-    duration = (T - 1) * batch.dt
-    mets = tuple(M.finalize(st.acc[b], batch.dt, duration) for b in range(B))
-    t = np.arange(T) * batch.dt
-    if not record:
-        return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
-    diag = Diagnostics(*(a.reshape(B, T, *a.shape[1:]) for a in D))
-    return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets)
+    return _result(batch, st, D, record, rec_p, rec_m)
