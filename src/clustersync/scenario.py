@@ -68,7 +68,9 @@ __all__ = [
     "ControllerSpec",
     "KickSpec",
     "OutputsSpec",
+    "PhysicsSpec",
     "RobotsSpec",
+    "RosSpec",
     "Scenario",
     "ScenarioError",
     "SensingSpec",
@@ -815,6 +817,125 @@ class OutputsSpec(_Spec):
     video: bool = _flag(False)
 
 
+def _topic(value: Any) -> str:
+    """A ROS 2 topic name: letters, digits, ``_`` and ``/`` separators, no empty tokens."""
+    text = _string(value)
+    toks = text.strip("/").split("/")
+    if not text or not all(t and (t[0].isalpha() or t[0] == "_") and
+                           all(c.isalnum() or c == "_" for c in t) for t in toks):
+        raise ScenarioError(f"expected a ROS 2 name (tokens of letters, digits and '_' "
+                            f"separated by '/'), got {text!r}")
+    return text
+
+
+def _namespaces(value: Any) -> tuple[str, ...]:
+    items = _sequence(value, "an array of namespaces, one per robot")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            out.append(_topic(item).strip("/"))
+    if len(set(out)) != len(out):
+        raise ScenarioError(f"expected distinct namespaces, got {out}")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class RosSpec(_Spec):
+    """``[ros]``: how the DDS bridge reaches the robots (ROS 2 names, safety limits).
+
+    Parameters
+    ----------
+    namespaces : tuple of str or None
+        One namespace per robot, in the scenario's robot order; None means ``robot1`` …
+        ``robotN``. Topics are ``/<namespace>/<topic>``.
+    input : str
+        ``"pose"`` (``geometry_msgs/PoseStamped`` from motion capture) or ``"odometry"``
+        (``nav_msgs/Odometry``).
+    pose_topic, odom_topic, cmd_topic : str
+        Topic names under each namespace (defaults ``pose``, ``odom``, ``cmd_vel``).
+    twist_stamped : bool
+        Publish ``geometry_msgs/TwistStamped`` instead of ``Twist``.
+    estop_topic : str
+        Absolute topic of the ``std_msgs/Bool`` emergency stop (true = stop).
+    frame_id : str
+        Frame of the poses (``header.frame_id``).
+    domain_id : int or None
+        DDS domain, in [0, 232]; None = the ``ROS_DOMAIN_ID`` environment variable, else 0.
+    watchdog_periods : float
+        A pose older than this many control periods stops every robot, in (0, 1000].
+    max_jump : float
+        A pose farther than this (m) from the previous one of that robot is rejected as
+        physically impossible, in (0, 100].
+    startup_timeout : float
+        Seconds to wait for every robot at start-up, in (0, 3600].
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range.
+    """
+
+    namespaces: tuple[str, ...] | None = _field(None, _optional(_namespaces))
+    input: str = _field("pose", partial(_choice, options=("pose", "odometry")))
+    pose_topic: str = _field("pose", _topic)
+    odom_topic: str = _field("odom", _topic)
+    cmd_topic: str = _field("cmd_vel", _topic)
+    twist_stamped: bool = _flag(False)
+    estop_topic: str = _field("/clustersync/estop", _topic)
+    frame_id: str = _field("world", _string)
+    domain_id: int | None = _field(None, _optional(partial(_integer, rng=_Range(0, 232))))
+    watchdog_periods: float = _num(3.0, _Range(0.0, 1000.0, lo_open=True))
+    max_jump: float = _num(0.5, _Range(0.0, 100.0, lo_open=True))
+    startup_timeout: float = _num(10.0, _Range(0.0, 3600.0, lo_open=True))
+
+    def robot_namespaces(self, n: int) -> tuple[str, ...]:
+        """The namespace of each of ``n`` robots.
+
+        Parameters
+        ----------
+        n : int
+            Robot count.
+
+        Returns
+        -------
+        tuple of str
+        """
+        return self.namespaces or tuple(f"robot{i + 1}" for i in range(n))
+
+
+@dataclass(frozen=True)
+class PhysicsSpec(_Spec):
+    """``[physics]``: settings of the MuJoCo plant (used when ``plant = "mujoco"``).
+
+    Parameters
+    ----------
+    timestep : float
+        Physics step (s), in (0, 0.001].
+    actuator_kv : float
+        Velocity-actuator gain kv (N·m·s/rad), > 0.
+    torque_limit : float
+        Wheel torque limit (N·m), > 0.
+    impratio : float
+        Ratio of frictional to normal constraint impedance (elliptic cones), >= 1.
+    friction : float
+        Sliding friction coefficient of the wheels, > 0.
+    command_ramp : float
+        Time (s) over which a new wheel-speed command is ramped in, >= 0.
+
+    Raises
+    ------
+    ScenarioError
+        A field has the wrong type or range.
+    """
+
+    timestep: float = _num(0.001, _Range(0.0, 0.001, lo_open=True))
+    actuator_kv: float = _num(3.0, _POSITIVE)
+    torque_limit: float = _num(0.5, _POSITIVE)
+    impratio: float = _num(10.0, _Range(1.0))
+    friction: float = _num(1.0, _POSITIVE)
+    command_ramp: float = _num(0.02, _NONNEGATIVE)
+
+
 # ---------------------------------------------------------------------------------------
 # disturbances ([[disturbances]] tables; robot is 1-based)
 
@@ -1026,6 +1147,13 @@ class Scenario(_Spec):
         Disturbances, in any order.
     outputs : OutputsSpec
         What a run writes.
+    plant : str
+        ``"kinematic"`` (exact unicycles, default) or ``"mujoco"`` (physics, see
+        ``[physics]``).
+    physics : PhysicsSpec
+        MuJoCo plant settings.
+    ros : RosSpec
+        DDS bridge settings (namespaces, topics, safety limits).
 
     Raises
     ------
@@ -1046,9 +1174,15 @@ class Scenario(_Spec):
     actuation: ActuationSpec = field(default_factory=ActuationSpec, metadata=_table(ActuationSpec))
     disturbances: tuple[Disturbance, ...] = _field((), _disturbances)
     outputs: OutputsSpec = field(default_factory=OutputsSpec, metadata=_table(OutputsSpec))
+    plant: str = _field("kinematic", partial(_choice, options=("kinematic", "mujoco")))
+    physics: PhysicsSpec = field(default_factory=PhysicsSpec, metadata=_table(PhysicsSpec))
+    ros: RosSpec = field(default_factory=RosSpec, metadata=_table(RosSpec))
 
     def _check(self) -> None:
         n, c = self.robots.count, self.controller
+        if self.ros.namespaces is not None and len(self.ros.namespaces) != n:
+            raise ScenarioError(f"expected {n} namespaces (robots.count), got "
+                                f"{len(self.ros.namespaces)}", "ros.namespaces")
         with _at("controller.k_q"):
             _length(c.k_q, n, f"one per robot, robots.count = {n}")
         with _at("controller.K"):
