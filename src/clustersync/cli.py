@@ -106,7 +106,8 @@ def cmd_run(args) -> int:
     result = simulate(s, progress=args.progress)
     print(metrics_summary(result.metrics[0]))
     out = Path(args.out) if args.out else Path("clustersync-out") / s.name
-    written = write_run(result, out, figures=not args.no_figures, video=args.video or None)
+    written = write_run(result, out, figures=False if args.no_figures else None,
+                        video=args.video or None)
     print(f"wrote {len(written)} files to {out}/")
     return 0
 
@@ -156,6 +157,11 @@ def cmd_gains(args) -> int:
     print(feas.summary())
     if args.map:
         from .gainmap import gain_map
+
+        if args.grid < 2:
+            raise ClusterSyncError(f"--grid: expected an integer >= 2, got {args.grid}")
+        if not args.duration > 0:
+            raise ClusterSyncError(f"--duration: expected a time > 0 s, got {args.duration}")
 
         out = Path(args.out) if args.out else Path("clustersync-out") / f"gains-{s.name}"
         path, summary = gain_map(s, out, points=args.grid, duration=args.duration,
@@ -322,6 +328,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except ClusterSyncError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:  # output piped into `head`: not an error
+        sys.stderr.close()
+        return 0
+    except OSError as exc:  # e.g. --out names an existing file, or a read-only folder
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"error:{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:  # pragma: no cover - interactive
         print("interrupted", file=sys.stderr)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RangeError
-from .scenario import Scenario
+from .scenario import Scenario, with_duration
 from .stability import certify_gains
 
 
@@ -80,7 +80,7 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     from .sim import simulate
 
     if duration is not None:
-        base = replace(base, duration=float(duration))
+        base = with_duration(base, duration)
     mu_bar, beta_bar, scen = gain_grid(base, points)
     result = simulate(scen, record=False, progress=progress)
     conv = np.array([m["converged"] > 0 for m in result.metrics]).reshape(len(mu_bar), -1)

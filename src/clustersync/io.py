@@ -55,6 +55,7 @@ def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
 
     if result.poses is None or result.diagnostics is None:
         raise RangeError("result: time series were not recorded (simulate(record=False))")
+    check_run(result, run)
     D = result.diagnostics
     names = CLUSTER_NAMES[result.n_robots]
     cols: dict[str, np.ndarray] = {"t": result.t}
@@ -73,6 +74,20 @@ def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
                   "ref_clamped"):
         cols |= _robot_cols(field, getattr(D, field)[run], ())
     return pd.DataFrame(cols)
+
+
+def check_run(result: SimulationResult, run: int) -> None:
+    """Raise :class:`RangeError` naming ``run`` unless 0 ≤ run < B.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+    """
+    from .errors import RangeError
+
+    if not isinstance(run, (int, np.integer)) or not 0 <= run < result.n_runs:
+        raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run!r}")
 
 
 def git_commit(path: Path | None = None) -> str | None:
@@ -149,6 +164,7 @@ def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
     """
     from .scenario import dump_scenario
 
+    check_run(result, run)
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     scen = result.scenarios[run]

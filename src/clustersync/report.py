@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import THRESHOLDS
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, load_scenario, with_duration
 from .stability import certify_gains
 
 MATRIX = ("s1", "s2", "s3", "s4", "s5", "s6")
@@ -42,10 +42,7 @@ def _variant(s: Scenario, mode: str, coupled: bool, duration: float | None,
                                                               beta_bar=0.0, **ctrl)
     tag = name or f"{s.name}-{mode}-{'sync' if coupled else 'uncoupled'}"
     out = replace(s, name=tag, controller=c)
-    if duration is not None:
-        out = replace(out, duration=duration, disturbances=tuple(
-            d for d in out.disturbances if getattr(d, "time", getattr(d, "end", 0)) < duration))
-    return out
+    return out if duration is None else with_duration(out, duration)
 
 
 def cases(quick: bool = False) -> list[Case]:
@@ -301,7 +298,9 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
           f"threshold. Worst final values: tracking {_f(worst['tracking'])} m, "
           f"synchronization {_f(worst['sync'])} m, centroid {_f(worst['centroid'])} m, "
           f"θ_c {_f(worst['orientation'])} rad, shape {_f(worst['shape'])}, heading "
-          f"{_f(worst['heading'])} rad. The claim holds in simulation.")
+          f"{_f(worst['heading'])} rad. "
+          + ("The claim holds in simulation." if n_conv == len(conv_rows) else
+             f"The claim does not hold in {len(conv_rows) - n_conv} of these runs."))
     rates = []
     for name in ("s1", "s2", "s3", "s4"):
         i = _find(cs, name, "B")
@@ -328,14 +327,15 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
                          _f(a["tracking_settling_time"], 4), _f(b["tracking_settling_time"], 4)])
     doc.table(["scenario", "mode", "shape IAE sync", "shape IAE uncoupled",
                "sync reduces shape IAE by", "centroid IAE sync", "centroid IAE uncoupled",
-               "tracking settles (s) sync", "uncoupled"], rows)
+               "tracking settles (s) sync", "tracking settles (s) uncoupled"], rows)
     better = [r for r in rows if r[4].startswith("+")]
+    verdict = ("supported" if len(better) == len(rows) else "not supported" if not better
+               else "only partly supported: the effect is modest and its sign depends on the "
+               "disturbance and on which error one cares about")
     doc.p(f"Synchronization (μ̄ = β̄ = −0.3) lowers the integrated shape error in {len(better)} "
           f"of {len(rows)} perturbation cases. The coupling drags the neighbours of a "
           "displaced robot along with it, which keeps the shape but moves the centroid; the "
-          "table shows the trade. The paper's claim of increased robustness is therefore "
-          "partly supported: the effect is real but modest, and its sign depends on which "
-          "error one cares about.")
+          f"table shows the trade. The paper's claim of increased robustness is {verdict}.")
     for name in ("s6", "blocked"):
         ov = plot_overlay([(f"{m} {cp}", *R[_find(cs, name, m, cp)])
                            for m in ("A", "B") for cp in ("sync", "uncoupled")])

@@ -43,7 +43,7 @@ import re
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 from functools import partial
 from importlib import resources
 from numbers import Integral, Real
@@ -85,6 +85,7 @@ __all__ = [
     "parse_override",
     "scenario_from_dict",
     "scenario_to_dict",
+    "with_duration",
     "with_overrides",
 ]
 
@@ -1540,6 +1541,24 @@ def _set_path(data: dict[str, Any], path: str, value: object) -> None:
             node.pop(key, None)
         else:
             node[key] = value
+
+
+def with_duration(s: Scenario, duration: float) -> Scenario:
+    """The scenario run for ``duration`` seconds, without the disturbances that no longer fit.
+
+    Parameters
+    ----------
+    s : Scenario
+    duration : float
+        New simulated time (s).
+
+    Returns
+    -------
+    Scenario
+    """
+    keep = tuple(d for d in s.disturbances
+                 if max(getattr(d, "time", 0.0), getattr(d, "end", 0.0)) <= duration)
+    return replace(s, duration=float(duration), disturbances=keep)
 
 
 def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:

@@ -172,6 +172,9 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
         if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
             raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
     sd = np.array(raw, dtype=np.int64)
+    # the scenarios carry the seed actually used, so a saved scenario.toml reproduces the run
+    scen = tuple(s if s.seed == x else replace(s, seed=int(x)) for s, x in zip(scen, sd,
+                                                                             strict=True))
     dt = 1.0 / rate
     n_steps = round(dur / dt) + 1
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
