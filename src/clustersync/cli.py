@@ -304,6 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     bar.add_argument("--no-progress", dest="progress", action="store_false")
     sw.set_defaults(func=cmd_sweep)
 
+    from .hardware import bag_cli, bridge_cli
+
+    bridge_cli.add_commands(sub)  # bridge, virtual-robots
+    bag_cli.add_commands(sub)  # analyze
+
     sc = sub.add_parser("scenarios", help="list the shipped scenarios")
     sc.set_defaults(func=cmd_scenarios)
     return p
