@@ -86,7 +86,7 @@ def _active(dist, t):
     return dist[2] - _EPS_T <= t < dist[3] - _EPS_T
 
 
-@kernel
+@kernel(inline="always")
 def _pose_at(st, b, i, tau, h, sub_now):
     """True pose of robot i at time tau ≤ now, exact from the substep history."""
     s = math.floor(tau / h + _EPS_T)
@@ -102,7 +102,7 @@ def _pose_at(st, b, i, tau, h, sub_now):
     return x + rec[5] * dtau, y + rec[6] * dtau, wrap(q + rec[7] * dtau)
 
 
-@kernel
+@kernel(inline="always")
 def _capture(st, b, k, dt, h, n_sub, sensing, key):
     """Process every capture sample available at control step k (after the latency)."""
     n = st.poses.shape[1]
@@ -128,7 +128,7 @@ def _capture(st, b, k, dt, h, n_sub, sensing, key):
         st.next_capture[b] = j + 1
 
 
-@kernel
+@kernel(inline="always")
 def _signals(b, d, st, D, P, out, ws):
     """Metric signals of run b from the true poses and the step's references (uses the
     controller workspace's cv and u as scratch: the step is done with them)."""
@@ -179,7 +179,7 @@ def _signals(b, d, st, D, P, out, ws):
     return 0.5 * tr
 
 
-@kernel
+@kernel(inline="always")
 def _plant(st, b, k, dt, n_sub, plant, dists, delay):
     """Integrate run b's plant over [t_k, t_k + dt) with the delayed command."""
     n = st.poses.shape[1]

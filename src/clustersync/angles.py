@@ -19,6 +19,8 @@ TWO_PI = 2.0 * math.pi
 @kernel(inline="always")
 def wrap(a: float) -> float:
     """Wrap a scalar angle to (-pi, pi] (numba kernel; use :func:`wrap_angle` from Python)."""
+    if -math.pi < a <= math.pi:  # the common case: no modulo (and no rounding) needed
+        return a
     r = math.pi - ((math.pi - a) % TWO_PI)
     if r <= -math.pi:  # rounding of the modulo can land exactly on -pi
         r += TWO_PI

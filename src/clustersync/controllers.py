@@ -327,7 +327,7 @@ def _cluster_error_positions(cd0, c, out):
         out[5] = wrap(out[5])
 
 
-@kernel
+@kernel(inline="always")
 def _resolved_rate(cd0, cd1, c, K, ws):
     """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp)."""
     m = c.shape[0]
@@ -342,7 +342,7 @@ def _resolved_rate(cd0, cd1, c, K, ws):
         ws.vel[r // 2, r % 2] = acc
 
 
-@kernel
+@kernel(inline="always")
 def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     """One control step of run ``b`` (compiled kernel behind :func:`controller_step`).
 
@@ -379,7 +379,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], ws)
         vmax_ref = P.ref_speed_max[p]
         for i in range(n):
-            sp = math.hypot(ws.vel[i, 0], ws.vel[i, 1])
+            sp = math.sqrt(ws.vel[i, 0] ** 2 + ws.vel[i, 1] ** 2)
             if sp > vmax_ref:
                 s = vmax_ref / sp
                 ws.vel[i, 0] *= s
@@ -387,7 +387,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
                 D.ref_clamped[d, i] = True
     for i in range(n):
         vx, vy = ws.vel[i, 0], ws.vel[i, 1]
-        sp = math.hypot(vx, vy)
+        sp = math.sqrt(vx * vx + vy * vy)
         qprev = state[b, 2 * n + i]
         valid = state[b, 4 * n + i] > 0.5
         wf = state[b, 3 * n + i]

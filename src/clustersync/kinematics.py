@@ -71,8 +71,8 @@ def fk_position_kernel(X, out):
         out[0] = xc
         out[1] = yc
         out[2] = wrap(math.atan2(x1 - xc, y1 - yc))
-        out[3] = math.hypot(ax, ay)
-        out[4] = math.hypot(bx, by)
+        out[3] = math.sqrt(ax * ax + ay * ay)
+        out[4] = math.sqrt(bx * bx + by * by)
         out[5] = wrap(math.atan2(ax * by - ay * bx, ax * bx + ay * by))
     else:
         x1, y1, x2, y2 = X[0, 0], X[0, 1], X[1, 0], X[1, 1]

@@ -1,0 +1,36 @@
+"""The compiled engine equals a per-step Python loop over the same step function."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clustersync import load_scenario, simulate, with_overrides
+from clustersync.sim import simulate_stepwise
+
+NOISY = {"duration": 12.0, "sensing.position_noise": 0.003, "sensing.heading_noise": 0.01,
+         "sensing.latency": 0.03, "sensing.capture_rate_hz": 120.0, "sensing.dropout": 0.05,
+         "actuation.motor_lag": 0.05, "actuation.command_delay": 0.04}
+KICK = [{"type": "kick", "robot": 2, "time": 4.0, "dx": 0.1, "dy": -0.05, "dtheta": 0.2},
+        {"type": "block", "robot": 3, "start": 6.0, "end": 7.0},
+        {"type": "slip", "robot": 1, "start": 8.0, "end": 9.0, "wheel": "left", "factor": 0.5},
+        {"type": "velocity", "robot": 2, "start": 9.5, "end": 10.0, "vx": 0.05}]
+
+
+@pytest.mark.parametrize("name", ["s1", "s2", "s3", "s4", "s5", "s6"])
+def test_engine_equals_stepwise_loop_every_mode_with_noise_and_disturbances(name):
+    base = with_overrides(load_scenario(name), {**NOISY, "disturbances": KICK})
+    runs = [with_overrides(base, {"controller.mode": m}) for m in ("A", "B", "C", "classic")]
+    seeds = [11, 12, 13, 14]
+    fast = simulate(runs, seeds)
+    ref = simulate_stepwise(runs, seeds)
+    np.testing.assert_allclose(fast.poses, ref.poses, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.measured, ref.measured, rtol=0, atol=1e-12)
+    for a, b in zip(fast.diagnostics, ref.diagnostics, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    for ma, mb in zip(fast.metrics, ref.metrics, strict=True):
+        assert ma.keys() == mb.keys()
+        for k in ma:
+            assert ma[k] == pytest.approx(mb[k], rel=1e-12, abs=1e-12, nan_ok=True), k
+    # the noise and the disturbances were really on
+    assert np.abs(fast.measured - fast.poses)[..., :2].max() > 1e-3
