@@ -106,8 +106,15 @@ def cmd_run(args) -> int:
     result = simulate(s, progress=args.progress)
     print(metrics_summary(result.metrics[0]))
     out = Path(args.out) if args.out else Path("clustersync-out") / s.name
+    # --- physics runs (issue 6): the video is a MuJoCo top-view render ---
+    mujoco_video = s.plant == "mujoco" and (args.video or s.outputs.video)
     written = write_run(result, out, figures=False if args.no_figures else None,
-                        video=args.video or None)
+                        video=False if mujoco_video else args.video or None)
+    if mujoco_video:
+        from .physics import render_video
+
+        written["video"] = render_video(result, out / "animation")
+    # --- end physics runs ---
     print(f"wrote {len(written)} files to {out}/")
     return 0
 
@@ -245,7 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                    help="override a scenario field, e.g. controller.mu_bar=-0.2 (repeatable)")
     r.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
-    r.add_argument("--video", action="store_true", help="also write an MP4 (or GIF) animation")
+    r.add_argument("--video", action="store_true",
+                   help="also write an MP4 (or GIF) animation (a MuJoCo top-view render "
+                        "when plant = \"mujoco\")")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
     r.set_defaults(func=cmd_run)
 
@@ -338,8 +347,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except OSError as exc:  # e.g. --out names an existing file, or a read-only folder
-        where = f" {exc.filename}" if exc.filename else ""
-        print(f"error:{where}: {exc.strerror or exc}", file=sys.stderr)
+        where = f" {exc.filename}:" if exc.filename else ""
+        print(f"error:{where} {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:  # pragma: no cover - interactive
         print("interrupted", file=sys.stderr)

@@ -89,6 +89,8 @@ class SweepSpec:
     text : str
         Canonical JSON of the sweep (its fingerprint decides whether chunks on disk belong
         to it).
+    json_fields : tuple of str
+        Fields with list or table values, stored as JSON text in the results.
     """
 
     name: str
@@ -100,6 +102,7 @@ class SweepSpec:
     heatmap: dict | None
     distributions: tuple[str, ...]
     text: str
+    json_fields: tuple[str, ...] = ()
 
     @property
     def n_runs(self) -> int:
@@ -187,14 +190,16 @@ def _sampler(field: str, spec: Any, source: str) -> Callable[[np.random.Generato
                "or choice", source)
 
 
-def _materialize(base: Scenario) -> dict[str, Any]:
-    """The base's dict form with the default start offsets spelled out, so that paths like
-    robots.initial_offset.1.0 exist."""
+def _materialize(base: Scenario, paths: Iterable[str] = ()) -> dict[str, Any]:
+    """The base's dict form; when a varied path reaches into ``robots.initial_offset``, the
+    default start offsets are spelled out so that paths like robots.initial_offset.1.0
+    exist (only then: varying robots.count or robots.initial_poses needs them absent)."""
     from .scenario import DEFAULT_INITIAL_OFFSET
 
     data = scenario_to_dict(base)
     rob = data.setdefault("robots", {})
-    if "initial_poses" not in rob and "initial_offset" not in rob:
+    wants = any(p.startswith("robots.initial_offset.") for p in paths)
+    if wants and "initial_poses" not in rob and "initial_offset" not in rob:
         rob["initial_offset"] = [list(x) for x in DEFAULT_INITIAL_OFFSET[:base.robots.count]]
     return data
 
@@ -204,12 +209,12 @@ def _apply(base: Scenario, data: dict[str, Any], over: Mapping[str, Any], seed: 
     from .scenario import _set_path, scenario_from_dict
 
     d = json.loads(json.dumps(data))  # deep copy of plain data
-    for path, value in over.items():
-        _set_path(d, path, value)
-    d["name"] = tag
-    if seed is not None:
-        d["seed"] = seed
     try:
+        for path, value in over.items():
+            _set_path(d, path, value)
+        d["name"] = tag
+        if seed is not None:
+            d["seed"] = seed
         return scenario_from_dict(d)
     except ScenarioError as exc:
         near = [p for p in over if exc.field and (p == exc.field or p.startswith(exc.field + ".")
@@ -273,11 +278,22 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     if not isinstance(grid, dict) or not isinstance(rand, dict):
         raise _err("grid" if not isinstance(grid, dict) else "random", "expected a table",
                    source)
+    grid = _flatten(grid, keep=lambda v: isinstance(v, dict) and set(v) <= {"start", "stop",
+                                                                              "num"})
+    for f in (*grid, *(k for k in rand if k not in ("samples", "seed"))):
+        if f == "seed":
+            raise _err(f"{'grid' if f in grid else 'random'}.seed", "the seed is not a sweep "
+                       "field: use the top-level key seeds = N (runs use base seed + 0 .. N−1)",
+                       source)
     axes = {f: _axis(f, v, source) for f, v in grid.items()}
     samples = rand.pop("samples", 1 if rand else 0)
     rseed = rand.pop("seed", 0)
+    rand = _flatten(rand, keep=lambda v: isinstance(v, dict) and len(v) == 1 and
+                    next(iter(v)) in ("uniform", "normal", "choice"))
     if not isinstance(samples, int) or isinstance(samples, bool) or samples < (1 if rand else 0):
         raise _err("random.samples", f"expected an integer >= 1, got {samples!r}", source)
+    if samples and not rand:
+        raise _err("random.samples", "samples given but no random field to draw", source)
     if not isinstance(rseed, int) or isinstance(rseed, bool) or rseed < 0:
         raise _err("random.seed", f"expected an integer >= 0, got {rseed!r}", source)
     samplers = {f: _sampler(f, v, source) for f, v in rand.items()}
@@ -285,17 +301,22 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     if both:
         raise _err(f"random.{sorted(both)[0]}", "a field is either on the grid or random, "
                    "not both", source)
-    # every distinct value checked against the schema before anything runs
-    data0 = _materialize(base)
+    # every distinct value, then every point, checked against the schema before anything runs
     g = np.random.default_rng(rseed)
     draws = {f: s(g, samples) for f, s in samplers.items()}
+    fields = tuple(axes) + tuple(draws)
+    data0 = _materialize(base, fields)
     for f, values in {**axes, **draws}.items():
         for key in dict.fromkeys(json.dumps(v) for v in values):  # each distinct value once
             _apply(base, data0, {f: json.loads(key)}, None, base.name)
-    fields = tuple(axes) + tuple(draws)
     grid_points = list(itertools.product(*axes.values())) if axes else [()]
     rand_points = list(zip(*draws.values(), strict=True)) if draws else [()]
     points = tuple(gp + rp for gp in grid_points for rp in rand_points)
+    if len(fields) > 1:
+        for p in points:
+            _apply(base, data0, dict(zip(fields, p, strict=True)), None, base.name)
+    json_fields = tuple(f for i, f in enumerate(fields)
+                        if any(isinstance(p[i], (list, dict)) for p in points))
     summary = data.get("summary", {})
     if not isinstance(summary, dict) or set(summary) - {"heatmap", "distributions"}:
         raise _err("summary", "expected a table with heatmap and/or distributions", source)
@@ -311,25 +332,44 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
             if heat[k] not in fields:
                 raise _err(f"summary.heatmap.{k}", f"expected a varied field ({', '.join(fields)}"
                            f"), got {heat[k]!r}", source)
+            if heat[k] not in _numeric(fields, points):
+                raise _err(f"summary.heatmap.{k}", f"{heat[k]} is not numeric; a heatmap needs "
+                           "numeric axes", source)
+        if heat["x"] == heat["y"]:
+            raise _err("summary.heatmap.y", f"expected a field other than x ({heat['x']})",
+                       source)
         if heat["metric"] not in names:
             raise _err("summary.heatmap.metric", f"unknown metric {heat['metric']!r}", source)
     dists = summary.get("distributions", ["tracking_final", "shape_iae"])
-    if not isinstance(dists, list) or any(d not in names for d in dists):
+    if not isinstance(dists, list) or not dists or any(d not in names for d in dists):
         raise _err("summary.distributions", f"expected metric names from {names[:4]}…, got "
                    f"{dists!r}", source)
+    from . import __version__
+
     canon = json.dumps({"base": scenario_to_dict(base), "fields": fields,
                         "points": [list(p) for p in points], "seeds": seeds,
-                        "chunk_size": chunk}, sort_keys=True, default=str)
-    return SweepSpec(name, base, fields, points, seeds, chunk, heat, tuple(dists), canon)
+                        "chunk_size": chunk, "clustersync": __version__}, sort_keys=True,
+                       default=str)
+    return SweepSpec(name, base, fields, points, seeds, chunk, heat, tuple(dists), canon,
+                     json_fields)
 
 
-def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{"controller": {"k": 1}} and {"controller.k": 1} both → {"controller.k": 1}."""
+def _numeric(fields: tuple[str, ...], points) -> set[str]:
+    """The fields whose every value is a number (not a bool)."""
+    return {f for i, f in enumerate(fields)
+            if all(isinstance(p[i], (int, float)) and not isinstance(p[i], bool)
+                   for p in points)}
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "",
+             keep: Callable[[Any], bool] = lambda v: False) -> dict[str, Any]:
+    """{"controller": {"k": 1}} and {"controller.k": 1} both → {"controller.k": 1}; tables
+    for which ``keep`` is true are values, not nesting."""
     out = {}
     for k, v in table.items():
         key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out |= _flatten(v, key + ".")
+        if isinstance(v, dict) and not keep(v):
+            out |= _flatten(v, key + ".", keep)
         else:
             out[key] = v
     return out
@@ -357,6 +397,8 @@ def load_sweep(path: str | Path) -> SweepSpec:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise SweepError(f"cannot read sweep file: {exc.strerror}", "", str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise SweepError(f"not UTF-8 text (byte {exc.start})", "", p.name) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -390,7 +432,7 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     from .sim import simulate
 
     runs = list(chunk_runs(spec, chunk))
-    data0 = _materialize(spec.base)
+    data0 = _materialize(spec.base, spec.fields)
     scen = []
     for r in runs:
         over, seed = spec.run_overrides(r)
@@ -407,7 +449,8 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     cols: dict[str, list] = {"run": runs, "point": [r // spec.seeds for r in runs],
                              "seed": [spec.run_overrides(r)[1] for r in runs]}
     for i, f in enumerate(spec.fields):
-        cols[f] = [spec.points[r // spec.seeds][i] for r in runs]
+        vals = [spec.points[r // spec.seeds][i] for r in runs]
+        cols[f] = [json.dumps(v) for v in vals] if f in spec.json_fields else vals
     for k in metrics[0]:
         cols[k] = [m[k] for m in metrics]
     return cols
@@ -438,7 +481,7 @@ def _column(values: list):
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         return pa.array(values, type=pa.float64() if any(isinstance(v, float) for v in values)
                         else pa.int64())
-    return pa.array([json.dumps(v) if isinstance(v, (list, dict)) else v for v in values])
+    return pa.array(values)
 
 
 def _prepare(spec: SweepSpec, out: Path) -> list[int]:
@@ -485,7 +528,11 @@ def _dask_iter(spec, todo, scheduler, dask_local):
                          "--scheduler") from None
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="10s")
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {exc}",
+                             "--scheduler") from None
     else:
         # every socket on loopback: scheduler, workers and dashboard
         cluster = LocalCluster(n_workers=int(dask_local), threads_per_worker=1, processes=True,
@@ -552,6 +599,13 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     """
     import pandas as pd
 
+    if scheduler and dask_local:
+        raise SweepError("give either a scheduler address or a LocalCluster size, not both",
+                         "--scheduler")
+    for name, value in (("--workers", workers), ("--dask-local", dask_local)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < 1):
+            raise SweepError(f"expected an integer >= 1, got {value!r}", name)
     out = Path(out)
     todo = _prepare(spec, out)
     done = spec.n_chunks - len(todo)
@@ -597,8 +651,9 @@ def summary_figures(spec: SweepSpec, table, out: Path) -> dict[str, Path]:
 
     figs = {}
     heat = spec.heatmap
-    if heat is None and len(spec.fields) >= 2:
-        heat = {"x": spec.fields[0], "y": spec.fields[1], "metric": spec.distributions[-1]}
+    numeric = [f for f in spec.fields if f in _numeric(spec.fields, spec.points)]
+    if heat is None and len(numeric) >= 2:
+        heat = {"x": numeric[0], "y": numeric[1], "metric": spec.distributions[-1]}
     if heat is not None:
         for key, metric, title in (("heatmap", heat["metric"], f"mean {heat['metric']}"),
                                    ("convergence", "converged", "fraction converged")):
