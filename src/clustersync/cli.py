@@ -92,7 +92,10 @@ def cmd_run(args) -> int:
     from .io import write_run
     from .sim import simulate
 
+    from .hardware.bag_cli import check_run_options, export_from_run
+
     s = _load(args.scenario, args.set)
+    check_run_options(args)  # refuse an existing --bag directory before simulating
     if args.seed is not None:
         from dataclasses import replace
 
@@ -116,6 +119,7 @@ def cmd_run(args) -> int:
         written["video"] = render_video(result, out / "animation")
     # --- end physics runs ---
     print(f"wrote {len(written)} files to {out}/")
+    export_from_run(args, result)  # prints "wrote bag DIR/"
     return 0
 
 
@@ -256,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write an MP4 (or GIF) animation (a MuJoCo top-view render "
                         "when plant = \"mujoco\")")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    from .hardware.bag_cli import add_run_options
+
+    add_run_options(r)  # --bag DIR
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser("compare", help="run variants of a scenario side by side",
