@@ -89,10 +89,9 @@ def _certificate(s):
 
 def cmd_run(args) -> int:
     """`clustersync run`: simulate one scenario, print metrics, write its directory."""
+    from .hardware.bag_cli import check_run_options, export_from_run
     from .io import write_run
     from .sim import simulate
-
-    from .hardware.bag_cli import check_run_options, export_from_run
 
     s = _load(args.scenario, args.set)
     check_run_options(args)  # refuse an existing --bag directory before simulating
