@@ -3,8 +3,9 @@
 Runs S1–S6 × joining modes A/B × synchronized/uncoupled gains, plus the blocked-robot,
 noisy-motion-capture, far clockwise start and indefinite-S_G cases, in one batch; then
 writes ``report.md`` and ``report.html`` (same content) with figures and a table, and,
-with ``docs``, ``results.md`` beside a ``figures/`` folder. Every number in the text is
-computed from these runs; nothing is typed in.
+with ``docs``, ``results.md`` beside a ``figures/`` folder. The S1–S6 mode-A synchronized
+cases are also run on the MuJoCo plant (:mod:`clustersync.physics`): the physics column.
+Every number in the text is computed from these runs; nothing is typed in.
 """
 
 from __future__ import annotations
@@ -109,6 +110,44 @@ class CaseResults:
     def __getitem__(self, i: int):
         """(SimulationResult, run index) of case i."""
         return self.where[i]
+
+
+# --- physics column (issue 6): S1–S6 on the MuJoCo plant --------------------------------
+PHYSICS = MATRIX  # the scenarios re-run under physics (mode A, synchronized)
+PHYSICS_COLS = ("tracking_final", "tracking_iae", "shape_iae", "converged")
+
+
+def physics_results(cs: list[Case], progress: bool | None = None
+                    ) -> tuple[dict[int, dict[str, float]], float]:
+    """Re-run the S1–S6 mode-A synchronized cases on the MuJoCo plant.
+
+    Parameters
+    ----------
+    cs : list of Case
+    progress : bool, optional
+
+    Returns
+    -------
+    dict of int to dict, float
+        Physics metrics by case index, and the wall time (s) the physics runs took
+        (after a 0.1-s warm-up run that compiles the loop).
+    """
+    import time
+
+    from .physics import simulate_physics
+
+    idx = [_find(cs, name, "A") for name in PHYSICS]
+    out: dict[int, dict[str, float]] = {}
+    warm = replace(cs[idx[0]].spec, plant="mujoco")
+    simulate_physics(with_duration(warm, 0.1), record=False, progress=False)  # compile
+    t0 = time.perf_counter()
+    for dur in sorted({cs[i].spec.duration for i in idx}):
+        group = [i for i in idx if cs[i].spec.duration == dur]
+        res = simulate_physics([replace(cs[i].spec, plant="mujoco") for i in group],
+                               record=False, progress=progress)
+        out |= dict(zip(group, res.metrics, strict=True))
+    return out, time.perf_counter() - t0
+# --- end physics column -------------------------------------------------------------------
 
 
 def heading_decay_rate(result, run: int, window=(1e-3, 0.3)) -> float:
@@ -399,6 +438,34 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
                  ("png",))
     doc.fig("figures/s3_A_paths.png", "S3 lemniscate with p ≠ q, mode A")
 
+    # ---------------- physics column (issue 6)
+    PH, ph_wall = physics_results(cs, progress)
+    doc.h(3, "Under physics (MuJoCo)")
+    ph_sim = sum(cs[i].spec.duration for i in PH)
+    items = []
+    for i, pm in PH.items():
+        km = M[i]
+        items.append(
+            f"{cs[i].scenario.upper()}: final tracking error {_f(km['tracking_final'])} m "
+            f"kinematic, {_f(pm['tracking_final'])} m MuJoCo; tracking IAE "
+            f"{_f(km['tracking_iae'])} vs {_f(pm['tracking_iae'])} m·s; shape IAE "
+            f"{_f(km['shape_iae'])} vs {_f(pm['shape_iae'])}; converged "
+            f"{'yes' if km['converged'] else 'no'} / {'yes' if pm['converged'] else 'no'}")
+    rel = max(abs(PH[i]["tracking_iae"] - M[i]["tracking_iae"]) / M[i]["tracking_iae"]
+              for i in PH)
+    same = sum(bool(PH[i]["converged"]) == bool(M[i]["converged"]) for i in PH)
+    ph0 = cs[next(iter(PH))].spec.physics
+    doc.p(f"The mode-A synchronized runs of S1–S6 again, on rigid-body TurtleBot3 models in "
+          f"MuJoCo ({len(PH)} runs, {ph_sim:g} s simulated in {ph_wall:.1f} s of wall time, "
+          f"{ph_sim / ph_wall:.0f}× real time): physics step {ph0.timestep * 1e3:g} ms, "
+          f"wheel velocity servos kv = {ph0.actuator_kv:g} N·m·s/rad limited to "
+          f"{ph0.torque_limit:g} N·m, sphere wheels with friction {ph0.friction:g}, "
+          f"commands ramped over {ph0.command_ramp * 1e3:g} ms, the same gains, sensing and "
+          f"metrics. The outcome (converged or not) agrees with the kinematic plant in "
+          f"{same} of {len(PH)} cases; the integrated tracking error differs by at most "
+          f"{100 * rel:.1f} %.")
+    doc.ul(items)
+
     # ---------------- table
     doc.h(2, "All runs")
     cols = ["tracking_final", "sync_final", "centroid_final", "orientation_final",
@@ -412,11 +479,20 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
     table.insert(1, "mode", [c.mode for c in cs])
     table.insert(2, "coupling", [c.coupling for c in cs])
     table.insert(1, "case", [c.scenario for c in cs])
+    for k in PHYSICS_COLS:  # physics column (issue 6): NaN where not run under MuJoCo
+        table[f"mujoco_{k}"] = [PH[i][k] if i in PH else math.nan for i in range(len(cs))]
     table.to_csv(out / "results.csv", index=False)
-    doc.table(["case", "mode", "coupling", *cols],
+
+    def phys(i: int, k: str) -> str:
+        if i not in PH:
+            return ""
+        return ("yes" if PH[i][k] else "no") if k == "converged" else _f(PH[i][k])
+
+    doc.table(["case", "mode", "coupling", *cols, *[f"MuJoCo {k}" for k in PHYSICS_COLS]],
               [[c.scenario, c.mode, c.coupling,
                 *[("yes" if M[i][k] else "no") if k == "converged" else _f(M[i][k])
-                  for k in cols]] for i, c in enumerate(cs)])
+                  for k in cols], *[phys(i, k) for k in PHYSICS_COLS]]
+               for i, c in enumerate(cs)])
     written = [out / "report.md", out / "report.html", out / "results.csv"]
     written[0].write_text(doc.markdown(), encoding="utf-8")
     written[1].write_text(doc.html("clustersync reproduction"), encoding="utf-8")

@@ -922,6 +922,14 @@ class PhysicsSpec(_Spec):
         Sliding friction coefficient of the wheels, > 0.
     command_ramp : float
         Time (s) over which a new wheel-speed command is ramped in, >= 0.
+    wheel_mass : float
+        Mass (kg) of each drive wheel, > 0; the chassis carries the rest of the robot's
+        mass (two wheels must weigh less than the robot).
+    wheel_armature : float
+        Reflected rotor inertia (kg·m²) of each wheel's gear motor, >= 0.
+    contact_timeconst : float
+        Time constant (s) of the wheel–ground contact (MuJoCo solref), > 0; at least
+        2 × timestep.
 
     Raises
     ------
@@ -935,6 +943,9 @@ class PhysicsSpec(_Spec):
     impratio: float = _num(10.0, _Range(1.0))
     friction: float = _num(1.0, _POSITIVE)
     command_ramp: float = _num(0.02, _NONNEGATIVE)
+    wheel_mass: float = _num(0.03, _POSITIVE)
+    wheel_armature: float = _num(0.003, _NONNEGATIVE)
+    contact_timeconst: float = _num(0.005, _POSITIVE)
 
 
 # ---------------------------------------------------------------------------------------

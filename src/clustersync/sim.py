@@ -419,7 +419,8 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
     Parameters
     ----------
     scenarios : Scenario or sequence of Scenario
-        One per run (same robot count, control rate and duration).
+        One per run (same robot count, control rate and duration). Those with
+        ``plant = "mujoco"`` run on the physics plant (:mod:`clustersync.physics`).
     seeds : sequence of int, optional
         One per run; default each scenario's ``seed``. Same seed ⇒ identical results.
     record : bool
@@ -441,6 +442,13 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
         See :func:`compile_batch`.
     """
     scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    # --- plant dispatch (issue 6): plant = "mujoco" runs go to clustersync.physics ---
+    if any(s.plant == "mujoco" for s in scen):
+        from .physics import simulate_mixed
+
+        return simulate_mixed(scen, seeds, record=record, progress=progress,
+                              parallel=parallel, chunk_steps=chunk_steps)
+    # --- end plant dispatch ---
     batch = compile_batch(scen, seeds)
     B, T = len(batch.scenarios), batch.n_steps
     st, D = new_state(batch, B * T if record else B)
