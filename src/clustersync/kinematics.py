@@ -59,7 +59,7 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # ---------------------------------------------------------------------------------------
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
-@kernel
+@kernel(inline="always")
 def fk_position_kernel(X, out):
     """Position cluster variables of one formation into ``out`` (4 or 6,)."""
     n = X.shape[0]
@@ -96,7 +96,7 @@ def fk_kernel(P, out):
         out[n + j] = pos[j]
 
 
-@kernel
+@kernel(inline="always")
 def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
     """Exact IK of one formation on jets.
 
@@ -137,7 +137,7 @@ def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
             acc[i, k] = j[2]
 
 
-@kernel
+@kernel(inline="always")
 def jinv_position_kernel(c, out):
     """Closed-form ∂(robot positions)/∂(position cluster variables) into ``out`` (2n, 2n).
 

@@ -56,7 +56,7 @@ def empty_accumulators(batch: int) -> np.ndarray:
     return acc
 
 
-@kernel
+@kernel(inline="always")
 def update(acc, t, dt, signals, saturated, wheel_peak, V):
     """Add one control step to a run's accumulator (kernel).
 

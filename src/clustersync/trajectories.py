@@ -75,7 +75,7 @@ TWO_PI = 2.0 * math.pi
 # compiled evaluation (the only implementation)
 
 
-@kernel
+@kernel(inline="always")
 def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
     """Evaluate m signals and their first two derivatives at one time (numba kernel).
 
