@@ -1,0 +1,934 @@
+"""The ROS 2 bridge: the scenario's controller driving robots over DDS, with safety checks.
+
+:class:`Bridge` reads each robot's pose (``geometry_msgs/PoseStamped`` from a motion-capture
+driver on ``/<ns>/pose``, or ``nav_msgs/Odometry`` on ``/<ns>/odom``, per ``[ros]``), runs
+:func:`clustersync.controllers.controller_step` at ``controller.rate_hz`` against the
+desired trajectory (its clock starts when control starts) and publishes
+``geometry_msgs/Twist`` (or ``TwistStamped``) on ``/<ns>/cmd_vel``. No ROS installation is
+needed: the messages are spoken on the wire with Cyclone DDS (:mod:`.messages`, :mod:`.dds`).
+
+The decisions live in :class:`ControlCore`, which has no DDS in it (deterministic, tested
+with synthetic poses and times); :class:`Bridge` adds the DDS readers and writers, the
+periodic loop and its timing.
+
+Safety (every rule below stops **every** robot with a zero Twist, published every period
+while it holds; control resumes by itself when the cause is gone, restarting the controller
+from the current poses while the trajectory clock keeps running):
+
+* **saturation** — every command is saturated to the robot's limits (v, ω, wheel speeds),
+  whatever ``controller.saturation`` says (``"none"`` falls back to curvature scaling), and a
+  non-finite command stops the team;
+* **watchdog** — the latest accepted pose of some robot is older than
+  ``ros.watchdog_periods`` control periods (reception time on this computer, so the robots'
+  clocks do not matter);
+* **bad poses** — NaN/inf poses, and jumps farther than ``ros.max_jump`` + v_max × (time
+  since that robot's previous accepted pose) (physically impossible), are rejected and
+  counted; they do not refresh the watchdog;
+* **singular formation** — :func:`clustersync.kinematics.formation_conditioning` reports the
+  measured formation near-singular (outside the operational limits);
+* **e-stop** — ``std_msgs/Bool`` true on ``ros.estop_topic`` stops until false arrives;
+* **shutdown** — :meth:`Bridge.shutdown` (called on SIGINT/SIGTERM and on any error)
+  publishes zero commands to every robot several times and waits for the acknowledgements.
+
+Start-up (:meth:`Bridge.wait_for_robots`) refuses to start, with a
+:class:`~clustersync.errors.ClusterSyncError` naming the problem, unless every robot's pose
+arrives within ``ros.startup_timeout``, the robots are in the scenario's order and
+chirality (a clockwise start is refused with ``controller.signed_beta = false``, and a
+start whose turning sense differs from the scenario's start, as two swapped namespaces give,
+is refused always) and the measured start and the desired trajectory are within the
+operational limits.
+
+Logging: an optional ``logger`` (duck-typed; e.g. the rosbag2 writer of
+``clustersync.hardware.bag``) gets ``pose(t_ns, robot_index, x, y, yaw)`` for every
+accepted pose, ``command(t_ns, robot_index, v, omega)`` for every command sent (or computed,
+with ``dry_run``), ``internals(t_ns, diagnostics)`` (the controller's
+:class:`~clustersync.controllers.Diagnostics` of the step, no batch axes) when the
+controller ran, ``event(t_ns, text)`` for safety events and ``close()`` at the end.
+``t_ns`` is wall-clock time (ns since the epoch, as ROS stamps), ``robot_index`` is 0-based
+in the scenario's robot order.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import sys
+import threading
+import time
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from ..controllers import Diagnostics, controller_init, controller_step
+from ..errors import ClusterSyncError
+from ..gains import N_POSITION_VARS
+from ..kinematics import check_operational_limits, cluster_forward, formation_conditioning
+from ..robots import saturate
+from ..scenario import Scenario
+from ..trajectories import eval_trajectory_kernel
+from . import messages as msg
+from .dds import (
+    COMMAND_QOS,
+    ESTOP_QOS,
+    SENSOR_QOS,
+    dds_topic,
+    open_participant,
+    resolve_domain_id,
+    ros_topic,
+)
+
+__all__ = ["Bridge", "BridgeCounters", "BridgeStats", "ControlCore", "StepOutput",
+           "bridge_topics", "enable_realtime"]
+
+_NS = 1_000_000_000
+
+
+def bridge_topics(s: Scenario) -> dict[str, list[str] | str]:
+    """The ROS 2 topics of a scenario's bridge.
+
+    Parameters
+    ----------
+    s : Scenario
+
+    Returns
+    -------
+    dict
+        ``"input"`` (one per robot: pose or odometry topic, per ``ros.input``), ``"pose"``,
+        ``"odom"``, ``"cmd"`` (lists, one per robot) and ``"estop"`` (str).
+    """
+    ros = s.ros
+    ns = ros.robot_namespaces(s.robots.count)
+    pose = [ros_topic(x, ros.pose_topic) for x in ns]
+    odom = [ros_topic(x, ros.odom_topic) for x in ns]
+    return {"input": pose if ros.input == "pose" else odom, "pose": pose, "odom": odom,
+            "cmd": [ros_topic(x, ros.cmd_topic) for x in ns],
+            "estop": ros_topic("", ros.estop_topic)}
+
+
+def enable_realtime(priority: int = 50) -> str | None:
+    """Put this process under the SCHED_FIFO real-time policy (Linux, needs CAP_SYS_NICE).
+
+    Call it before the DDS participant exists, so that Cyclone DDS's receive threads
+    inherit the policy. On a loaded computer it removes most missed periods.
+
+    Parameters
+    ----------
+    priority : int
+        SCHED_FIFO priority, 1 (lowest) … 99.
+
+    Returns
+    -------
+    str or None
+        None on success, else why it was not possible (the process keeps its policy).
+    """
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError, ValueError) as exc:
+        return f"SCHED_FIFO unavailable ({exc}); running with the default scheduler"
+    return None
+
+
+# ---------------------------------------------------------------------------------------
+# the decision logic (no DDS)
+
+
+@dataclass
+class BridgeCounters:
+    """What the bridge counted (all since construction).
+
+    Attributes
+    ----------
+    poses_accepted : list of int
+        Accepted poses per robot.
+    rejected_nonfinite, rejected_jump : int
+        Poses rejected for a NaN/inf value, and for an impossible jump.
+    watchdog_stops, singular_stops, estop_stops, command_stops : int
+        Stop episodes (rising edges) per cause: stale pose, near-singular formation, e-stop,
+        non-finite command.
+    periods : int
+        Control periods processed (steps taken, stopped or not).
+    stopped_periods : int
+        Periods in which zero commands were sent because of a stop.
+    missed_periods : int
+        Periods skipped because the loop woke too late, plus periods whose commands went
+        out after the next period had begun.
+    saturated_commands : int
+        Commands the final saturation changed (should stay 0: the controller saturates).
+    """
+
+    poses_accepted: list[int]
+    rejected_nonfinite: int = 0
+    rejected_jump: int = 0
+    watchdog_stops: int = 0
+    singular_stops: int = 0
+    estop_stops: int = 0
+    command_stops: int = 0
+    periods: int = 0
+    stopped_periods: int = 0
+    missed_periods: int = 0
+    saturated_commands: int = 0
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain dict (JSON-serialisable)."""
+        return {k: (list(v) if isinstance(v, list) else v) for k, v in self.__dict__.items()}
+
+
+class StepOutput:
+    """Result of one :meth:`ControlCore.step`.
+
+    Attributes
+    ----------
+    commands : ndarray, shape (n, 2)
+        (v m/s, ω rad/s) per robot, saturated; zeros while stopped.
+    stopped : tuple of str
+        Active stop causes (``"estop"``, ``"watchdog"``, ``"singular"``, ``"command"``);
+        empty when the controller drove the robots.
+    diagnostics : Diagnostics or None
+        The controller's signals of this step (None when it did not run).
+    events : list of str
+        Safety events raised by this step (also sent to the logger).
+    """
+
+    __slots__ = ("commands", "diagnostics", "events", "stopped")
+
+    def __init__(self, commands, stopped, diagnostics, events) -> None:
+        self.commands = commands
+        self.stopped = stopped
+        self.diagnostics = diagnostics
+        self.events = events
+
+
+def _desired_cluster(traj, times: np.ndarray, n: int) -> np.ndarray:
+    """Full cluster vectors (φ = 0) of the desired trajectory at ``times``, for the limit
+    check (which looks at p, q, β_c or d only)."""
+    c = traj.evaluate(times)[0]
+    if n == 3:
+        full = np.zeros((len(times), 9))
+        full[:, :3], full[:, 6:] = c[:, :3], c[:, 3:]
+    else:
+        full = np.zeros((len(times), 6))
+        full[:, :3], full[:, 5] = c[:, :3], c[:, 3]
+    return full
+
+
+class ControlCore:
+    """The bridge's decisions, fed with poses and times (no DDS, no clock of its own).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Controller, robot limits, trajectory and ``[ros]`` safety settings.
+    logger : object, optional
+        Duck-typed logger (see the module docstring); None = no logging.
+    names : sequence of str, optional
+        Robot names for messages (default the ``[ros]`` namespaces).
+
+    Notes
+    -----
+    Times are integers in ns: ``now_ns`` on a monotonic clock (watchdog and jump checks),
+    ``wall_ns`` since the epoch (logger stamps).
+    """
+
+    def __init__(self, scenario: Scenario, logger=None, names=None) -> None:
+        self.scenario = scenario
+        self.n = n = scenario.robots.count
+        self.config = scenario.controller_config()
+        self.params = self.config.params()
+        self.robot = scenario.robot()
+        self.trajectory = scenario.trajectory_object()
+        self.ros = scenario.ros
+        self.names = list(names or scenario.ros.robot_namespaces(n))
+        self.period_ns = round(_NS / scenario.controller.rate_hz)
+        self.watchdog_ns = round(scenario.ros.watchdog_periods * _NS
+                                 / scenario.controller.rate_hz)
+        self.sat_mode = (self.config.saturation if self.config.saturation != "none"
+                         else "curvature")
+        self.logger = logger
+        self.poses = np.full((n, 3), np.nan)
+        self.pose_ns = [None] * n  # monotonic reception time of the latest accepted pose
+        self.counters = BridgeCounters(poses_accepted=[0] * n)
+        self.estop = False
+        self.state: np.ndarray | None = None
+        self._active: set[str] = set()
+        self._zero = np.zeros((n, 2))
+        self._coeffs = np.ascontiguousarray(self.trajectory.coefficients())
+        self._jets = np.zeros((3, N_POSITION_VARS[n]))
+
+    # -- input ----------------------------------------------------------------------------
+
+    def event(self, wall_ns: int, text: str) -> str:
+        """Record a safety event (logger and the returned text)."""
+        if self.logger is not None:
+            self.logger.event(int(wall_ns), text)
+        return text
+
+    def offer_pose(self, i: int, x: float, y: float, yaw: float, now_ns: int,
+                   wall_ns: int) -> bool:
+        """Offer a measured pose of robot ``i`` (0-based); return whether it was accepted.
+
+        Rejected: a non-finite value, or a position farther from the robot's previous
+        accepted one than ``ros.max_jump`` + v_max × (time between them). Rejections are
+        counted and logged as events; they do not refresh the watchdog.
+        """
+        name = self.names[i]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
+            self.counters.rejected_nonfinite += 1
+            self.event(wall_ns, f"rejected pose of {name}: non-finite ({x!r}, {y!r}, {yaw!r})")
+            return False
+        last = self.pose_ns[i]
+        if last is not None:
+            jump = math.hypot(x - self.poses[i, 0], y - self.poses[i, 1])
+            allowed = self.ros.max_jump + self.robot.v_max * max(0, now_ns - last) / _NS
+            if jump > allowed:
+                self.counters.rejected_jump += 1
+                self.event(wall_ns, f"rejected pose of {name}: jump of {jump:.3f} m > "
+                                    f"{allowed:.3f} m (ros.max_jump + v_max × elapsed)")
+                return False
+        self.poses[i] = (x, y, math.remainder(yaw, 2 * math.pi))
+        self.pose_ns[i] = now_ns
+        self.counters.poses_accepted[i] += 1
+        if self.logger is not None:
+            self.logger.pose(int(wall_ns), i, float(x), float(y), float(self.poses[i, 2]))
+        return True
+
+    def offer_estop(self, value: bool, wall_ns: int) -> None:
+        """E-stop message: true stops every robot (from the next period) until false."""
+        self.estop = bool(value)
+
+    # -- start-up -------------------------------------------------------------------------
+
+    def missing(self) -> list[int]:
+        """Robots (0-based) without an accepted pose yet."""
+        return [i for i in range(self.n) if self.pose_ns[i] is None]
+
+    def check_start(self, duration: float | None = None) -> None:
+        """Refuse to start unless the measured start fits the scenario.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Seconds of control to come (default the scenario's duration): the desired
+            trajectory is checked over it.
+
+        Raises
+        ------
+        ClusterSyncError
+            A robot has no pose; the robots are in clockwise order with the unsigned β
+            (``controller.signed_beta = false``); their turning sense differs from the
+            scenario's start (swapped namespaces); the measured formation or the desired
+            trajectory is outside the operational limits.
+        """
+        s, n = self.scenario, self.n
+        missing = self.missing()
+        if missing:
+            who = ", ".join(self.names[i] for i in missing)
+            raise ClusterSyncError(f"start-up: no pose from {who}")
+        P = self.poses.copy()
+        fmt = "; ".join(f"{self.names[i]} at ({P[i, 0]:.3f}, {P[i, 1]:.3f}) m, "
+                        f"{math.degrees(P[i, 2]):.0f}°" for i in range(n))
+        try:
+            c = cluster_forward(P)
+        except ClusterSyncError as exc:
+            raise ClusterSyncError(f"start-up: the measured formation is singular ({exc}); "
+                                   f"measured {fmt}") from None
+        if n == 3:
+            beta = float(c[8])
+            expected = float(cluster_forward(s.initial_poses())[8])
+            order = " → ".join(self.names)
+            if beta < 0 and not s.controller.signed_beta:
+                raise ClusterSyncError(
+                    f"start-up: the robots are in clockwise order {order} (β_c = "
+                    f"{math.degrees(beta):.0f}°) but controller.signed_beta = false (the "
+                    "paper's unsigned β) only handles counter-clockwise formations; renumber "
+                    f"the robots (ros.namespaces) or set signed_beta = true; measured {fmt}")
+            if (beta < 0) != (expected < 0):
+                sense = ("clockwise", "counter-clockwise")
+                raise ClusterSyncError(
+                    f"start-up: the robots are in {sense[beta >= 0]} order {order} but the "
+                    f"scenario's start is {sense[expected >= 0]}; two robots are swapped "
+                    "(check ros.namespaces against the robots' positions) or "
+                    f"robots.initial_poses does not describe this start; measured {fmt}")
+        rep = formation_conditioning(P)
+        if bool(rep.near_singular):
+            raise ClusterSyncError(f"start-up: the measured formation is outside the "
+                                   f"operational limits ({'; '.join(rep.reasons())}); "
+                                   f"measured {fmt}")
+        times = np.linspace(0.0, s.duration if duration is None else duration, 2001)
+        bad = check_operational_limits(_desired_cluster(self.trajectory, times, n),
+                                       name="desired trajectory")
+        if bad:
+            raise ClusterSyncError(f"start-up: {'; '.join(bad)} (trajectory)")
+
+    def start(self) -> None:
+        """Initialise the controller at the latest poses (call after :meth:`check_start`)."""
+        self.state = controller_init(self.poses, self.config)
+        self._active.clear()
+
+    def rehearse(self) -> None:
+        """Run this period's kernels once on the latest poses and throw the results away.
+
+        Called shortly before a deadline, it brings the code and data of a step back into
+        the CPU caches after the idle part of the period, so the real step that follows runs
+        hot (on a 2-core VM: median pose-in → command-out 1.7 → 0.7 ms at 50 Hz). Nothing
+        is kept: the controller step and the conditioning report are pure.
+        """
+        if self.state is None or not np.all(np.isfinite(self.poses)):
+            return
+        try:
+            res = controller_step(self.poses, self._jets, self.state, self.config,
+                                  self.params)
+            saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
+            formation_conditioning(self.poses)
+        except ClusterSyncError:  # a singular formation: step() will stop the team
+            pass
+
+    def warm_up(self) -> None:
+        """Run every compiled kernel of a step once (at the scenario's start poses, nothing
+        kept), so the first real period does not pay numba's compile or cache load."""
+        P = self.scenario.initial_poses()
+        state = controller_init(P, self.config)
+        eval_trajectory_kernel(self._coeffs, 0.0, self._jets[0], self._jets[1], self._jets[2])
+        res = controller_step(P, self._jets, state, self.config, self.params)
+        saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
+        formation_conditioning(P)
+
+    # -- one period -----------------------------------------------------------------------
+
+    _cleared: ClassVar[dict[str, str]] = {"watchdog": "watchdog: every pose fresh again",
+                "singular": "singular: formation back within the operational limits",
+                "estop": "e-stop: released", "command": "command: controller output finite "
+                                                        "again"}
+
+    def _set(self, cause: str, on: bool, wall_ns: int, text_on: str, events: list[str]
+             ) -> None:
+        if on and cause not in self._active:
+            self._active.add(cause)
+            attr = {"watchdog": "watchdog_stops", "singular": "singular_stops",
+                    "estop": "estop_stops", "command": "command_stops"}[cause]
+            setattr(self.counters, attr, getattr(self.counters, attr) + 1)
+            events.append(self.event(wall_ns, text_on))
+        elif not on and cause in self._active:
+            self._active.discard(cause)
+            events.append(self.event(wall_ns, self._cleared[cause]))
+
+    def step(self, k: int, now_ns: int, wall_ns: int) -> StepOutput:
+        """Control period ``k`` (trajectory time k / rate_hz since control start).
+
+        Parameters
+        ----------
+        k : int
+            Period index since control started.
+        now_ns : int
+            Monotonic time of the step (ns), for the pose ages.
+        wall_ns : int
+            Wall-clock time (ns since the epoch), for the logger.
+
+        Returns
+        -------
+        StepOutput
+        """
+        if self.state is None:
+            raise ClusterSyncError("ControlCore.step: call start() first")
+        self.counters.periods += 1
+        events: list[str] = []
+        was_stopped = bool(self._active)
+        self._set("estop", self.estop, wall_ns, "e-stop: stopping all robots", events)
+        ages = [(now_ns - t) if t is not None else math.inf for t in self.pose_ns]
+        stale = [i for i in range(self.n) if ages[i] > self.watchdog_ns]
+        text = ("watchdog: " + ", ".join(
+            f"{self.names[i]} pose {ages[i] / 1e6:.0f} ms old" for i in stale)
+            + f" (> {self.watchdog_ns / 1e6:.0f} ms = {self.ros.watchdog_periods:g} control "
+              "periods): stopping all robots") if stale else ""
+        self._set("watchdog", bool(stale), wall_ns, text, events)
+        if not stale:
+            try:
+                rep = formation_conditioning(self.poses)
+                near = bool(rep.near_singular)
+                why = "; ".join(rep.reasons()) if near else ""
+            except ClusterSyncError as exc:  # exactly singular (coincident, collinear)
+                near, why = True, str(exc)
+            self._set("singular", near, wall_ns, f"singular: formation near-singular ({why})"
+                      ": stopping all robots" if near else "", events)
+        diag = None
+        commands = self._zero
+        if not (self._active - {"command"}):
+            if was_stopped:
+                self.state = controller_init(self.poses, self.config)
+                if "command" not in self._active:
+                    events.append(self.event(wall_ns, "control resumes (controller restarted "
+                                                      "at the current poses)"))
+            jets = self._jets
+            eval_trajectory_kernel(self._coeffs, k * self.period_ns / _NS, jets[0], jets[1],
+                                   jets[2])
+            res = controller_step(self.poses, jets, self.state, self.config, self.params)
+            raw = res.commands
+            v, w, _ = saturate(raw[:, 0], raw[:, 1], self.robot, self.sat_mode)
+            changed = (np.abs(v - raw[:, 0]) > 1e-9) | (np.abs(w - raw[:, 1]) > 1e-9)
+            self.counters.saturated_commands += int(np.count_nonzero(changed))
+            bad = not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))
+                       and np.all(np.isfinite(res.state)))
+            self._set("command", bad, wall_ns, "command: non-finite controller output: "
+                      "stopping all robots", events)
+            if not bad:
+                self.state = res.state
+                commands = np.column_stack([v, w])
+            diag = res.diagnostics
+        if self._active:
+            self.counters.stopped_periods += 1
+        return StepOutput(commands, tuple(sorted(self._active)), diag, events)
+
+
+# ---------------------------------------------------------------------------------------
+# the DDS node
+
+
+class _SafeLogger:
+    """Forward to the user's logger; if it raises, report once and stop logging (a broken
+    log must not take the robots' control loop down with it)."""
+
+    def __init__(self, logger, say: Callable[[str], None]) -> None:
+        self._logger = logger
+        self._say = say
+
+    def _call(self, name: str, *args) -> None:
+        if self._logger is None:
+            return
+        try:
+            getattr(self._logger, name)(*args)
+        except Exception as exc:  # any logger failure
+            self._logger = None
+            self._say(f"logger failed ({type(exc).__name__}: {exc}); logging stopped, "
+                      "control continues")
+
+    def pose(self, *a):
+        self._call("pose", *a)
+
+    def command(self, *a):
+        self._call("command", *a)
+
+    def internals(self, *a):
+        self._call("internals", *a)
+
+    def event(self, *a):
+        self._call("event", *a)
+
+    def close(self):
+        self._call("close")
+
+
+@dataclass
+class BridgeStats:
+    """Per-period timing of a bridge run (ns, int64 arrays, one entry per period).
+
+    Attributes
+    ----------
+    latency : ndarray
+        Pose-in → command-out: from the instant the step took the latest poses from DDS to
+        the instant its last command was handed to DDS (controller, safety checks and
+        writes).
+    wake_late : ndarray
+        How late the loop woke after the period's deadline.
+    pose_delivery : ndarray
+        Per accepted pose sample: reception in the bridge − the writer's source timestamp
+        (wall clocks; meaningful on one machine).
+    counters : BridgeCounters
+    period_ns : int
+    """
+
+    latency: np.ndarray
+    wake_late: np.ndarray
+    pose_delivery: np.ndarray
+    counters: BridgeCounters
+    period_ns: int
+
+    def summary(self) -> dict[str, object]:
+        """Medians, 99th percentiles and maxima (ms) and the counters, JSON-serialisable."""
+        def q(a, p):
+            return float(np.percentile(a, p)) / 1e6 if len(a) else float("nan")
+
+        out: dict[str, object] = {"periods": len(self.latency),
+                                  "period_ms": self.period_ns / 1e6}
+        for name in ("latency", "wake_late", "pose_delivery"):
+            a = getattr(self, name)
+            out[f"{name}_median_ms"] = q(a, 50)
+            out[f"{name}_p99_ms"] = q(a, 99)
+            out[f"{name}_max_ms"] = float(a.max()) / 1e6 if len(a) else float("nan")
+        out.update(self.counters.as_dict())
+        return out
+
+
+@dataclass
+class _Timing:
+    latency: array = field(default_factory=lambda: array("q"))
+    wake_late: array = field(default_factory=lambda: array("q"))
+    pose_delivery: array = field(default_factory=lambda: array("q"))
+    period: array = field(default_factory=lambda: array("q"))
+    overruns: array = field(default_factory=lambda: array("q"))
+    skips: array = field(default_factory=lambda: array("q"))
+
+
+class Bridge:
+    """The scenario's controller driving robots over DDS (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Robots, controller, trajectory and the ``[ros]`` section (namespaces, input, topics,
+        twist_stamped, estop_topic, domain_id, watchdog_periods, max_jump,
+        startup_timeout).
+    interface : str, optional
+        Network interface to use (``"wlan0"``); None = loopback only (default).
+    peers : sequence of str
+        Extra unicast discovery peers (with ``interface``).
+    dry_run : bool
+        Compute and log, publish nothing (no command writer is even created).
+    logger : object, optional
+        Duck-typed logger (``pose``, ``command``, ``internals``, ``event``, ``close``).
+    participant : DomainParticipant, optional
+        Use this participant instead of opening one (tests).
+    echo : callable, optional
+        Called with each human-readable status line (default: print to stderr); None
+        silences.
+    rehearse_ms : float
+        Milliseconds before each deadline at which :meth:`ControlCore.rehearse` warms the
+        caches (0 = off).
+    spin_ms : float
+        Milliseconds before each deadline from which the loop polls DDS in a busy loop
+        instead of sleeping, for a precise wake-up (0 = off).
+
+    Raises
+    ------
+    ClusterSyncError
+        Bad ``ROS_DOMAIN_ID`` or interface.
+    """
+
+    def __init__(self, scenario: Scenario, *, interface: str | None = None,
+                 peers: tuple[str, ...] | list[str] = (), dry_run: bool = False,
+                 logger=None, participant=None,
+                 echo: Callable[[str], None] | None = lambda s: print(s, file=sys.stderr,
+                                                                      flush=True),
+                 rehearse_ms: float = 1.5, spin_ms: float = 0.3) -> None:
+        from cyclonedds.core import (
+            GuardCondition,
+            InstanceState,
+            ReadCondition,
+            SampleState,
+            ViewState,
+            WaitSet,
+        )
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+
+        self.scenario = scenario
+        self.n = n = scenario.robots.count
+        self.ros = ros = scenario.ros
+        self.dry_run = dry_run
+        self.echo = echo
+        self.logger = None if logger is None else _SafeLogger(logger, self._say)
+        self.topics = bridge_topics(scenario)
+        self.names = list(ros.robot_namespaces(n))
+        self.core = ControlCore(scenario, self.logger, self.names)
+        self.domain_id = resolve_domain_id(ros.domain_id)
+        self.interface = interface
+        self.participant = participant if participant is not None else open_participant(
+            self.domain_id, interface, peers)
+        p = self.participant
+        in_type = msg.PoseStamped if ros.input == "pose" else msg.Odometry
+        self._readers = [DataReader(p, Topic(p, dds_topic(t), in_type),
+                                    qos=SENSOR_QOS.reader()) for t in self.topics["input"]]
+        self._estop = DataReader(p, Topic(p, dds_topic(self.topics["estop"]), msg.Bool),
+                                 qos=ESTOP_QOS.reader())
+        cmd_type = msg.TwistStamped if ros.twist_stamped else msg.Twist
+        self._writers = [] if dry_run else [
+            DataWriter(p, Topic(p, dds_topic(t), cmd_type), qos=COMMAND_QOS.writer())
+            for t in self.topics["cmd"]]
+        mask = SampleState.NotRead | ViewState.Any | InstanceState.Any
+        self._waitset = WaitSet(p)
+        self._conds = [ReadCondition(r, mask) for r in (*self._readers, self._estop)]
+        for c in self._conds:
+            self._waitset.attach(c)
+        self._guard = GuardCondition(p)
+        self._waitset.attach(self._guard)
+        if not (0 <= rehearse_ms < 1e3 and 0 <= spin_ms < 1e3):
+            raise ClusterSyncError(f"rehearse_ms, spin_ms: expected values in [0, 1000), got "
+                                   f"{rehearse_ms!r}, {spin_ms!r}")
+        self._rehearse_ns = round(rehearse_ms * 1e6)
+        self._spin_ns = round(spin_ms * 1e6)
+        self._stop = threading.Event()
+        self._stop_reason = ""
+        self._timing = _Timing()
+        self._closed = False
+        self._zero_sent = False
+
+    # -- helpers --------------------------------------------------------------------------
+
+    def _say(self, text: str) -> None:
+        if self.echo is not None:
+            self.echo(text)
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to stop (thread- and signal-safe); :meth:`run` then shuts down."""
+        self._stop_reason = reason
+        self._stop.set()
+        self._guard.set(True)
+
+    @property
+    def stop_requested(self) -> bool:
+        """Whether :meth:`request_stop` was called."""
+        return self._stop.is_set()
+
+    def _drain(self) -> None:
+        """Take every pending pose and e-stop sample and offer them to the core."""
+        core = self.core
+        delivery = self._timing.pose_delivery
+        for i, reader in enumerate(self._readers):
+            samples = reader.take(N=64)
+            if not samples:
+                continue
+            now = time.monotonic_ns()  # reception: when the bridge got the samples
+            wall = time.time_ns()
+            for s in samples:
+                info = s.sample_info
+                if not info.valid_data:
+                    continue
+                x, y, yaw = msg.planar_pose(s)
+                if core.offer_pose(i, x, y, yaw, now, wall):
+                    delivery.append(wall - info.source_timestamp)
+        for s in self._estop.take(N=64):
+            if s.sample_info.valid_data:
+                core.offer_estop(s.data, time.time_ns())
+
+    def _wait_until(self, deadline_ns: int) -> None:
+        """Take samples as they arrive until the monotonic ``deadline_ns`` (or a stop)."""
+        while True:
+            self._drain()
+            remaining = deadline_ns - time.monotonic_ns()
+            if remaining <= 0 or self._stop.is_set():
+                return
+            self._waitset.wait(remaining)
+
+    def _await_deadline(self, deadline_ns: int) -> None:
+        """Sleep (taking samples as they come) until the deadline, rehearsing the step
+        ``rehearse_ms`` before it and polling in a busy loop for the last ``spin_ms``."""
+        period = self.core.period_ns
+        if 0 < self._rehearse_ns < period:
+            self._wait_until(deadline_ns - self._rehearse_ns)
+            if self._stop.is_set():
+                return
+            if time.monotonic_ns() < deadline_ns - self._spin_ns:
+                self.core.rehearse()
+        if 0 < self._spin_ns < period:
+            self._wait_until(deadline_ns - self._spin_ns)
+            while not self._stop.is_set() and time.monotonic_ns() < deadline_ns:
+                self._drain()
+        else:
+            self._wait_until(deadline_ns)
+
+    def _publish(self, commands: np.ndarray, wall_ns: int) -> None:
+        if self.dry_run:
+            return
+        stamped = self.ros.twist_stamped
+        for i, w in enumerate(self._writers):
+            v, om = float(commands[i, 0]), float(commands[i, 1])
+            w.write(msg.twist_stamped(v, om, wall_ns) if stamped else msg.twist(v, om))
+
+    # -- public ---------------------------------------------------------------------------
+
+    def wait_for_robots(self, timeout: float | None = None,
+                        duration: float | None = None) -> np.ndarray:
+        """Wait until every robot's pose has arrived, then run the start-up checks.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Seconds (default ``ros.startup_timeout``).
+        duration : float, optional
+            Seconds of control to come, for :meth:`ControlCore.check_start`.
+
+        Returns
+        -------
+        ndarray, shape (n, 3)
+            The measured start.
+
+        Raises
+        ------
+        ClusterSyncError
+            A robot was not seen in time (the message names it, its topic and type, the
+            domain and the interface), or :meth:`ControlCore.check_start` refused.
+        """
+        timeout = self.ros.startup_timeout if timeout is None else float(timeout)
+        self.core.warm_up()
+        self._say(f"waiting up to {timeout:g} s for every robot's pose ...")
+        end = time.monotonic_ns() + round(timeout * _NS)
+        while self.core.missing() and not self._stop.is_set():
+            if time.monotonic_ns() >= end:
+                break
+            self._wait_until(min(end, time.monotonic_ns() + 50_000_000))
+        self._drain()
+        missing = self.core.missing()
+        if missing and not self._stop.is_set():
+            kind = "geometry_msgs/PoseStamped" if self.ros.input == "pose" else "nav_msgs/Odometry"
+            what = ", ".join(f"{self.names[i]} ({self.topics['input'][i]})" for i in missing)
+            where = (f"interface {self.interface}" if self.interface else
+                     "loopback only (use --interface to reach robots on a network)")
+            raise ClusterSyncError(
+                f"start-up: no {kind} from {what} within ros.startup_timeout = {timeout:g} s "
+                f"(domain {self.domain_id}, {where}); seen: "
+                f"{', '.join(self.names[i] for i in range(self.n) if i not in missing) or 'none'}")
+        if self._stop.is_set():
+            return self.core.poses.copy()
+        self.core.check_start(duration)
+        return self.core.poses.copy()
+
+    def run(self, duration: float | None = None, *, wait: bool = True,
+            status_every: float = 5.0) -> BridgeStats:
+        """Start-up checks, then control until ``duration`` or a stop request; then stop.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Seconds of control (default the scenario's ``duration``).
+        wait : bool
+            Run :meth:`wait_for_robots` first (default).
+        status_every : float
+            Seconds between status lines (0 = none).
+
+        Returns
+        -------
+        BridgeStats
+
+        Raises
+        ------
+        ClusterSyncError
+            Start-up refused. Zero commands are sent before any exception leaves.
+        """
+        duration = self.scenario.duration if duration is None else float(duration)
+        try:
+            self.core.warm_up()
+            if wait:
+                try:
+                    self.wait_for_robots(duration=duration)
+                except ClusterSyncError as exc:
+                    self._stop_reason = "start-up refused"
+                    self.core.event(time.time_ns(), str(exc))
+                    raise
+            if not self._stop.is_set():
+                self._loop(duration, status_every)
+        finally:
+            self.shutdown()
+        return self.stats()
+
+    def _loop(self, duration: float, status_every: float) -> None:
+        core = self.core
+        T = core.period_ns
+        k_end = math.floor(duration * _NS / T + 1e-9)
+        core.start()
+        gc.collect()
+        gc.freeze()  # start-up objects leave the collector's view: short, rare GC pauses
+        timing = self._timing
+        logger = self.logger
+        t0 = time.monotonic_ns()
+        core.event(time.time_ns(), f"control started: {self.n} robots at "
+                                   f"{self.scenario.controller.rate_hz:g} Hz for {duration:g} s"
+                                   + (" (dry run: nothing published)" if self.dry_run else ""))
+        self._say(f"control started ({'dry run, ' if self.dry_run else ''}"
+                  f"{self.scenario.controller.rate_hz:g} Hz, {duration:g} s)")
+        next_status = status_every
+        k = 0
+        while k <= k_end and not self._stop.is_set():
+            deadline = t0 + k * T
+            self._await_deadline(deadline)
+            if self._stop.is_set():
+                break
+            t_in = time.monotonic_ns()
+            late = t_in - deadline
+            if late >= T:  # woke after the next deadline: skip the periods that passed
+                skip = late // T
+                core.counters.missed_periods += int(skip)
+                timing.skips.append(k)
+                k += int(skip)
+                if k > k_end:
+                    break
+                deadline = t0 + k * T
+                late = t_in - deadline
+            self._drain()
+            wall = time.time_ns()
+            out = core.step(k, t_in, wall)
+            self._publish(out.commands, wall)
+            t_out = time.monotonic_ns()
+            timing.latency.append(t_out - t_in)
+            timing.wake_late.append(late)
+            timing.period.append(k)
+            if t_out > deadline + T:
+                core.counters.missed_periods += 1
+                timing.overruns.append(k)
+            if logger is not None:
+                for i in range(self.n):
+                    logger.command(wall, i, float(out.commands[i, 0]),
+                                   float(out.commands[i, 1]))
+                if out.diagnostics is not None:
+                    logger.internals(wall, out.diagnostics)
+            for e in out.events:
+                self._say(f"[{k * T / _NS:8.2f} s] {e}")
+            if status_every and self.echo is not None and k * T / _NS >= next_status:
+                next_status += status_every
+                self._say(self._status(k, out))
+            k += 1
+
+    def _status(self, k: int, out: StepOutput) -> str:
+        c = self.core.counters
+        lat = np.frombuffer(self._timing.latency, dtype=np.int64)[-500:]
+        d = out.diagnostics
+        err = (f"tracking {float(np.sqrt(np.sum(d.e ** 2))):.3f} m"
+               if isinstance(d, Diagnostics) else f"stopped ({', '.join(out.stopped)})")
+        return (f"[{k * self.core.period_ns / _NS:8.2f} s] {err}; latency p99 "
+                f"{np.percentile(lat, 99) / 1e6:.2f} ms; rejected {c.rejected_nonfinite} "
+                f"non-finite + {c.rejected_jump} jumps; stops: watchdog {c.watchdog_stops}, "
+                f"singular {c.singular_stops}, e-stop {c.estop_stops}; missed "
+                f"{c.missed_periods}")
+
+    def shutdown(self, repeats: int = 5, spacing: float = 0.01) -> None:
+        """Publish zero commands to every robot ``repeats`` times, then wait for the acks.
+
+        Idempotent; also closes the logger. Called by :meth:`run` on every exit path.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        wall = time.time_ns()
+        if not self.dry_run:
+            zero = np.zeros((self.n, 2))
+            for r in range(repeats):
+                self._publish(zero, time.time_ns())
+                if r + 1 < repeats:
+                    time.sleep(spacing)
+            for w in self._writers:
+                try:
+                    w.wait_for_acks(500_000_000)
+                except Exception:
+                    pass
+            self._zero_sent = True
+        reason = self._stop_reason or "end of run"
+        text = (f"shutdown ({reason}): zero commands sent to all robots" if not self.dry_run
+                else f"shutdown ({reason}) (dry run)")
+        self.core.event(wall, text)
+        if self.logger is not None:
+            if not self.dry_run:
+                for i in range(self.n):
+                    self.logger.command(wall, i, 0.0, 0.0)
+            self.logger.close()
+        self._say(text)
+
+    def stats(self) -> BridgeStats:
+        """Timing and counters so far."""
+        t = self._timing
+        return BridgeStats(np.frombuffer(t.latency, dtype=np.int64).copy(),
+                           np.frombuffer(t.wake_late, dtype=np.int64).copy(),
+                           np.frombuffer(t.pose_delivery, dtype=np.int64).copy(),
+                           self.core.counters, self.core.period_ns)

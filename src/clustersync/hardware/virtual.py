@@ -1,0 +1,275 @@
+"""Virtual TurtleBot3s on DDS: the simulator's plant behind ROS 2 topics.
+
+:class:`VirtualRobots` stands in for the robots and their motion-capture system, so the
+whole bridge loop runs on one machine. Per robot it subscribes to ``/<ns>/cmd_vel``
+(``geometry_msgs/Twist``, or ``TwistStamped`` with ``ros.twist_stamped``) and publishes
+``geometry_msgs/PoseStamped`` on ``/<ns>/pose`` and/or ``nav_msgs/Odometry`` on
+``/<ns>/odom`` at the capture rate, starting from :meth:`Scenario.initial_poses`.
+
+The plant and the sensing are the simulator's own compiled kernels (``clustersync._engine``:
+exact unicycle arcs under zero-order hold, the robot's wheel-speed limits, the first-order
+motor lag, command delay, blocked robot / wheel slip / drift disturbances; motion-capture
+noise, latency and dropouts with the scenario's seed), stepped once per capture period with
+the latest command received (kicks are applied here, at their time). A dropped capture
+sample is not published, as a real motion-capture system would not.
+
+Fault injection for tests: stop publishing one robot's pose for an interval (``holds``),
+publish one NaN pose (``nans``) or one pose displaced by a teleport jump (``teleports``).
+
+Times are seconds since the virtual robots started.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from .. import _engine as E
+from ..errors import ClusterSyncError
+from ..scenario import KickSpec, Scenario
+from . import messages as msg
+from .bridge import bridge_topics
+from .dds import COMMAND_QOS, SENSOR_QOS, dds_topic, open_participant, resolve_domain_id
+
+__all__ = ["VirtualRobots"]
+
+_NS = 1_000_000_000
+_PUBLISH = ("pose", "odometry", "both")
+
+
+def _robot_index(r: int, n: int, what: str) -> int:
+    if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 1 <= r <= n:
+        raise ClusterSyncError(f"{what}: expected a robot number in [1, {n}], got {r!r}")
+    return int(r) - 1
+
+
+class VirtualRobots:
+    """Simulated robots and motion capture behind ROS 2 topics (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Robots (model, count, start), ``[sensing]``, ``[actuation]``, disturbances and the
+        ``[ros]`` names. Stepped at ``sensing.capture_rate_hz`` (default the control rate).
+    robots : sequence of int, optional
+        Robot numbers (1-based) to serve; default all. The others are left to someone else
+        (another process, a Fast DDS peer).
+    publish : {"pose", "odometry", "both"}, optional
+        What to publish; default what the bridge reads (``ros.input``).
+    holds : sequence of (robot, start, end)
+        Do not publish that robot's pose (or odometry) for start ≤ t < end (s).
+    nans : sequence of (robot, time)
+        Publish one pose with x = NaN at the first sample at or after ``time``.
+    teleports : sequence of (robot, time, dx, dy)
+        Publish one pose displaced by (dx, dy) m (a glitch; the robot does not move).
+    interface, peers
+        Network, as for :class:`~clustersync.hardware.bridge.Bridge` (default loopback).
+    participant : DomainParticipant, optional
+        Use this participant (tests).
+    echo : callable, optional
+        Status lines (default stderr); None silences.
+
+    Raises
+    ------
+    ClusterSyncError
+        Bad robot numbers or options, or a command delay that is not a multiple of the
+        capture period.
+    """
+
+    def __init__(self, scenario: Scenario, *, robots: Sequence[int] | None = None,
+                 publish: str | None = None, holds=(), nans=(), teleports=(),
+                 interface: str | None = None, peers=(), participant=None,
+                 echo: Callable[[str], None] | None = lambda s: print(s, file=sys.stderr,
+                                                                      flush=True)) -> None:
+        from cyclonedds.core import GuardCondition, WaitSet
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+
+        from ..sim import compile_batch, new_state
+
+        n = scenario.robots.count
+        self.scenario = scenario
+        self.n = n
+        self.echo = echo
+        self.served = sorted({_robot_index(r, n, "robots") for r in
+                              (robots if robots is not None else range(1, n + 1))})
+        publish = publish or ("pose" if scenario.ros.input == "pose" else "odometry")
+        if publish not in _PUBLISH:
+            raise ClusterSyncError(f"publish: expected one of {', '.join(_PUBLISH)}, got "
+                                   f"{publish!r}")
+        self.publish = publish
+        self.holds = [(_robot_index(r, n, "hold"), float(a), float(b)) for r, a, b in holds]
+        for _, a, b in self.holds:
+            if not b > a:
+                raise ClusterSyncError(f"hold: expected START < END, got {a:g}, {b:g}")
+        self.nans = [[_robot_index(r, n, "nan"), float(t), False] for r, t in nans]
+        self.teleports = [[_robot_index(r, n, "teleport"), float(t), float(dx), float(dy),
+                           False] for r, t, dx, dy in teleports]
+        self.kicks = [[d, False] for d in scenario.disturbances if isinstance(d, KickSpec)]
+        # the simulator's tables, stepped at the capture rate (one sample per step)
+        rate = scenario.sensing.capture_rate_hz or scenario.controller.rate_hz
+        if rate > 1000:
+            raise ClusterSyncError(f"sensing.capture_rate_hz: the virtual robots step at the "
+                                   f"capture rate, at most 1000 Hz here, got {rate:g}")
+        plant_s = replace(scenario, controller=replace(scenario.controller, rate_hz=rate),
+                          sensing=replace(scenario.sensing, capture_rate_hz=None))
+        try:
+            self._batch = compile_batch([plant_s])
+        except ClusterSyncError as exc:
+            raise ClusterSyncError(f"virtual robots (stepped at the capture rate {rate:g} Hz):"
+                                   f" {exc}") from None
+        self._st, _ = new_state(self._batch, 1)
+        self.dt = self._batch.dt
+        self.period_ns = round(_NS / rate)
+        self.topics = bridge_topics(scenario)
+        self.domain_id = resolve_domain_id(scenario.ros.domain_id)
+        self.participant = participant if participant is not None else open_participant(
+            self.domain_id, interface, peers)
+        p = self.participant
+        ros = scenario.ros
+        cmd_type = msg.TwistStamped if ros.twist_stamped else msg.Twist
+        self._cmd_readers = {i: DataReader(p, Topic(p, dds_topic(self.topics["cmd"][i]),
+                                                    cmd_type), qos=COMMAND_QOS.reader())
+                             for i in self.served}
+        self._pose_writers = {}
+        self._odom_writers = {}
+        if publish in ("pose", "both"):
+            self._pose_writers = {i: DataWriter(p, Topic(p, dds_topic(self.topics["pose"][i]),
+                                                         msg.PoseStamped),
+                                                qos=SENSOR_QOS.writer()) for i in self.served}
+        if publish in ("odometry", "both"):
+            self._odom_writers = {i: DataWriter(p, Topic(p, dds_topic(self.topics["odom"][i]),
+                                                         msg.Odometry),
+                                                qos=SENSOR_QOS.writer()) for i in self.served}
+        self._waitset = WaitSet(p)
+        self._guard = GuardCondition(p)
+        self._waitset.attach(self._guard)
+        self._stop = threading.Event()
+        self.commands = np.zeros((n, 2))
+        self.commands_received = [0] * n
+        self.commands_rejected = 0
+        self.published = [0] * n
+        self.steps = 0
+
+    # -- loop -----------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Ask :meth:`run` to return (thread- and signal-safe)."""
+        self._stop.set()
+        self._guard.set(True)
+
+    def _drain(self) -> None:
+        stamped = self.scenario.ros.twist_stamped
+        for i, reader in self._cmd_readers.items():
+            for s in reader.take(N=64):
+                if not s.sample_info.valid_data:
+                    continue
+                tw = s.twist if stamped else s
+                v, w = float(tw.linear.x), float(tw.angular.z)
+                if math.isfinite(v) and math.isfinite(w):
+                    self.commands[i] = (v, w)
+                    self.commands_received[i] += 1
+                else:
+                    self.commands_rejected += 1
+
+    def _held(self, i: int, t: float) -> bool:
+        return any(r == i and a <= t < b for r, a, b in self.holds)
+
+    def _publish(self, t: float, wall_ns: int) -> None:
+        st = self._st
+        frame = self.scenario.ros.frame_id
+        stamp = wall_ns - round(self.scenario.sensing.latency * _NS)
+        rw, b = self._batch.plant[0, E.P_RW], self._batch.plant[0, E.P_B]
+        for i in self.served:
+            x, y, q = (float(a) for a in st.measured[0, i])
+            if not math.isfinite(x) or self._held(i, t):
+                continue  # capture sample dropped, or publication held
+            for f in self.nans:
+                if f[0] == i and not f[2] and t >= f[1]:
+                    f[2] = True
+                    x = math.nan
+            for f in self.teleports:
+                if f[0] == i and not f[4] and t >= f[1]:
+                    f[4] = True
+                    x, y = x + f[2], y + f[3]
+            if i in self._pose_writers:
+                self._pose_writers[i].write(msg.pose_stamped(x, y, q, stamp, frame))
+            if i in self._odom_writers:
+                wr, wl = st.wheels[0, i]
+                v, w = 0.5 * rw * (wr + wl), rw * (wr - wl) / b
+                self._odom_writers[i].write(msg.odometry(
+                    x, y, q, float(v), float(w), stamp, frame,
+                    f"{self.scenario.ros.robot_namespaces(self.n)[i]}/base_footprint"))
+            self.published[i] += 1
+
+    def step(self, k: int, wall_ns: int) -> None:
+        """Sample, publish, apply the latest commands and advance the plant by one period."""
+        b = self._batch
+        st = self._st
+        t = k * self.dt
+        for kick in self.kicks:
+            d = kick[0]
+            if not kick[1] and t >= d.time - 1e-9:
+                kick[1] = True
+                i = d.robot - 1
+                st.poses[0, i, 0] += d.dx
+                st.poses[0, i, 1] += d.dy
+                st.poses[0, i, 2] = math.remainder(st.poses[0, i, 2] + d.dtheta, 2 * math.pi)
+        st.measured[0] = np.nan  # rows still NaN after the capture were dropped
+        E._capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
+        self._publish(t, wall_ns)
+        st.cmd[0] = self.commands
+        E._plant(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0])
+        self.steps += 1
+
+    def run(self, duration: float | None = None) -> dict[str, object]:
+        """Serve until ``duration`` seconds have passed (None = until :meth:`request_stop`).
+
+        Returns
+        -------
+        dict
+            Steps, commands received and poses published per robot, rejected commands.
+        """
+        served = ", ".join(self.topics["cmd"][i] for i in self.served)
+        if self.echo is not None:
+            self.echo(f"virtual robots: {len(self.served)} {self.scenario.robots.model} at "
+                      f"{1e9 / self.period_ns:g} Hz on domain {self.domain_id}; commands from "
+                      f"{served}")
+        T = self.period_ns
+        k_end = math.inf if duration is None else math.floor(duration * _NS / T + 1e-9)
+        t0 = time.monotonic_ns()
+        k = 0
+        while k <= k_end and not self._stop.is_set():
+            deadline = t0 + k * T
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:  # commands are taken at the step: no wake-up per message
+                self._waitset.wait(remaining)  # returns early only on request_stop
+            if self._stop.is_set():
+                break
+            self._drain()
+            late = time.monotonic_ns() - deadline
+            if late >= T:  # fell behind: simulate the lost steps without publishing
+                for _ in range(int(late // T)):
+                    if k >= k_end:
+                        break
+                    self._st.cmd[0] = self.commands
+                    b = self._batch
+                    E._plant(self._st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0],
+                             b.delay[0])
+                    k += 1
+            self.step(k, time.time_ns())
+            k += 1
+        return self.summary()
+
+    def summary(self) -> dict[str, object]:
+        """Counts so far."""
+        return {"steps": self.steps, "commands_received": list(self.commands_received),
+                "commands_rejected": self.commands_rejected, "published": list(self.published),
+                "final_poses": self._st.poses[0].tolist()}
