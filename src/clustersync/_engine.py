@@ -180,6 +180,20 @@ def _signals(b, d, st, D, P, out, ws):
 
 
 @kernel(inline="always")
+def account_step(b, d, t, dt, st, D, P, sig, ws, acc):
+    """The step's metric signals (true poses of run b, diagnostics row d) added to the
+    accumulator row ``acc`` — shared by the kinematic engine, the physics plant and the bag
+    replay, so every plant is measured the same way."""
+    V = _signals(b, d, st, D, P, sig, ws)
+    sat = False
+    wpk = 0.0
+    for i in range(st.poses.shape[1]):
+        sat = sat or D.saturated[d, i]
+        wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
+    M.update(acc, t, dt, sig, sat, wpk, V)
+
+
+@kernel(inline="always")
 def _plant(st, b, k, dt, n_sub, plant, dists, delay):
     """Integrate run b's plant over [t_k, t_k + dt) with the delayed command."""
     n = st.poses.shape[1]
@@ -251,7 +265,6 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
 def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
                st, D, record, rec_poses, rec_measured, sig, ws):
     """Advance run b from step k0 to k1 (the whole closed loop of one run)."""
-    n = st.poses.shape[1]
     h = dt / n_sub
     for k in range(k0, k1):
         t = k * dt
@@ -267,13 +280,7 @@ def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, d
         d = b * n_steps + k if record else b
         step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
         st.ctrl[b, :] = st.ctrl_next[b, :]
-        V = _signals(b, d, st, D, P, sig, ws)
-        sat = False
-        wpk = 0.0
-        for i in range(n):
-            sat = sat or D.saturated[d, i]
-            wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
-        M.update(st.acc[b], t, dt, sig, sat, wpk, V)
+        account_step(b, d, t, dt, st, D, P, sig, ws, st.acc[b])
         if record:
             rec_poses[b, k] = st.poses[b]
             rec_measured[b, k] = st.measured[b]

@@ -61,7 +61,6 @@ if platform.system() == "Linux":  # headless rendering; respect an explicit choi
 import mujoco
 
 from . import _engine as E
-from . import metrics as M
 from ._jit import kernel
 from ._validate import positive
 from .controllers import make_workspace, step_kernel
@@ -474,7 +473,6 @@ def _control_step(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, reco
                   rec_poses, rec_measured, sig, ws):
     """Sensing → controller → metrics of run b at control step k (the kinematic engine's
     ``run_steps`` without its plant: the same kernels in the same order)."""
-    n = st.poses.shape[1]
     t = k * dt
     h = dt / n_sub
     E._capture(st, b, k, dt, h, n_sub, sensing, key)
@@ -482,13 +480,7 @@ def _control_step(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, reco
     d = b * n_steps + k if record else b
     step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
     st.ctrl[b, :] = st.ctrl_next[b, :]
-    V = E._signals(b, d, st, D, P, sig, ws)
-    sat = False
-    wpk = 0.0
-    for i in range(n):
-        sat = sat or D.saturated[d, i]
-        wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
-    M.update(st.acc[b], t, dt, sig, sat, wpk, V)
+    E.account_step(b, d, t, dt, st, D, P, sig, ws, st.acc[b])
     if record:
         rec_poses[b, k] = st.poses[b]
         rec_measured[b, k] = st.measured[b]

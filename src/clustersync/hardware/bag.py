@@ -63,13 +63,12 @@ from pathlib import Path
 import numpy as np
 
 from .._engine import EngineState
-from .._engine import _signals as _engine_signals
+from .._engine import account_step as _account_step
 from .._jit import kernel
 from ..controllers import Diagnostics, empty_diagnostics, make_workspace, stack_params
 from ..errors import ClusterSyncError, RangeError, ShapeError
 from ..kinematics import CLUSTER_NAMES
 from ..metrics import empty_accumulators, finalize
-from ..metrics import update as _metrics_update
 from ..sim import SimulationResult
 
 SCENARIO_TOPIC = "/clustersync/scenario"
@@ -749,15 +748,8 @@ def _replay_kernel(st, D, P, t, dt, sig, ws, acc):
     """The simulator's metric accumulation over recorded steps (as ``_engine.run_steps``
     does after each step): step k is row k of ``st.poses`` (true poses) and of ``D``; one
     configuration in ``P``."""
-    n = st.poses.shape[1]
     for k in range(t.shape[0]):
-        V = _engine_signals(k, k, st, D, P, sig, ws)
-        sat = False
-        wpk = 0.0
-        for i in range(n):
-            sat = sat or D.saturated[k, i]
-            wpk = max(wpk, abs(D.wheels[k, i, 0]), abs(D.wheels[k, i, 1]))
-        _metrics_update(acc, t[k], dt, sig, sat, wpk, V)
+        _account_step(k, k, t[k], dt, st, D, P, sig, ws, acc)
 
 
 def replay_metrics(scenario, t: np.ndarray, poses: np.ndarray,
