@@ -4,14 +4,28 @@
 ``error_model="numpy"`` makes a division by zero give inf/NaN instead of raising, which
 drops a branch from every division (the controller step runs 1.5× faster); inputs are
 validated at the public edges, so kernels never see the singular cases.
+
+A cold cache (first run of an install, or after a source change) means ~45 s of
+compiling: :func:`warm_up` detects it and says so with a progress bar.
 """
 
 from __future__ import annotations
 
 import hashlib
+import sys
+import threading
+import types
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
 from numba import njit
+from numba.core import event as ev
+from numba.core.dispatcher import Dispatcher
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .scenario import Scenario
 
 _PKG = Path(__file__).resolve().parent
 
@@ -59,4 +73,267 @@ def kernel(fn=None, **options):
     numba dispatcher, or a decorator
     """
     opts = {"cache": True, "error_model": "numpy", **options}
-    return njit(**opts)(fn) if fn is not None else njit(**opts)
+    if fn is not None:
+        return _register(njit(**opts)(fn))
+    decorate = njit(**opts)
+    return lambda f: _register(decorate(f))
+
+
+# ---------------------------------------------------------------------------------------
+# the first-run compile notice (issue 9): a cold cache costs ~45 s of silence otherwise
+
+KERNELS: list[Dispatcher] = []  # every dispatcher made by :func:`kernel`, in import order
+_KERNEL_IDS: set[int] = set()  # their ids: tells our compiles from numba's internal ones
+COMPILE_ESTIMATE = "about 45 s"  # measured: 45–52 s for the engine on a 2-core machine
+NOTICE = "compiling the numba kernels once for this install ({estimate})"
+
+
+def _register(disp: Dispatcher) -> Dispatcher:
+    KERNELS.append(disp)
+    _KERNEL_IDS.add(id(disp))
+    return disp
+
+
+def _name(disp: Dispatcher) -> str:
+    return f"{disp.py_func.__module__.rpartition('.')[2]}.{disp.py_func.__name__}"
+
+
+def _compiled_alone(disp: Dispatcher) -> bool:
+    """False for ``inline="always"`` kernels: numba inlines them, never compiles them alone."""
+    return disp.targetoptions.get("inline", "never") != "always"
+
+
+def is_cached(disp: Dispatcher) -> bool:
+    """Whether numba's on-disk cache holds a usable entry for a kernel.
+
+    numba's index (``<module>.<function>-<line>.py<XY>.nbi``, in ``__pycache__`` or under
+    ``NUMBA_CACHE_DIR``) counts only if it is present, of this numba version and stamped
+    with the source file's current mtime and size; otherwise numba ignores it and compiles.
+
+    Parameters
+    ----------
+    disp : numba dispatcher
+        A kernel.
+
+    Returns
+    -------
+    bool
+        True also for kernels that are always inlined (they have no entry of their own).
+    """
+    if not _compiled_alone(disp) or disp.overloads:  # inlined, or already in memory
+        return True
+    try:
+        return bool(disp._cache._cache_file._load_index())  # numba's own freshness checks
+    except Exception:  # numba internals moved, or an unreadable index: assume a compile
+        return False
+
+
+def _reachable(roots: Iterable[object]) -> list[Dispatcher]:
+    """Kernels that ``roots`` (package functions or kernels) may call, transitively.
+
+    A walk over the names each function's bytecode uses (``E.run_steps`` counts through
+    the module ``E``); it may overshoot (a branch never taken) but misses no direct call.
+    """
+    seen: set[int] = set()
+    found: list[Dispatcher] = []
+    stack = list(roots)
+
+    def visit(code: types.CodeType, glb: dict) -> None:
+        names = set(code.co_names)
+        for nm in names:
+            obj = glb.get(nm)
+            if isinstance(obj, types.ModuleType) and obj.__name__.startswith(__package__):
+                stack.extend(getattr(obj, a) for a in names if hasattr(obj, a))
+            elif obj is not None:
+                stack.append(obj)
+        for c in code.co_consts:  # nested functions and closures
+            if isinstance(c, types.CodeType):
+                visit(c, glb)
+
+    while stack:
+        obj = stack.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, Dispatcher):
+            found.append(obj)
+            obj = obj.py_func
+        if isinstance(obj, type) and obj.__module__.startswith(__package__):
+            for member in vars(obj).values():  # methods and properties (Scenario.robot ...)
+                stack.append(member.fget if isinstance(member, property) else
+                             getattr(member, "__func__", member))
+        elif isinstance(obj, types.FunctionType) and obj.__module__.startswith(__package__):
+            visit(obj.__code__, obj.__globals__)
+    return found
+
+
+def cold_kernels(roots: Iterable[object] | None = None, parallel: bool = False) -> list[str]:
+    """Kernels a simulation would compile now: no usable on-disk cache entry.
+
+    Parameters
+    ----------
+    roots : iterable, optional
+        Entry points (package functions or kernels); default :func:`clustersync.sim.simulate`.
+    parallel : bool
+        Count the ``parallel=True`` kernels (batches of ≥ 64 runs use them).
+
+    Returns
+    -------
+    list of str
+        ``"module.function"`` of each cold kernel; empty when the cache is warm.
+    """
+    if roots is None:
+        from .sim import simulate
+
+        roots = [simulate]
+    return [_name(d) for d in _reachable(roots)
+            if (parallel or not d.targetoptions.get("parallel")) and not is_cached(d)]
+
+
+class _CompileListener(ev.Listener):
+    """Counts the package's kernel compiles; prints the notice at the first one."""
+
+    def __init__(self, total: int | None, progress: bool, stream: TextIO) -> None:
+        self.total, self.progress, self.stream = total, progress, stream
+        self.compiled: list[str] = []
+        self.bar = None
+        self._active: list[str] = []
+        self._ticker: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    @staticmethod
+    def _ours(event: ev.Event) -> Dispatcher | None:
+        """The kernel compiled, if it is one of :func:`kernel`'s (not a numba internal)."""
+        disp = event.data.get("dispatcher") if isinstance(event.data, dict) else None
+        return disp if id(disp) in _KERNEL_IDS else None
+
+    def on_start(self, event: ev.Event) -> None:
+        disp = self._ours(event)
+        if disp is None:
+            return
+        if not self._active and not self.compiled and self.bar is None:
+            self._open()
+        self._active.append(_name(disp))  # compiles nest: a kernel compiles its callees
+        self._show()
+
+    def on_end(self, event: ev.Event) -> None:
+        disp = self._ours(event)
+        if disp is None:
+            return
+        self.compiled.append(self._active.pop() if self._active else _name(disp))
+        if self.bar is not None:
+            if self.bar.total is not None and self.bar.n + 1 > self.bar.total:
+                self.bar.total = self.bar.n + 1  # the walk undercounted: grow, never overflow
+            self.bar.update(1)
+            self._show()
+
+    def _show(self) -> None:
+        if self.bar is not None and self._active:
+            self.bar.set_postfix_str(self._active[0], refresh=True)  # the outermost one
+
+    def _open(self) -> None:
+        print(NOTICE.format(estimate=COMPILE_ESTIMATE) + "…", file=self.stream, flush=True)
+        if not self.progress:
+            return
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=self.total, desc="compiling", unit="kernel", file=self.stream,
+                        bar_format="{desc}: {bar} {n_fmt}/{total_fmt} kernels "
+                                   "[{elapsed}]{postfix}" if self.total else None)
+        # one kernel (the engine's step loop) takes most of the time: keep the clock moving
+        self._ticker = threading.Thread(target=self._tick, daemon=True)
+        self._ticker.start()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(1.0):
+            self.bar.refresh()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
+        if self.bar is not None:
+            self.bar.total = self.bar.n  # the walk may overshoot (branches not taken)
+            self.bar.set_postfix_str("done", refresh=False)
+            self.bar.close()
+
+
+@contextmanager
+def compile_notice(total: int | None = None, *, progress: bool | None = None,
+                   stream: TextIO | None = None) -> Iterator[list[str]]:
+    """Announce, and show the progress of, numba compiles that happen inside the block.
+
+    Nothing is printed unless a package kernel actually compiles (a warm cache loads
+    silently); then one line says so, followed by a bar over the kernels compiled.
+
+    Parameters
+    ----------
+    total : int, optional
+        Expected number of kernels (the bar's length); unknown if None.
+    progress : bool, optional
+        Show the bar; default when ``stream`` is a terminal. The notice line is printed
+        either way.
+    stream : text file, optional
+        Where to write; default ``sys.stderr``.
+
+    Yields
+    ------
+    list of str
+        Filled with the ``"module.function"`` of each kernel compiled in the block.
+    """
+    stream = sys.stderr if stream is None else stream
+    if progress is None:
+        progress = bool(getattr(stream, "isatty", lambda: False)())
+    listener = _CompileListener(total, progress, stream)
+    ev.register("numba:compile", listener)
+    try:
+        yield listener.compiled
+    finally:
+        ev.unregister("numba:compile", listener)
+        listener.close()
+
+
+def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
+            progress: bool | None = None, stream: TextIO | None = None) -> list[str]:
+    """Compile the simulation kernels before a run, saying so, if the cache is cold.
+
+    A warm cache (the usual case after the first run of an install) costs a look at
+    numba's index files (milliseconds) and prints nothing. A cold one — first run, a new
+    numba or Python, or a changed package source (:func:`_invalidate_stale_cache`) —
+    prints one line and a progress bar while a few steps of ``scenario`` are simulated,
+    which compiles every kernel its full run needs (~45 s).
+
+    Parameters
+    ----------
+    scenario : Scenario, optional
+        The scenario about to run (its plant and options select the kernels); default
+        :func:`clustersync.scenario.default_scenario`.
+    parallel : bool
+        Also compile the multi-core engine (batches of ≥ 64 runs, e.g. ``gains --map``).
+    progress : bool, optional
+        Show the bar; default when ``stream`` is a terminal.
+    stream : text file, optional
+        Default ``sys.stderr``.
+
+    Returns
+    -------
+    list of str
+        The kernels compiled (``"module.function"``); empty when the cache was warm.
+    """
+    from .scenario import default_scenario, load_scenario, with_duration
+    from .sim import simulate
+
+    roots: list[object] = [simulate, default_scenario, load_scenario]
+    if scenario is not None and scenario.plant == "mujoco":
+        from .physics import simulate_mixed
+
+        roots.append(simulate_mixed)
+    cold = cold_kernels(roots, parallel=parallel)
+    if not cold:
+        return []
+    with compile_notice(len(cold), progress=progress, stream=stream) as compiled:
+        s = default_scenario() if scenario is None else scenario  # loading compiles, too
+        # three control steps compile all that a full run uses (the types do not change)
+        simulate(with_duration(s, 3 * s.controller.dt), record=True, progress=False,
+                 parallel=parallel)
+    return compiled

@@ -1,0 +1,110 @@
+"""The first-run compile notice (issue 9): said once, when numba's cache is cold, never warm.
+
+The cheap tests compile a one-line kernel into a temporary ``NUMBA_CACHE_DIR``; the real
+cold compile of the engine (~50 s) runs in subprocesses and is marked slow.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+
+import numba
+import pytest
+
+from clustersync import _jit
+
+
+def _twice(x):
+    return 2.0 * x
+
+
+@pytest.fixture
+def cache_dir(tmp_path, monkeypatch):
+    """numba reads its cache directory when a dispatcher is made: a fresh one per test."""
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    return tmp_path
+
+
+def test_cold_kernel_is_announced_once_and_warm_one_is_silent(cache_dir):
+    cold = _jit.kernel(_twice)
+    assert not _jit.is_cached(cold)  # empty cache directory
+    out = io.StringIO()
+    with _jit.compile_notice(1, progress=False, stream=out) as compiled:
+        assert cold(2.0) == 4.0
+    assert compiled == ["test_compile_notice._twice"]
+    assert out.getvalue() == _jit.NOTICE.format(estimate=_jit.COMPILE_ESTIMATE) + "…\n"
+    assert list(cache_dir.rglob("*_twice-*.nbi"))
+    # a new process would make a new dispatcher: it finds the entry and loads it silently
+    warm = _jit.kernel(_twice)
+    assert _jit.is_cached(warm)
+    out = io.StringIO()
+    with _jit.compile_notice(1, progress=True, stream=out) as compiled:
+        assert warm(3.0) == 6.0
+    assert compiled == []
+    assert out.getvalue() == ""
+
+
+def test_stale_cache_entry_counts_as_cold(cache_dir):
+    _jit.kernel(_twice)(1.0)  # compile and cache
+    index = next(cache_dir.rglob("*_twice-*.nbi"))
+    index.write_bytes(b"not an index")  # e.g. written by another numba version
+    assert not _jit.is_cached(_jit.kernel(_twice))
+
+
+def test_progress_bar_counts_kernels(cache_dir):
+    out = io.StringIO()
+    with _jit.compile_notice(3, progress=True, stream=out) as compiled:
+        _jit.kernel(_twice)(1.0)
+    text = out.getvalue()
+    assert text.startswith(_jit.NOTICE.format(estimate=_jit.COMPILE_ESTIMATE))
+    assert compiled == ["test_compile_notice._twice"]
+    final = text.replace("\r", "\n").strip().splitlines()[-1]
+    assert "1/1 kernels" in final and "done" in final  # total shrinks to what compiled
+
+
+def test_inline_kernels_and_numba_internals_are_not_counted(cache_dir):
+    inline = _jit.kernel(inline="always")(_twice)
+    assert _jit.is_cached(inline)  # never compiled alone
+    plain = numba.njit(cache=True)(lambda x: x + 1.0)  # not a package kernel
+    out = io.StringIO()
+    with _jit.compile_notice(progress=False, stream=out) as compiled:
+        plain(1.0)
+    assert compiled == [] and out.getvalue() == ""
+
+
+def test_warm_up_is_silent_when_nothing_is_cold(monkeypatch):
+    monkeypatch.setattr(_jit, "cold_kernels", lambda roots=None, parallel=False: [])
+    out = io.StringIO()
+    assert _jit.warm_up(progress=True, stream=out) == []
+    assert out.getvalue() == ""
+
+
+def test_engine_kernels_are_found_by_the_walk():
+    from clustersync.scenario import default_scenario
+    from clustersync.sim import simulate
+
+    names = {_jit._name(d) for d in _jit._reachable([simulate, default_scenario])}
+    assert {"_engine.advance_serial", "_engine.run_steps", "controllers._init_batch"} <= names
+    assert "_engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
+
+
+_WARM_UP = ("import sys; from clustersync._jit import warm_up; "
+            "print(len(warm_up(progress=True)), file=sys.stdout)")
+
+
+@pytest.mark.slow
+def test_warm_up_compiles_once_per_cache_directory(tmp_path):
+    """A fresh NUMBA_CACHE_DIR: the first process says it compiles, the second says nothing."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    first = subprocess.run([sys.executable, "-c", _WARM_UP], env=env, capture_output=True,
+                           text=True, timeout=600, check=True)
+    assert first.stderr.startswith(_jit.NOTICE.format(estimate=_jit.COMPILE_ESTIMATE))
+    assert "kernels" in first.stderr  # the bar
+    assert int(first.stdout) >= 5
+    second = subprocess.run([sys.executable, "-c", _WARM_UP], env=env, capture_output=True,
+                            text=True, timeout=600, check=True)
+    assert second.stderr == ""
+    assert int(second.stdout) == 0
