@@ -32,7 +32,6 @@ from clustersync.cli import main
 from clustersync.metrics import metric_names
 from clustersync.scenario import (
     DEFAULT_INITIAL_OFFSET,
-    ScenarioError,
     load_scenario,
     with_overrides,
 )
@@ -171,6 +170,7 @@ def test_local_processes_match_in_process(reference, tmp_path, monkeypatch):
     assert_same_rows(rows(res.table), table)
 
 
+@pytest.mark.slow  # > 5 s: a cluster or a subprocess
 def test_dask_local_cluster_matches_in_process(reference, tmp_path, monkeypatch):
     import dask.distributed
 
@@ -196,6 +196,7 @@ def test_dask_local_cluster_matches_in_process(reference, tmp_path, monkeypatch)
     assert_same_rows(rows(res.table), table)
 
 
+@pytest.mark.slow  # > 5 s: a cluster or a subprocess
 def test_dask_scheduler_via_cli_matches_in_process(reference, tmp_path):
     from dask.distributed import LocalCluster
 
@@ -324,6 +325,7 @@ def test_relative_base_is_resolved_against_the_sweep_file(tmp_path, monkeypatch)
 # 3. resume and the fingerprint
 
 
+@pytest.mark.slow  # > 5 s: a cluster or a subprocess
 def test_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path):
     out = tmp_path / "out"
     chunks = out / "chunks"
@@ -595,16 +597,16 @@ def test_run_chunk_returns_only_metric_columns_of_the_chunk_length(reference, mo
 # former bugs, fixed: each test pins the behaviour
 
 
-def _runs_or_is_refused(path: Path, out: Path, field: str) -> None:
-    """A sweep is either refused when loaded (naming ``field``) or runs to the end."""
-    try:
-        spec = load_sweep(path)
-    except SweepError as exc:
-        assert field in str(exc)
-        return
-    res = run_sweep(spec, out, workers=1, progress=False)
-    assert len(pd.read_parquet(res.table)) == spec.n_runs
-    assert "distributions.png" in res.figures or not spec.distributions
+def _refused(tmp_path: Path, path: Path, field: str, *words: str) -> None:
+    """The sweep is refused when loaded, with ``field`` as the error's field, and by the
+    CLI with exit code 2 before anything runs."""
+    with pytest.raises(SweepError) as info:
+        load_sweep(path)
+    assert info.value.field == field, str(info.value)
+    out = tmp_path / "out"
+    rc, _, err = cli("sweep", path, "--out", out, "--workers", "1", "--no-progress")
+    assert_clean_error(rc, err, field, *words)
+    assert not out.exists(), "a refused sweep must not start"
 
 
 def test_varied_seed_is_refused_in_favour_of_seeds(tmp_path):
@@ -629,28 +631,55 @@ def test_initial_poses_can_be_varied(tmp_path):
 
 
 def test_scalar_and_list_values_of_one_field(tmp_path):
-    path = write(tmp_path, TINY + '[grid]\n"controller.K" = [0.3, '
-                 '[0.3, 0.3, 0.3, 0.3, 0.3, 0.4]]\n')
-    _runs_or_is_refused(path, tmp_path / "out", "controller.K")
+    # K = 0.3 (one gain for every cluster variable) and K = six gains are both valid
+    # scenarios; a field with a list value is stored as JSON text (SweepSpec.json_fields)
+    six = [0.3, 0.3, 0.3, 0.3, 0.3, 0.4]
+    path = write(tmp_path, TINY + f'[grid]\n"controller.K" = [0.3, {six}]\n')
+    spec = load_sweep(path)
+    assert spec.points == ((0.3,), (six,)) and spec.json_fields == ("controller.K",)
+    res = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    table = rows(res.table)
+    assert table["controller.K"].tolist() == ["0.3", json.dumps(six)]
+    assert table.run.tolist() == [0, 1]
+    # no numeric field to draw a heatmap over: the distributions only
+    assert set(res.figures) == {"distributions.png", "distributions.svg"}
+    # each row is the simulation of its K
+    for j, K in enumerate((0.3, six)):
+        s = with_overrides(spec.base, {"controller.K": K, "seed": 0})
+        (direct,) = simulate(s, record=False).metrics
+        assert direct["tracking_iae"] == table.tracking_iae[j], K
+    assert table.tracking_iae[0] != table.tracking_iae[1]
 
 
-def test_heatmap_of_a_string_field(tmp_path):
-    path = write(tmp_path, TINY + '[grid]\n"trajectory.preset" = ["S1", "S2"]\n'
-                 '"controller.mu_bar" = [-0.3, 0.0]\n')
-    _runs_or_is_refused(path, tmp_path / "out", "trajectory.preset")
+def test_a_string_field_is_never_a_heatmap_axis(tmp_path):
+    body = ('[grid]\n"trajectory.preset" = ["S1", "S2"]\n'
+            '"controller.mu_bar" = [-0.3, 0.0]\n')
+    # without a [summary]: the default heatmap needs two numeric fields, and there is one
+    spec = load_sweep(write(tmp_path, TINY + body))
+    assert spec.heatmap is None
+    res = run_sweep(spec, tmp_path / "runs", workers=1, progress=False)
+    assert set(res.figures) == {"distributions.png", "distributions.svg"}
+    assert not (tmp_path / "runs" / "heatmap.png").exists()
+    table = rows(res.table)
+    assert table["trajectory.preset"].tolist() == ["S1", "S1", "S2", "S2"]
+    assert table["controller.mu_bar"].tolist() == [-0.3, 0.0, -0.3, 0.0]
+    # asked for: refused before anything runs
+    asked = write(tmp_path, TINY + body + '[summary]\nheatmap = { x = "trajectory.preset", '
+                  'y = "controller.mu_bar", metric = "shape_iae" }\n', "asked.toml")
+    _refused(tmp_path, asked, "summary.heatmap.x", "trajectory.preset", "not numeric")
 
 
-def test_empty_distributions(tmp_path):
+def test_empty_distributions_are_refused(tmp_path):
     path = write(tmp_path, TINY + '[grid]\n"controller.k" = [0.8, 1.2]\n'
                  '[summary]\ndistributions = []\n')
-    _runs_or_is_refused(path, tmp_path / "out", "summary.distributions")
+    _refused(tmp_path, path, "summary.distributions", "got []")
 
 
-def test_heatmap_with_x_equal_y(tmp_path):
+def test_heatmap_with_x_equal_y_is_refused(tmp_path):
     path = write(tmp_path, TINY + '[grid]\n"controller.k" = [0.8, 1.2]\n'
                  '"controller.mu_bar" = [-0.3, 0.0]\n[summary]\nheatmap = { x = '
                  '"controller.k", y = "controller.k", metric = "shape_iae" }\n')
-    _runs_or_is_refused(path, tmp_path / "out", "summary.heatmap")
+    _refused(tmp_path, path, "summary.heatmap.y", "other than x")
 
 
 def test_invalid_utf8_sweep_file(tmp_path):
@@ -660,12 +689,17 @@ def test_invalid_utf8_sweep_file(tmp_path):
     assert_clean_error(rc, err, "latin1.toml")
 
 
-def test_bad_index_path_is_not_a_sweep_error(tmp_path):
+def test_bad_index_path_is_a_sweep_error_naming_the_path(tmp_path):
+    # the base has no disturbances: index 0 does not exist. Like every invalid sweep
+    # value it is a SweepError (load_sweep's documented error), naming the dotted path
     path = write(tmp_path, TINY + '[grid]\n"disturbances.0.time" = [1.0]\n')
-    with pytest.raises(ScenarioError) as info:
+    with pytest.raises(SweepError) as info:
         load_sweep(path)
-    assert "disturbances.0" in str(info.value)
-    assert isinstance(info.value, SweepError)
+    assert type(info.value) is SweepError
+    assert info.value.field == "disturbances.0.time"
+    assert "index into disturbances" in info.value.detail
+    assert info.value.source == "sweep value disturbances.0.time = 1.0"
+    _refused(tmp_path, path, "disturbances.0.time", "index into disturbances")
 
 
 def test_invalid_combination_found_only_while_running(tmp_path):
