@@ -7,7 +7,6 @@ rate and duration are batched into one ``simulate`` call.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 
@@ -16,10 +15,16 @@ import pytest
 
 from clustersync import metrics as M
 from clustersync.angles import wrap_angle
-from clustersync.errors import ChiralityError, RangeError
+from clustersync.errors import RangeError
 from clustersync.kinematics import cluster_forward
 from clustersync.robots import BURGER, unicycle_step
-from clustersync.scenario import ScenarioError, load_scenario, with_overrides
+from clustersync.scenario import (
+    ScenarioError,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+    with_overrides,
+)
 from clustersync.sim import compile_batch, simulate
 from clustersync.stability import certify_gains
 
@@ -253,16 +258,26 @@ def test_far_start_clockwise_converges_with_signed_beta(long_runs):
 
 
 def test_far_start_unsigned_beta_is_refused():
+    """A clockwise start with the paper's unsigned β is refused by the scenario layer, by
+    every route that builds a Scenario (a Scenario is frozen and validated when built, and
+    again by dataclasses.replace), so simulate() never receives one."""
     base = load_scenario("far-start")
-    try:
-        bad = with_overrides(base, {"controller.signed_beta": False})
-    except ScenarioError as exc:  # the scenario layer already refuses it
-        assert "signed_beta" in str(exc)
-        bad = copy.copy(base)  # bypass the scenario's own check to reach simulate's guard
-        object.__setattr__(bad, "controller",
-                           dataclasses.replace(base.controller, signed_beta=False))
-    with pytest.raises(ChiralityError, match="signed_beta"):
-        simulate(bad)
+    assert cluster_forward(base.initial_poses())[8] < 0  # the start is clockwise
+    with pytest.raises(ScenarioError, match="refuses a clockwise start") as info:
+        with_overrides(base, {"controller.signed_beta": False})
+    assert info.value.field == "controller.signed_beta"
+    with pytest.raises(ScenarioError, match="refuses a clockwise start"):
+        dataclasses.replace(base, controller=dataclasses.replace(base.controller,
+                                                                 signed_beta=False))
+    with pytest.raises(ScenarioError, match="refuses a clockwise start"):
+        scenario_from_dict({**scenario_to_dict(base),
+                            "controller": {**scenario_to_dict(base)["controller"],
+                                           "signed_beta": False}})
+    # the same robots in counter-clockwise order are accepted with unsigned β
+    poses = base.initial_poses()[[0, 2, 1]]
+    ccw = with_overrides(base, {"robots.initial_poses": poses.tolist(),
+                                "controller.signed_beta": False})
+    assert cluster_forward(ccw.initial_poses(), signed_beta=False)[8] > 0
 
 
 # ---------------------------------------------------------------------------------------
