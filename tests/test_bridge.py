@@ -193,6 +193,43 @@ class Observer:
         return sum(1 for c in self.cmds for tc, v, w in c if a < tc < b and (v or w))
 
 
+def _udp_drops(pid: int) -> dict[int, int]:
+    """Port → kernel drop count of the process's UDP sockets bound to 0.0.0.0."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = {}
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[9] in inodes and f[1].startswith("00000000:"):
+            out[int(f[1].split(":")[1], 16)] = int(f[-1])
+    return out
+
+
+def _probe_drops(pid: int) -> dict[int, tuple[int, int, int]]:
+    """Send 5 junk datagrams from 127.0.0.2, then 5 from 127.0.0.1, to each wildcard UDP
+    port of the process; port → (drops before, after the first, after the second)."""
+    import socket
+
+    out = {}
+    for port, before in _udp_drops(pid).items():
+        counts = [before]
+        for src in ("127.0.0.2", "127.0.0.1"):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
+                sk.bind((src, 0))
+                for _ in range(5):
+                    sk.sendto(b"not RTPS", ("127.0.0.1", port))
+            time.sleep(0.05)
+            counts.append(_udp_drops(pid)[port])
+        out[port] = tuple(counts)
+    return out
+
+
 def _udp_bindings(pid: int) -> list[str]:
     """Local addresses (ip:port) of the UDP sockets of a process (from /proc)."""
     inodes = set()
@@ -363,13 +400,15 @@ def test_core_rejects_nonfinite_and_jumps():
     # 0.6 m in one period: beyond max_jump (0.5 m) + v_max·dt
     assert not core.offer_pose(0, P[0, 0] + 0.6, P[0, 1], P[0, 2], T, T)
     assert core.counters.rejected_jump == 1
-    # a real motion within the same period is fine
+    # robot 1 is now suspect: the team stops; the next sample, back at the old place, is
+    # accepted but the stop holds until the pose has been consistent for JUMP_HOLD_S
     assert core.offer_pose(0, P[0, 0] + 0.004, P[0, 1], P[0, 2], T, T)
-    # after 10 s without a pose, a robot may have driven v_max·10 s = 2.2 m: accepted
-    assert core.offer_pose(2, P[2, 0] + 2.0, P[2, 1], P[2, 2], 10 * NS, 10 * NS)
-    assert core.counters.rejected_jump == 1
-    assert sum("rejected" in e for _, e in log.events) == 4
-    assert core.counters.poses_accepted == [2, 1, 2]
+    assert core.step(1, T, T).stopped == ("jump",)
+    # the jump gate no longer grows with time: 2 m after 10 s without a pose is a jump
+    assert not core.offer_pose(2, P[2, 0] + 2.0, P[2, 1], P[2, 2], 10 * NS, 10 * NS)
+    assert core.counters.rejected_jump == 2
+    assert sum("rejected" in e for _, e in log.events) == 5
+    assert core.counters.poses_accepted == [2, 1, 1]
 
 
 def test_core_watchdog_stops_everyone_and_resumes():
@@ -414,23 +453,32 @@ def test_core_estop_latches_until_released():
                                                            "e-stop: released"]
 
 
+def _walk(core, P, Q, t0):
+    """Move the robots from P to Q in steps short enough not to be jumps; return the time
+    of the last step."""
+    steps = 10
+    for j in range(1, steps + 1):
+        t = t0 + j * T
+        _feed(core, P + (Q - P) * j / steps, t)
+    return t
+
+
 def test_core_singular_formation_stops():
     core, P, _ = _core()
     Q = P.copy()
     Q[1, :2] = Q[0, :2] + 0.1 * (Q[2, :2] - Q[0, :2])  # robot 2 almost on robot 1
-    later = 10 * NS  # long enough for the move not to count as a jump
-    for i in range(3):
-        assert core.offer_pose(i, *Q[i], later, later)
+    later = _walk(core, P, Q, 0)
+    assert core.counters.rejected_jump == 0
     out = core.step(1, later, later)
     assert out.stopped == ("singular",) and np.all(out.commands == 0)
     assert "operational limits" in out.events[0] or "near-singular" in out.events[0]
 
 
 def test_core_exactly_singular_formation_stops_without_crashing():
-    core, _, _ = _core()
-    later = 10 * NS
-    for i in range(3):  # all three robots on one line
-        assert core.offer_pose(i, 0.4 * i, 0.0, 0.0, later, later)
+    core, P, _ = _core()
+    Q = np.array([[0.4 * i, 0.0, 0.0] for i in range(3)])  # all three robots on one line
+    later = _walk(core, P, Q, 0)
+    assert core.counters.rejected_jump == 0
     core.rehearse()
     out = core.step(1, later, later)
     assert out.stopped == ("singular",) and np.all(out.commands == 0)
@@ -505,39 +553,59 @@ def _final_errors(c, c_d, e) -> dict[str, float]:
 
 
 def test_end_to_end_matches_simulation(loopback, warm):
-    """Bridge (this process) + virtual robots (a subprocess) on S1 over DDS on loopback.
+    """Bridge + virtual robots (both in this process, separate participants) on S1 over DDS
+    on loopback, in lockstep on a stepped virtual clock, against the pure simulation.
 
-    The bridge's loop differs from the simulation's only in time: the poses it uses are
-    up to one capture period old (the two loops are not phase-locked), plus DDS delivery
-    (≈ 0.1–0.5 ms) and wake-up jitter, and its commands act from the virtual robots' next
-    step — an extra delay of 1–2 control periods that the simulation does not have. Over
-    40 s these delays change the final errors by about 0.1–0.2 mm (measured: tracking
-    0.01595 m vs 0.01585 m simulated, centroid 0.2 mm vs 0.4 mm, shape 0.01428 vs
-    0.01418); the assertion allows 3 mm (tracking, centroid) and 0.003 (shape, m and
-    rad), ten times that, for loaded CI machines, while the formation errors fall from
-    0.07 m (centroid) and 0.40 (shape) at the start.
+    Each period the virtual robots capture and publish the poses, the bridge waits for all
+    of them, steps and publishes the commands, and the virtual robots wait for those and
+    advance the plant: the same order as the simulation's loop, with every pose and
+    command crossing DDS. With no wall clock in the loop the result does not depend on the
+    machine's load (the real-time loop used to differ from the simulation by 1–2 periods of
+    delay, and once, under load, by 3.6 mm); the final errors agree to round-off.
     """
+    from clustersync.hardware.virtual import VirtualRobots
+
     domain = _domain()
-    # a 200 ms watchdog: the safety stop has its own test; a stall of the virtual robots'
-    # process on a loaded CI machine must not restart the controller here
-    s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {
-        "ros.domain_id": domain, "ros.watchdog_periods": 10.0}), E2E_SECONDS)
-    vr = _start_virtual(loopback, "s1", _sets(ros__domain_id=domain),
-                        "--duration", str(E2E_SECONDS + 30))
+    s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain}),
+                      E2E_SECONDS)
+    now = [0]
     log = Recorder()
+    vr = VirtualRobots(s, participant=open_participant(domain), echo=None)
+    bridge = Bridge(s, logger=log, echo=None, clock=lambda: now[0])
+    core = bridge.core
+    T_ns = core.period_ns
+    K = round(E2E_SECONDS * s.controller.rate_hz)
+    deadline = time.monotonic() + 20
+    while not all(len(w.get_matched_subscriptions()) for w in vr._pose_writers.values()) \
+            or not all(len(r.get_matched_publications()) for r in vr._cmd_readers.values()):
+        assert time.monotonic() < deadline, "no DDS match"
+        time.sleep(0.01)
     try:
-        bridge = Bridge(s, logger=log, echo=None)
-        stats = bridge.run(E2E_SECONDS)
-        # sockets of the virtual robots while they run: loopback or wildcard, never eth0
-        binds = _udp_bindings(vr.pid)
+        vr.sample(0, time.time_ns())
+        bridge.begin(timeout=10)
+        for k in range(K + 1):
+            t = k * T_ns
+            now[0] = t
+            if k:
+                vr.sample(k, time.time_ns())
+            before = list(vr.commands_received)
+            out = bridge.lockstep(k, t, fresh=lambda t=t: all(p == t for p in core.pose_ns))
+            assert all(p == t for p in core.pose_ns), f"period {k}: poses did not arrive"
+            end = time.monotonic() + 5
+            while True:
+                vr.take_commands(t)
+                if all(a > b for a, b in zip(vr.commands_received, before, strict=True)):
+                    break
+                assert time.monotonic() < end, f"period {k}: commands did not arrive"
+                time.sleep(0.0002)
+            np.testing.assert_array_equal(vr.commands, out.commands)  # bit for bit
+            vr.advance(k)
     finally:
-        _stop(vr)
+        bridge.shutdown()
     assert log.closed
-    c = stats.counters
+    c = core.counters
     assert c.watchdog_stops == c.singular_stops == c.rejected_jump == c.rejected_nonfinite == 0
-    assert c.periods >= 0.99 * (round(E2E_SECONDS * 50) + 1)
-    assert c.missed_periods <= 0.01 * c.periods  # a loaded CI machine may lose a few
-    assert binds and all(b.startswith(("127.0.0.1:", "0.0.0.0:")) for b in binds), binds
+    assert c.jump_stops == 0 and c.periods == K + 1
     first, last = log.diags[0][1], log.diags[-1][1]
     e0 = _final_errors(first.c, first.c_d, first.e)
     eb = _final_errors(last.c, last.c_d, last.e)
@@ -545,19 +613,14 @@ def test_end_to_end_matches_simulation(loopback, warm):
     d = sim.diagnostics
     es = _final_errors(d.c[0, -1], d.c_d[0, -1], d.e[0, -1])
     print("start", e0, "bridge", eb, "simulation", es)
-    # converges: the formation errors fall by more than an order of magnitude (the
-    # tracking error of mode A starts at 0, references starting at the robots, and peaks
-    # while the formation gathers)
     assert eb["shape"] < 0.1 * e0["shape"] and eb["centroid"] < 0.1 * e0["centroid"]
     assert eb["tracking"] < 0.03 and eb["shape"] < 0.03 and eb["centroid"] < 0.01
-    # matches the pure simulation within the stated tolerance
-    tol = {"tracking": 0.003, "centroid": 0.003, "shape": 0.003}
-    for k in tol:
-        assert abs(eb[k] - es[k]) <= tol[k], (k, eb, es)
-    # the commands logged are the controller's, saturated, finite
+    # the same loop as the simulation's: equal to round-off (the bridge's step and the
+    # engine's are separate compilations of the same kernels)
+    for k in eb:
+        assert abs(eb[k] - es[k]) <= 1e-9, (k, eb, es)
     v = np.array([x[2] for x in log.commands])
     assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= s.robot().v_max + 1e-12)
-    # the last commands (shutdown) are zero for every robot
     assert all(x[2] == 0.0 and x[3] == 0.0 for x in log.commands[-3:])
 
 
@@ -622,6 +685,7 @@ def fault_run(loopback, warm, tmp_path_factory):
         estop.write(M.Bool(data=False))
         time.sleep(max(0.0, t0 + 13.0 - time.monotonic()))
         timeline["binds"] = _udp_bindings(bridge.pid)
+        timeline["drops"] = _probe_drops(bridge.pid)
         timeline["igmp"] = Path("/proc/net/igmp").read_text()
         timeline["sigterm"] = time.monotonic()
         bridge.send_signal(signal.SIGTERM)
@@ -666,18 +730,31 @@ def test_watchdog_zero_within_two_periods_and_resumes(fault_run):
 
 
 def test_nan_and_teleport_rejected_and_counted(fault_run):
-    obs, tl, _ = fault_run
+    obs, tl, s = fault_run
     st = tl["stats"]
     assert st["rejected_nonfinite"] == 1
     assert st["rejected_jump"] == 1
     nan_seen = [t for t, x, _ in obs.poses[0] if math.isnan(x)]
     assert len(nan_seen) == 1
-    # neither glitch stopped the team nor disturbed the commands
+    # the NaN did not stop the team nor disturb the commands
     t_nan = nan_seen[0]
     assert obs.nonzero_between(t_nan - 0.2, t_nan + 0.2) >= 3 * 15
     for c in obs.cmds:
-        v = np.array([x[1] for x in c if t_nan - 1 < x[0] < t_nan + 2.5])
+        v = np.array([x[1] for x in c if t_nan - 1 < x[0] < t_nan + 0.9])
         assert np.all(np.abs(np.diff(v)) < 0.05)  # no jump in the commands
+    # the one-sample teleport of robot 3 (1 m) stopped the team (the jump rule) until its
+    # pose had been consistent again for JUMP_HOLD_S, then control resumed
+    from clustersync.hardware.bridge import JUMP_HOLD_S
+
+    T_s = 1.0 / s.controller.rate_hz
+    t_tp = next(b[0] for a, b in itertools.pairwise(obs.poses[2])
+                if b[0] > t_nan and abs(b[1] - a[1]) > 0.5)
+    stop = obs.first_zero_after(t_tp)
+    assert stop - t_tp < 3 * T_s + 0.02
+    resume = min(t for c in obs.cmds for t, v, w in c if t > stop and (v or w))
+    assert JUMP_HOLD_S - T_s <= resume - t_tp < JUMP_HOLD_S + 6 * T_s
+    assert obs.nonzero_between(stop + 0.005, resume - 0.005) == 0
+    assert st["jump_stops"] == 1
 
 
 def test_estop_stops_until_released(fault_run):
@@ -721,13 +798,20 @@ def test_bridge_run_writes_a_bag(fault_run):
 
 def test_loopback_only_sockets(fault_run):
     """The bridge's sockets are bound to 127.0.0.1 (transmit) or the wildcard (Cyclone
-    binds its unicast receive sockets to INADDR_ANY, but advertises and sends to
-    127.0.0.1 only), and nothing joined Cyclone's default SPDP group 239.255.0.1."""
+    binds its unicast receive sockets to INADDR_ANY whatever the configuration, and
+    advertises and sends to 127.0.0.1 only); every wildcard socket drops datagrams from
+    any address but 127.0.0.1 (the loopback socket filter of dds.open_participant); and
+    nothing joined Cyclone's default SPDP group 239.255.0.1."""
     _, tl, _ = fault_run
     binds = tl["binds"]
     assert binds and any(b.startswith("127.0.0.1:") for b in binds)
     assert all(b.startswith(("127.0.0.1:", "0.0.0.0:")) for b in binds), binds
     assert "0100FFEF" not in tl["igmp"].upper()
+    wild = tl["drops"]
+    assert len(wild) == 2, wild  # Cyclone's discovery and data receive sockets
+    for before, after_other, after_loopback in wild.values():
+        assert after_other - before == 5  # every datagram from 127.0.0.2 dropped
+        assert after_loopback == after_other  # none from 127.0.0.1
 
 
 def test_startup_refuses_missing_robot(loopback, warm):

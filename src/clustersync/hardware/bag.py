@@ -23,7 +23,8 @@ topic                                  type                            content
 =====================================  ==============================  =========================
 
 Namespaces, topic names and frame_id come from the scenario's ``[ros]`` section; a topic is
-``/<namespace>/<topic>`` (:func:`robot_topic`).
+``/<namespace>/<topic>``, or the topic itself if absolute: the bridge's own names
+(:func:`clustersync.hardware.dds.ros_topic`, one function for the bag and the wire).
 
 Internals layout (``/clustersync/internals``)
     ``data`` is the concatenation of the fields of :class:`~clustersync.controllers.Diagnostics`
@@ -70,6 +71,7 @@ from ..errors import ClusterSyncError, RangeError, ShapeError
 from ..kinematics import CLUSTER_NAMES
 from ..metrics import empty_accumulators, finalize
 from ..sim import SimulationResult
+from .dds import ros_topic
 
 SCENARIO_TOPIC = "/clustersync/scenario"
 INTERNALS_TOPIC = "/clustersync/internals"
@@ -104,23 +106,6 @@ def _typestore():
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE)
-
-
-def robot_topic(namespace: str, topic: str) -> str:
-    """The absolute topic ``/<namespace>/<topic>`` (the scenario's ``[ros]`` convention).
-
-    Parameters
-    ----------
-    namespace : str
-        Robot namespace, e.g. ``"robot1"``.
-    topic : str
-        Topic under the namespace, e.g. ``"pose"``.
-
-    Returns
-    -------
-    str
-    """
-    return f"/{namespace.strip('/')}/{topic.strip('/')}"
 
 
 def diagnostics_layout(n: int) -> list[tuple[str, tuple[int, ...]]]:
@@ -416,14 +401,14 @@ class BagLogger:
                                     offered_qos_profiles=_qos(reliable, latched))
 
         self._c_scenario = add(SCENARIO_TOPIC, T_STRING, latched=True)
-        self._c_pose = [add(robot_topic(x, ros.pose_topic), T_POSE, reliable=False)
+        self._c_pose = [add(ros_topic(x, ros.pose_topic), T_POSE, reliable=False)
                         for x in ns]
-        self._c_cmd = [add(robot_topic(x, ros.cmd_topic),
+        self._c_cmd = [add(ros_topic(x, ros.cmd_topic),
                            T_TWIST_STAMPED if self._twist_stamped else T_TWIST) for x in ns]
         self._c_internals = add(INTERNALS_TOPIC, T_ARRAY)
         self._c_cluster = add(CLUSTER_TOPIC, T_ARRAY)
         self._c_events = add(EVENTS_TOPIC, T_STRING)
-        self._c_truth = ([add(robot_topic(x, GROUND_TRUTH_TOPIC), T_POSE, reliable=False)
+        self._c_truth = ([add(ros_topic(x, GROUND_TRUTH_TOPIC), T_POSE, reliable=False)
                           for x in ns] if ground_truth else None)
         self._qos_text = {c.id: dump_qos_v8(c.ext.offered_qos_profiles)  # slow: once
                           for c in w.connections}
@@ -850,9 +835,9 @@ def read_bag(path: str | Path) -> BagResult:
         n = scen.robots.count
         ros = scen.ros
         ns = ros.robot_namespaces(n)
-        pose_topics = [robot_topic(x, ros.pose_topic) for x in ns]
-        cmd_topics = [robot_topic(x, ros.cmd_topic) for x in ns]
-        truth_topics = [robot_topic(x, GROUND_TRUTH_TOPIC) for x in ns]
+        pose_topics = [ros_topic(x, ros.pose_topic) for x in ns]
+        cmd_topics = [ros_topic(x, ros.cmd_topic) for x in ns]
+        truth_topics = [ros_topic(x, GROUND_TRUTH_TOPIC) for x in ns]
         layout = diagnostics_layout(n)
         sizes = [math.prod(s) for _, s in layout]
         want = {INTERNALS_TOPIC, EVENTS_TOPIC, *pose_topics, *cmd_topics, *truth_topics}

@@ -21,22 +21,50 @@ from the current poses while the trajectory clock keeps running):
 * **watchdog** — the latest accepted pose of some robot is older than
   ``ros.watchdog_periods`` control periods (reception time on this computer, so the robots'
   clocks do not matter);
-* **bad poses** — NaN/inf poses, and jumps farther than ``ros.max_jump`` + v_max × (time
-  since that robot's previous accepted pose) (physically impossible), are rejected and
-  counted; they do not refresh the watchdog;
+* **bad poses** — NaN/inf poses are rejected and counted; they do not refresh the watchdog;
+* **jumps** — see *The jump rule* below: a robot whose pose jumps stops the team until its
+  pose is consistent again;
 * **singular formation** — :func:`clustersync.kinematics.formation_conditioning` reports the
   measured formation near-singular (outside the operational limits);
 * **e-stop** — ``std_msgs/Bool`` true on ``ros.estop_topic`` stops until false arrives;
 * **shutdown** — :meth:`Bridge.shutdown` (called on SIGINT/SIGTERM and on any error)
   publishes zero commands to every robot several times and waits for the acknowledgements.
 
+The jump rule
+-------------
+Let g = ``ros.max_jump`` + v_max × min(Δt, W), with Δt the time since the robot's last
+accepted pose and W the watchdog time (``ros.watchdog_periods`` control periods): the
+farthest a robot can really move between two samples, since a robot without fresh poses
+has the whole team stopped after W. (The elapsed time is capped at W: an uncapped gate
+grows with the time spent rejecting, and a persistent 2 m offset used to be accepted after
+6.8 s.)
+
+1. A pose farther than g from the robot's last accepted pose is a **jump**: rejected,
+   counted (``rejected_jump``), and the robot is *suspect*: every robot gets zero commands
+   from the next period on (stop cause ``"jump"``).
+2. While suspect, a sample within g of the last accepted pose is accepted (the glitch is
+   over); one farther is rejected. The robot is **consistent again**, and the stop clears
+   by itself, once its samples have been within g of the last accepted pose without
+   interruption for :data:`JUMP_HOLD_S` (0.25 s).
+3. A robot whose samples stay at the new place instead (within :data:`JUMP_STEADY_M`,
+   0.05 m, of each other for at least :data:`JUMP_HOLD_S`) is never accepted by a rule: a
+   stopped robot cannot have moved there. Only an **operator** can confirm it, by cycling
+   the e-stop (``true`` then ``false`` on ``ros.estop_topic``) after it has been steady;
+   the release then takes the new pose as the robot's pose. A release while the new pose
+   is not yet steady confirms nothing (the event log says why).
+
+Control resumes, with the controller restarted at the current poses, only when no robot is
+suspect (and no other stop holds). A robot suspect at start-up refuses the start.
+
 Start-up (:meth:`Bridge.wait_for_robots`) refuses to start, with a
 :class:`~clustersync.errors.ClusterSyncError` naming the problem, unless every robot's pose
 arrives within ``ros.startup_timeout``, the robots are in the scenario's order and
 chirality (a clockwise start is refused with ``controller.signed_beta = false``, and a
 start whose turning sense differs from the scenario's start, as two swapped namespaces give,
-is refused always) and the measured start and the desired trajectory are within the
-operational limits.
+is refused always), the measured robots match their labels
+(:func:`clustersync.hardware.labels.label_assignment` against the scenario's start: swaps,
+cyclic relabels and mirror images, for any n) and the measured start and the desired
+trajectory are within the operational limits.
 
 Logging: an optional ``logger`` (duck-typed; e.g. the rosbag2 writer of
 ``clustersync.hardware.bag``) gets ``pose(t_ns, robot_index, x, y, yaw)`` for every
@@ -79,11 +107,42 @@ from .dds import (
     resolve_domain_id,
     ros_topic,
 )
+from .labels import label_assignment
 
-__all__ = ["Bridge", "BridgeCounters", "BridgeStats", "ControlCore", "StepOutput",
-           "bridge_topics", "enable_realtime"]
+__all__ = ["JUMP_HOLD_S", "JUMP_STEADY_M", "Bridge", "BridgeCounters", "BridgeStats",
+           "ControlCore", "StepOutput", "TopicError", "bridge_topics", "enable_realtime"]
 
 _NS = 1_000_000_000
+#: Seconds a jumped robot's pose must be consistent (rule 2) or steady (rule 3) (s).
+JUMP_HOLD_S = 0.25
+#: Spread within which a jumped robot's new pose counts as steady (m).
+JUMP_STEADY_M = 0.05
+
+
+class TopicError(ClusterSyncError):
+    """A ``[ros]`` topic setting the bridge cannot use (e.g. one topic for every robot)."""
+
+
+def check_topics(s: Scenario) -> None:
+    """Refuse a per-robot topic that is absolute, so that every robot would share it.
+
+    Parameters
+    ----------
+    s : Scenario
+
+    Raises
+    ------
+    TopicError
+        ``ros.pose_topic``, ``ros.odom_topic`` or ``ros.cmd_topic`` starts with ``/`` while
+        the scenario has n ≥ 2 robots (all would publish or read the one topic).
+    """
+    n = s.robots.count
+    for name in ("pose_topic", "odom_topic", "cmd_topic"):
+        topic = getattr(s.ros, name)
+        if n >= 2 and topic.startswith("/"):
+            raise TopicError(f"ros.{name}: {topic!r} is absolute, so all {n} robots would "
+                             f"share it; give a name relative to the robot namespaces, e.g. "
+                             f"{topic.strip('/').rsplit('/', 1)[-1]!r}")
 
 
 def bridge_topics(s: Scenario) -> dict[str, list[str] | str]:
@@ -98,8 +157,14 @@ def bridge_topics(s: Scenario) -> dict[str, list[str] | str]:
     dict
         ``"input"`` (one per robot: pose or odometry topic, per ``ros.input``), ``"pose"``,
         ``"odom"``, ``"cmd"`` (lists, one per robot) and ``"estop"`` (str).
+
+    Raises
+    ------
+    TopicError
+        See :func:`check_topics`.
     """
     ros = s.ros
+    check_topics(s)
     ns = ros.robot_namespaces(s.robots.count)
     pose = [ros_topic(x, ros.pose_topic) for x in ns]
     odom = [ros_topic(x, ros.odom_topic) for x in ns]
@@ -146,10 +211,13 @@ class BridgeCounters:
     poses_accepted : list of int
         Accepted poses per robot.
     rejected_nonfinite, rejected_jump : int
-        Poses rejected for a NaN/inf value, and for an impossible jump.
-    watchdog_stops, singular_stops, estop_stops, command_stops : int
+        Poses rejected for a NaN/inf value, and for an impossible jump (every rejected
+        sample of a suspect robot counts).
+    watchdog_stops, singular_stops, estop_stops, command_stops, jump_stops : int
         Stop episodes (rising edges) per cause: stale pose, near-singular formation, e-stop,
-        non-finite command.
+        non-finite command, jumped pose.
+    confirmed_poses : int
+        Jumped poses confirmed by an operator (e-stop cycle, rule 3 of the jump rule).
     periods : int
         Control periods processed (steps taken, stopped or not).
     stopped_periods : int
@@ -158,7 +226,8 @@ class BridgeCounters:
         Periods skipped because the loop woke too late, plus periods whose commands went
         out after the next period had begun.
     saturated_commands : int
-        Commands the final saturation changed (should stay 0: the controller saturates).
+        Robot commands that saturation changed (the controller's own saturation, or the
+        bridge's final one): commands sent at the robot's limits.
     """
 
     poses_accepted: list[int]
@@ -168,6 +237,8 @@ class BridgeCounters:
     singular_stops: int = 0
     estop_stops: int = 0
     command_stops: int = 0
+    jump_stops: int = 0
+    confirmed_poses: int = 0
     periods: int = 0
     stopped_periods: int = 0
     missed_periods: int = 0
@@ -186,7 +257,8 @@ class StepOutput:
     commands : ndarray, shape (n, 2)
         (v m/s, ω rad/s) per robot, saturated; zeros while stopped.
     stopped : tuple of str
-        Active stop causes (``"estop"``, ``"watchdog"``, ``"singular"``, ``"command"``);
+        Active stop causes (``"estop"``, ``"watchdog"``, ``"jump"``, ``"singular"``,
+        ``"command"``);
         empty when the controller drove the robots.
     diagnostics : Diagnostics or None
         The controller's signals of this step (None when it did not run).
@@ -252,6 +324,10 @@ class ControlCore:
         self.poses = np.full((n, 3), np.nan)
         self.pose_ns = [None] * n  # monotonic reception time of the latest accepted pose
         self.counters = BridgeCounters(poses_accepted=[0] * n)
+        # jumped robots (the jump rule): i -> {"jump", "back_ns", "anchor", "since_ns",
+        # "latest", "latest_ns", "steady_said"}
+        self.suspect: dict[int, dict] = {}
+        self.hold_ns = round(JUMP_HOLD_S * _NS)
         self.estop = False
         self.state: np.ndarray | None = None
         self._active: set[str] = set()
@@ -271,9 +347,9 @@ class ControlCore:
                    wall_ns: int) -> bool:
         """Offer a measured pose of robot ``i`` (0-based); return whether it was accepted.
 
-        Rejected: a non-finite value, or a position farther from the robot's previous
-        accepted one than ``ros.max_jump`` + v_max × (time between them). Rejections are
-        counted and logged as events; they do not refresh the watchdog.
+        Rejected: a non-finite value, or a jump (see *The jump rule* in the module
+        docstring). Rejections are counted and logged as events; they do not refresh the
+        watchdog.
         """
         name = self.names[i]
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
@@ -281,14 +357,41 @@ class ControlCore:
             self.event(wall_ns, f"rejected pose of {name}: non-finite ({x!r}, {y!r}, {yaw!r})")
             return False
         last = self.pose_ns[i]
+        sus = self.suspect.get(i)
         if last is not None:
             jump = math.hypot(x - self.poses[i, 0], y - self.poses[i, 1])
-            allowed = self.ros.max_jump + self.robot.v_max * max(0, now_ns - last) / _NS
+            # capped at the watchdog time: without fresh poses the team is stopped after it
+            allowed = self.ros.max_jump + self.robot.v_max * min(max(0, now_ns - last),
+                                                                 self.watchdog_ns) / _NS
             if jump > allowed:
                 self.counters.rejected_jump += 1
-                self.event(wall_ns, f"rejected pose of {name}: jump of {jump:.3f} m > "
-                                    f"{allowed:.3f} m (ros.max_jump + v_max × elapsed)")
+                if sus is None:
+                    self.suspect[i] = {"jump": jump, "back_ns": None, "anchor": (x, y),
+                                       "since_ns": now_ns, "latest": (x, y, yaw),
+                                       "latest_ns": now_ns, "steady_said": False}
+                    self.event(wall_ns, f"rejected pose of {name}: jump of {jump:.3f} m > "
+                                        f"{allowed:.3f} m (ros.max_jump + v_max × elapsed): "
+                                        "stopping all robots until it is consistent again")
+                else:
+                    sus["back_ns"] = None
+                    if math.hypot(x - sus["anchor"][0], y - sus["anchor"][1]) > JUMP_STEADY_M:
+                        sus["anchor"], sus["since_ns"] = (x, y), now_ns
+                    sus["latest"], sus["latest_ns"] = (x, y, yaw), now_ns
+                    if not sus["steady_said"] and now_ns - sus["since_ns"] >= self.hold_ns:
+                        sus["steady_said"] = True
+                        self.event(wall_ns, f"{name}: pose steady at ({x:.3f}, {y:.3f}) m, "
+                                            f"{jump:.3f} m from its last accepted pose; not "
+                                            "accepted: if the robot really is there, cycle "
+                                            f"the e-stop ({self.ros.estop_topic} true, then "
+                                            "false) to confirm it")
                 return False
+            if sus is not None:
+                if sus["back_ns"] is None:
+                    sus["back_ns"] = now_ns
+                elif now_ns - sus["back_ns"] >= self.hold_ns:
+                    del self.suspect[i]
+                    self.event(wall_ns, f"{name}: pose consistent again for "
+                                        f"{JUMP_HOLD_S:g} s")
         self.poses[i] = (x, y, math.remainder(yaw, 2 * math.pi))
         self.pose_ns[i] = now_ns
         self.counters.poses_accepted[i] += 1
@@ -296,9 +399,34 @@ class ControlCore:
             self.logger.pose(int(wall_ns), i, float(x), float(y), float(self.poses[i, 2]))
         return True
 
-    def offer_estop(self, value: bool, wall_ns: int) -> None:
-        """E-stop message: true stops every robot (from the next period) until false."""
+    def offer_estop(self, value: bool, wall_ns: int, now_ns: int | None = None) -> None:
+        """E-stop message: true stops every robot (from the next period) until false.
+
+        A release (false after true) is also the operator's confirmation of the jumped
+        robots whose new pose has been steady for :data:`JUMP_HOLD_S` (rule 3 of the jump
+        rule): their latest pose becomes their pose. ``now_ns`` (monotonic) is the time of
+        the release (default: the latest sample's time).
+        """
+        release = self.estop and not value
         self.estop = bool(value)
+        if not release:
+            return
+        for i in sorted(self.suspect):
+            sus = self.suspect[i]
+            t = sus["latest_ns"] if now_ns is None else now_ns
+            name = self.names[i]
+            if sus["back_ns"] is None and t - sus["since_ns"] >= self.hold_ns:
+                x, y, yaw = sus["latest"]
+                del self.suspect[i]
+                self.poses[i] = (x, y, math.remainder(yaw, 2 * math.pi))
+                self.pose_ns[i] = sus["latest_ns"]
+                self.counters.confirmed_poses += 1
+                self.counters.poses_accepted[i] += 1
+                self.event(wall_ns, f"{name}: new pose ({x:.3f}, {y:.3f}) m confirmed by the "
+                                    "operator (e-stop released)")
+            else:
+                self.event(wall_ns, f"{name}: e-stop released, but its new pose is not "
+                                    f"steady for {JUMP_HOLD_S:g} s yet: not confirmed")
 
     # -- start-up -------------------------------------------------------------------------
 
@@ -328,6 +456,11 @@ class ControlCore:
         if missing:
             who = ", ".join(self.names[i] for i in missing)
             raise ClusterSyncError(f"start-up: no pose from {who}")
+        if self.suspect:
+            who = ", ".join(f"{self.names[i]} (jump of {self.suspect[i]['jump']:.3f} m)"
+                            for i in sorted(self.suspect))
+            raise ClusterSyncError(f"start-up: the pose of {who} jumped and is not "
+                                   "consistent again")
         P = self.poses.copy()
         fmt = "; ".join(f"{self.names[i]} at ({P[i, 0]:.3f}, {P[i, 1]:.3f}) m, "
                         f"{math.degrees(P[i, 2]):.0f}°" for i in range(n))
@@ -353,6 +486,7 @@ class ControlCore:
                     f"scenario's start is {sense[expected >= 0]}; two robots are swapped "
                     "(check ros.namespaces against the robots' positions) or "
                     f"robots.initial_poses does not describe this start; measured {fmt}")
+        self._check_labels(P, fmt)
         rep = formation_conditioning(P)
         if bool(rep.near_singular):
             raise ClusterSyncError(f"start-up: the measured formation is outside the "
@@ -363,6 +497,28 @@ class ControlCore:
                                        name="desired trajectory")
         if bad:
             raise ClusterSyncError(f"start-up: {'; '.join(bad)} (trajectory)")
+
+    def _check_labels(self, P: np.ndarray, fmt: str) -> None:
+        """Refuse unless the measured robots match their labels (spec formations.md §3)."""
+        ref = self.scenario.initial_poses()
+        r = label_assignment(P, ref)
+        if bool(r.ok):
+            return
+        names = self.names
+        tail = (f"(best rigid fit of the measured start to the scenario's start, "
+                f"robots.initial_poses: residual {r.residual_identity:.3f} m as labelled, "
+                f"{r.residual_other:.3f} m relabelled; check ros.namespaces against the robots' "
+                f"positions, or robots.initial_poses); measured {fmt}")
+        sigma = r.best if not np.array_equal(r.best, np.arange(self.n)) else r.other
+        moved = [i for i in range(self.n) if sigma[i] != i]
+        where = ", ".join(f"{names[int(sigma[i])]} is where {names[i]} should be"
+                          for i in moved)
+        if not np.array_equal(r.best, np.arange(self.n)):
+            raise ClusterSyncError(f"start-up: the measured robots do not match their labels"
+                                   f": {where} {tail}")
+        raise ClusterSyncError(f"start-up: ambiguous labels: the start fits nearly as well "
+                               f"if {where} (margin {r.residual_other - r.residual_identity:.3f} "
+                               f"m < {0.25 * r.scale:.3f} m) {tail}")
 
     def start(self) -> None:
         """Initialise the controller at the latest poses (call after :meth:`check_start`)."""
@@ -400,6 +556,7 @@ class ControlCore:
     # -- one period -----------------------------------------------------------------------
 
     _cleared: ClassVar[dict[str, str]] = {"watchdog": "watchdog: every pose fresh again",
+                "jump": "jump: every pose consistent again",
                 "singular": "singular: formation back within the operational limits",
                 "estop": "e-stop: released", "command": "command: controller output finite "
                                                         "again"}
@@ -409,6 +566,7 @@ class ControlCore:
         if on and cause not in self._active:
             self._active.add(cause)
             attr = {"watchdog": "watchdog_stops", "singular": "singular_stops",
+                    "jump": "jump_stops",
                     "estop": "estop_stops", "command": "command_stops"}[cause]
             setattr(self.counters, attr, getattr(self.counters, attr) + 1)
             events.append(self.event(wall_ns, text_on))
@@ -445,7 +603,11 @@ class ControlCore:
             + f" (> {self.watchdog_ns / 1e6:.0f} ms = {self.ros.watchdog_periods:g} control "
               "periods): stopping all robots") if stale else ""
         self._set("watchdog", bool(stale), wall_ns, text, events)
-        if not stale:
+        jumped = sorted(self.suspect)
+        self._set("jump", bool(jumped), wall_ns, "jump: pose of " + ", ".join(
+            self.names[i] for i in jumped) + " jumped: stopping all robots until it is "
+            "consistent again", events)
+        if not stale and not jumped:
             try:
                 rep = formation_conditioning(self.poses)
                 near = bool(rep.near_singular)
@@ -468,7 +630,10 @@ class ControlCore:
             res = controller_step(self.poses, jets, self.state, self.config, self.params)
             raw = res.commands
             v, w, _ = saturate(raw[:, 0], raw[:, 1], self.robot, self.sat_mode)
-            changed = (np.abs(v - raw[:, 0]) > 1e-9) | (np.abs(w - raw[:, 1]) > 1e-9)
+            # res.commands are already saturated by the controller (changed is then always
+            # False): its own flag says which commands saturation changed
+            changed = ((np.abs(v - raw[:, 0]) > 1e-9) | (np.abs(w - raw[:, 1]) > 1e-9)
+                       | np.asarray(res.diagnostics.saturated, dtype=bool))
             self.counters.saturated_commands += int(np.count_nonzero(changed))
             bad = not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))
                        and np.all(np.isfinite(res.state)))
@@ -564,12 +729,11 @@ class BridgeStats:
 
 @dataclass
 class _Timing:
+    """Per-period samples behind :class:`BridgeStats` (ns)."""
+
     latency: array = field(default_factory=lambda: array("q"))
     wake_late: array = field(default_factory=lambda: array("q"))
     pose_delivery: array = field(default_factory=lambda: array("q"))
-    period: array = field(default_factory=lambda: array("q"))
-    overruns: array = field(default_factory=lambda: array("q"))
-    skips: array = field(default_factory=lambda: array("q"))
 
 
 class Bridge:
@@ -600,6 +764,13 @@ class Bridge:
     spin_ms : float
         Milliseconds before each deadline from which the loop polls DDS in a busy loop
         instead of sleeping, for a precise wake-up (0 = off).
+    dds_config : str, optional
+        A Cyclone DDS XML document of the user's (``--dds-config``), merged after this
+        package's configuration for ``interface``; only with ``interface``.
+    clock : callable, optional
+        Monotonic clock (ns) stamping pose receptions, e-stops and steps; default
+        :func:`time.monotonic_ns`. :meth:`begin` / :meth:`lockstep` (virtual time) pass
+        their own times to the steps.
 
     Raises
     ------
@@ -612,7 +783,9 @@ class Bridge:
                  logger=None, participant=None,
                  echo: Callable[[str], None] | None = lambda s: print(s, file=sys.stderr,
                                                                       flush=True),
-                 rehearse_ms: float = 1.5, spin_ms: float = 0.3) -> None:
+                 rehearse_ms: float = 1.5, spin_ms: float = 0.3,
+                 dds_config: str | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns) -> None:
         from cyclonedds.core import (
             GuardCondition,
             InstanceState,
@@ -628,6 +801,7 @@ class Bridge:
         self.scenario = scenario
         self.n = n = scenario.robots.count
         self.ros = ros = scenario.ros
+        self._clock = clock
         self.dry_run = dry_run
         self.echo = echo
         self.logger = None if logger is None else _SafeLogger(logger, self._say)
@@ -637,7 +811,7 @@ class Bridge:
         self.domain_id = resolve_domain_id(ros.domain_id)
         self.interface = interface
         self.participant = participant if participant is not None else open_participant(
-            self.domain_id, interface, peers)
+            self.domain_id, interface, peers, dds_config=dds_config)
         p = self.participant
         in_type = msg.PoseStamped if ros.input == "pose" else msg.Odometry
         self._readers = [DataReader(p, Topic(p, dds_topic(t), in_type),
@@ -691,7 +865,7 @@ class Bridge:
             samples = reader.take(N=64)
             if not samples:
                 continue
-            now = time.monotonic_ns()  # reception: when the bridge got the samples
+            now = self._clock()  # reception: when the bridge got the samples
             wall = time.time_ns()
             for s in samples:
                 info = s.sample_info
@@ -702,7 +876,7 @@ class Bridge:
                     delivery.append(wall - info.source_timestamp)
         for s in self._estop.take(N=64):
             if s.sample_info.valid_data:
-                core.offer_estop(s.data, time.time_ns())
+                core.offer_estop(s.data, time.time_ns(), self._clock())
 
     def _wait_until(self, deadline_ns: int) -> None:
         """Take samples as they arrive until the monotonic ``deadline_ns`` (or a stop)."""
@@ -851,7 +1025,6 @@ class Bridge:
             if late >= T:  # woke after the next deadline: skip the periods that passed
                 skip = late // T
                 core.counters.missed_periods += int(skip)
-                timing.skips.append(k)
                 k += int(skip)
                 if k > k_end:
                     break
@@ -864,10 +1037,8 @@ class Bridge:
             t_out = time.monotonic_ns()
             timing.latency.append(t_out - t_in)
             timing.wake_late.append(late)
-            timing.period.append(k)
             if t_out > deadline + T:
                 core.counters.missed_periods += 1
-                timing.overruns.append(k)
             if logger is not None:
                 for i in range(self.n):
                     logger.command(wall, i, float(out.commands[i, 0]),
@@ -880,6 +1051,59 @@ class Bridge:
                 next_status += status_every
                 self._say(self._status(k, out))
             k += 1
+
+    def begin(self, timeout: float | None = None) -> None:
+        """Start control without the real-time loop (for :meth:`lockstep`):
+        :meth:`wait_for_robots`, then initialise the controller.
+
+        Raises
+        ------
+        ClusterSyncError
+            As :meth:`wait_for_robots`.
+        """
+        self.wait_for_robots(timeout)
+        self.core.start()
+
+    def lockstep(self, k: int, now_ns: int, fresh: Callable[[], bool] | None = None,
+                 timeout: float = 5.0) -> StepOutput:
+        """One control period on a stepped clock (virtual time), for deterministic runs.
+
+        Waits (real time, at most ``timeout`` s) until ``fresh()`` says the poses of this
+        period have arrived, then steps the controller at period ``k`` with the monotonic
+        time ``now_ns`` (also used by the watchdog) and publishes the commands.
+
+        Parameters
+        ----------
+        k : int
+            Period index since :meth:`begin`.
+        now_ns : int
+            The period's (virtual) monotonic time (ns); the clock passed as ``clock``
+            should return it while the samples are taken.
+        fresh : callable, optional
+            Returns True once this period's poses are in (checked after each drain).
+        timeout : float
+            Seconds to wait for ``fresh``.
+
+        Returns
+        -------
+        StepOutput
+        """
+        end = time.monotonic_ns() + round(timeout * _NS)
+        while True:
+            self._drain()
+            if fresh is None or fresh() or time.monotonic_ns() >= end:
+                break
+            self._waitset.wait(1_000_000)
+        wall = time.time_ns()
+        out = self.core.step(k, now_ns, wall)
+        self._publish(out.commands, wall)
+        if self.logger is not None:
+            for i in range(self.n):
+                self.logger.command(wall, i, float(out.commands[i, 0]),
+                                    float(out.commands[i, 1]))
+            if out.diagnostics is not None:
+                self.logger.internals(wall, out.diagnostics)
+        return out
 
     def _status(self, k: int, out: StepOutput) -> str:
         c = self.core.counters

@@ -24,12 +24,22 @@ def _network(sp) -> None:
     sp.add_argument("--peer", action="append", default=[], metavar="ADDR",
                     help="extra unicast discovery peer (with --interface; repeatable), for "
                          "networks that drop multicast")
+    sp.add_argument("--dds-config", metavar="FILE", default=None,
+                    help="a Cyclone DDS XML file of your own, merged after clustersync's "
+                         "configuration for --interface (only with --interface; "
+                         "CYCLONEDDS_URI is ignored)")
     sp.add_argument("--quiet", action="store_true", help="no status lines")
 
 
-def _check_network(args) -> None:
+def _check_network(args) -> str | None:
+    """Check the network options; return the ``--dds-config`` XML (or None)."""
+    from .dds import read_dds_config
+
     if args.peer and not args.interface:
         raise ClusterSyncError("--peer: only with --interface (loopback needs no peers)")
+    if args.dds_config is None:
+        return None
+    return read_dds_config(args.dds_config, args.interface)
 
 
 @contextmanager
@@ -72,10 +82,11 @@ def _open_logger(args, scenario):
 def cmd_bridge(args) -> int:
     """`clustersync bridge`: drive the robots over DDS."""
     from ..cli import _load
-    from .bridge import Bridge
+    from .bridge import Bridge, check_topics
 
-    _check_network(args)
+    dds_config = _check_network(args)
     s = _load(args.scenario, args.set)
+    check_topics(s)
     duration = None if args.duration is None else _positive(args.duration, "--duration")
     echo = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     if args.realtime:
@@ -87,7 +98,7 @@ def cmd_bridge(args) -> int:
     logger = _open_logger(args, s)
     try:
         bridge = Bridge(s, interface=args.interface, peers=args.peer, dry_run=args.dry_run,
-                        logger=logger, echo=echo)
+                        logger=logger, echo=echo, dds_config=dds_config)
     except BaseException:
         if logger is not None:
             logger.close()
@@ -102,12 +113,20 @@ def cmd_bridge(args) -> int:
              f"in {kind} {', '.join(t['input'])}; out "
              f"{'TwistStamped' if s.ros.twist_stamped else 'Twist'} {', '.join(t['cmd'])}"
              f"{' (dry run: not published)' if args.dry_run else ''}; e-stop {t['estop']}")
+    refused = None
     with _stop_on_signals(bridge.request_stop):
-        stats = bridge.run(duration)
+        try:
+            stats = bridge.run(duration)
+        except ClusterSyncError as exc:  # start-up refused: the stats still say why
+            refused, stats = exc, bridge.stats()
     summary = stats.summary()
     summary["stop_reason"] = bridge._stop_reason or "end of run"
+    if refused is not None:
+        summary["refused"] = str(refused)
     if args.stats:
         Path(args.stats).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    if refused is not None:
+        raise refused
     if echo:
         echo("bridge done: " + ", ".join(
             f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in summary.items()
@@ -118,6 +137,7 @@ def cmd_bridge(args) -> int:
 
 
 def _fault(text: str, what: str, fields: int) -> tuple:
+    """Parse a fault option (``--hold``, ``--nan``, ``--teleport``, ``--offset``)."""
     parts = text.split(":")
     try:
         if len(parts) != fields:
@@ -125,7 +145,7 @@ def _fault(text: str, what: str, fields: int) -> tuple:
         return (int(parts[0]), *(float(p) for p in parts[1:]))
     except ValueError:
         form = {"hold": "ROBOT:START:END", "nan": "ROBOT:TIME",
-                "teleport": "ROBOT:TIME:DX:DY"}[what]
+                "teleport": "ROBOT:TIME:DX:DY", "offset": "ROBOT:TIME:DX:DY"}[what]
         raise ClusterSyncError(f"--{what}: expected {form} (robot 1-based, times in s), got "
                                f"{text!r}") from None
 
@@ -133,10 +153,12 @@ def _fault(text: str, what: str, fields: int) -> tuple:
 def cmd_virtual(args) -> int:
     """`clustersync virtual-robots`: simulated robots on DDS."""
     from ..cli import _load
+    from .bridge import check_topics
     from .virtual import VirtualRobots
 
-    _check_network(args)
+    dds_config = _check_network(args)
     s = _load(args.scenario, args.set)
+    check_topics(s)
     duration = None if args.duration is None else _positive(args.duration, "--duration")
     robots = None
     if args.robots:
@@ -156,7 +178,9 @@ def cmd_virtual(args) -> int:
                        holds=[_fault(h, "hold", 3) for h in args.hold],
                        nans=[_fault(h, "nan", 2) for h in args.nan],
                        teleports=[_fault(h, "teleport", 4) for h in args.teleport],
-                       interface=args.interface, peers=args.peer, echo=echo)
+                       offsets=[_fault(h, "offset", 4) for h in args.offset],
+                       interface=args.interface, peers=args.peer, echo=echo,
+                       dds_config=dds_config)
     with _stop_on_signals(lambda reason: vr.request_stop()):
         summary = vr.run(duration)
     if echo:
@@ -179,9 +203,11 @@ def add_commands(sub) -> None:
                     "(PoseStamped /robotN/pose or Odometry /robotN/odom), Twist out on "
                     "/robotN/cmd_vel. Safety: commands saturated to the robot limits; "
                     "watchdog, bad-pose rejection, singular-formation stop and e-stop "
-                    "(std_msgs/Bool) publish zero Twists; Ctrl-C / SIGTERM stop every robot "
-                    "before exit. Refuses to start (exit 2) unless every robot is seen in "
-                    "the scenario's order and chirality within the operational limits.")
+                    "(std_msgs/Bool) publish zero Twists; a jumped pose stops the team until "
+                    "it is consistent again (or an operator confirms it with an e-stop "
+                    "cycle); Ctrl-C / SIGTERM stop every robot before exit. Refuses to start "
+                    "(exit 2) unless every robot is seen where its label says, in the "
+                    "scenario's order and chirality, within the operational limits.")
     _network(b)
     b.add_argument("--dry-run", action="store_true",
                    help="compute and log the commands, publish nothing")
@@ -191,7 +217,8 @@ def add_commands(sub) -> None:
                    help="run under the SCHED_FIFO real-time scheduler (Linux; needs root or "
                         "CAP_SYS_NICE): fewer missed periods on a busy computer")
     b.add_argument("--stats", metavar="FILE", default=None,
-                   help="write the counters and timing summary (JSON) here at exit")
+                   help="write the counters and timing summary (JSON) here at exit (also "
+                        "when start-up is refused)")
     bag = b.add_mutually_exclusive_group()
     bag.add_argument("--bag", metavar="DIR", default=None,
                      help="rosbag2 (MCAP) of the run: poses in, commands out, controller "
@@ -206,7 +233,11 @@ def add_commands(sub) -> None:
         description="Simulate the scenario's robots with the simulator's kinematic plant "
                     "(robot limits, [sensing] noise, latency and dropout, [actuation]) behind "
                     "ROS 2 topics: subscribe to each /robotN/cmd_vel, publish PoseStamped "
-                    "and/or Odometry at the capture rate from the scenario's start poses.")
+                    "and/or Odometry at the capture rate from the scenario's start poses. "
+                    "A robot without cmd_vel for 0.5 s stops (the TurtleBot3 firmware's "
+                    "CONTROL_MOTOR_TIMEOUT). The scenario's disturbances are timed from the "
+                    "first command received (the bridge's control clock); --hold, --nan, "
+                    "--teleport and --offset from the start of virtual-robots.")
     _network(v)
     v.add_argument("--duration", metavar="S", default=None,
                    help="seconds to run (default: until Ctrl-C / SIGTERM)")
@@ -223,4 +254,7 @@ def add_commands(sub) -> None:
     v.add_argument("--teleport", action="append", default=[], metavar="ROBOT:TIME:DX:DY",
                    help="publish one pose of ROBOT displaced by (DX, DY) m at TIME s "
                         "(a glitch; repeatable)")
+    v.add_argument("--offset", action="append", default=[], metavar="ROBOT:TIME:DX:DY",
+                   help="publish every pose of ROBOT from TIME s on displaced by (DX, DY) m "
+                        "(a persistent motion-capture offset; repeatable)")
     v.set_defaults(func=cmd_virtual)

@@ -13,10 +13,22 @@ noise, latency and dropouts with the scenario's seed), stepped once per capture 
 the latest command received (kicks are applied here, at their time). A dropped capture
 sample is not published, as a real motion-capture system would not.
 
-Fault injection for tests: stop publishing one robot's pose for an interval (``holds``),
-publish one NaN pose (``nans``) or one pose displaced by a teleport jump (``teleports``).
+Command timeout: like the TurtleBot3's OpenCR firmware, a robot whose latest ``cmd_vel``
+is older than :data:`COMMAND_TIMEOUT_S` = 0.5 s (``CONTROL_MOTOR_TIMEOUT`` = 500 ms in the
+firmware's ``turtlebot3_core`` configuration; spec ``controller.md`` §3.2) gets a zero
+command, so a bridge that dies (SIGKILL, power loss) leaves the robots standing, not
+driving at its last command.
 
-Times are seconds since the virtual robots started.
+Fault injection for tests: stop publishing one robot's pose for an interval (``holds``),
+publish one NaN pose (``nans``), one pose displaced by a teleport jump (``teleports``), or
+every pose from some time on displaced (``offsets``: a persistent motion-capture offset).
+
+Clocks. Fault injections (``holds``, ``nans``, ``teleports``, ``offsets``) are timed in
+seconds since the virtual robots started. The scenario's **disturbances** (kicks, blocked
+robots, slip, drift) are timed on the bridge's **control clock**: from the first command
+received (the bridge publishes its first command at control time 0; it arrives within one
+capture period), so a kick at 60 s lands at 60 s of control, as in the simulation. Before
+the first command no disturbance acts.
 """
 
 from __future__ import annotations
@@ -37,9 +49,12 @@ from . import messages as msg
 from .bridge import bridge_topics
 from .dds import COMMAND_QOS, SENSOR_QOS, dds_topic, open_participant, resolve_domain_id
 
-__all__ = ["VirtualRobots"]
+__all__ = ["COMMAND_TIMEOUT_S", "VirtualRobots"]
 
 _NS = 1_000_000_000
+#: A robot's command expires after this long without cmd_vel (s): the TurtleBot3 OpenCR
+#: firmware's CONTROL_MOTOR_TIMEOUT (500 ms), spec controller.md §3.2.
+COMMAND_TIMEOUT_S = 0.5
 _PUBLISH = ("pose", "odometry", "both")
 
 
@@ -68,12 +83,18 @@ class VirtualRobots:
         Publish one pose with x = NaN at the first sample at or after ``time``.
     teleports : sequence of (robot, time, dx, dy)
         Publish one pose displaced by (dx, dy) m (a glitch; the robot does not move).
-    interface, peers
+    offsets : sequence of (robot, time, dx, dy)
+        Publish every pose from ``time`` on displaced by (dx, dy) m (a persistent
+        motion-capture offset; the robot does not move).
+    interface, peers, dds_config
         Network, as for :class:`~clustersync.hardware.bridge.Bridge` (default loopback).
     participant : DomainParticipant, optional
         Use this participant (tests).
     echo : callable, optional
         Status lines (default stderr); None silences.
+    command_timeout : float
+        Seconds after which a robot's latest command expires (default
+        :data:`COMMAND_TIMEOUT_S`, the firmware's).
 
     Raises
     ------
@@ -83,10 +104,12 @@ class VirtualRobots:
     """
 
     def __init__(self, scenario: Scenario, *, robots: Sequence[int] | None = None,
-                 publish: str | None = None, holds=(), nans=(), teleports=(),
+                 publish: str | None = None, holds=(), nans=(), teleports=(), offsets=(),
                  interface: str | None = None, peers=(), participant=None,
                  echo: Callable[[str], None] | None = lambda s: print(s, file=sys.stderr,
-                                                                      flush=True)) -> None:
+                                                                      flush=True),
+                 dds_config: str | None = None,
+                 command_timeout: float = COMMAND_TIMEOUT_S) -> None:
         from cyclonedds.core import GuardCondition, WaitSet
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
@@ -112,6 +135,12 @@ class VirtualRobots:
         self.nans = [[_robot_index(r, n, "nan"), float(t), False] for r, t in nans]
         self.teleports = [[_robot_index(r, n, "teleport"), float(t), float(dx), float(dy),
                            False] for r, t, dx, dy in teleports]
+        self.offsets = [(_robot_index(r, n, "offset"), float(t), float(dx), float(dy))
+                        for r, t, dx, dy in offsets]
+        if not command_timeout > 0:
+            raise ClusterSyncError(f"command_timeout: expected seconds > 0, got "
+                                   f"{command_timeout!r}")
+        self.command_timeout_ns = round(command_timeout * _NS)
         self.kicks = [[d, False] for d in scenario.disturbances if isinstance(d, KickSpec)]
         # the simulator's tables, stepped at the capture rate (one sample per step)
         rate = scenario.sensing.capture_rate_hz or scenario.controller.rate_hz
@@ -127,11 +156,16 @@ class VirtualRobots:
                                    f" {exc}") from None
         self._st, _ = new_state(self._batch, 1)
         self.dt = self._batch.dt
+        # the disturbance table, timed on the bridge's control clock: inactive (start = ∞)
+        # until the first command, then shifted by that step's time
+        self._dists_control = self._batch.dists[0].copy()
+        self._batch.dists[0, :, 2] = np.inf
+        self.control_k0: int | None = None  # the step at which the first command arrived
         self.period_ns = round(_NS / rate)
         self.topics = bridge_topics(scenario)
         self.domain_id = resolve_domain_id(scenario.ros.domain_id)
         self.participant = participant if participant is not None else open_participant(
-            self.domain_id, interface, peers)
+            self.domain_id, interface, peers, dds_config=dds_config)
         p = self.participant
         ros = scenario.ros
         cmd_type = msg.TwistStamped if ros.twist_stamped else msg.Twist
@@ -153,6 +187,8 @@ class VirtualRobots:
         self._waitset.attach(self._guard)
         self._stop = threading.Event()
         self.commands = np.zeros((n, 2))
+        self.command_ns = [None] * n  # monotonic reception time of each robot's command
+        self.command_timeouts = [0] * n  # commands expired (episodes)
         self.commands_received = [0] * n
         self.commands_rejected = 0
         self.published = [0] * n
@@ -165,7 +201,20 @@ class VirtualRobots:
         self._stop.set()
         self._guard.set(True)
 
-    def _drain(self) -> None:
+    def take_commands(self, now_ns: int | None = None) -> None:
+        """Take the pending commands; expire those older than the command timeout.
+
+        Parameters
+        ----------
+        now_ns : int, optional
+            Monotonic time (ns) of reception (default now; a stepped clock in lockstep
+            runs).
+        """
+        self._drain(now_ns)
+
+    def _drain(self, now_ns: int | None = None) -> None:
+        """Take the pending commands; expire those older than the command timeout."""
+        now = time.monotonic_ns() if now_ns is None else now_ns
         stamped = self.scenario.ros.twist_stamped
         for i, reader in self._cmd_readers.items():
             for s in reader.take(N=64):
@@ -175,9 +224,23 @@ class VirtualRobots:
                 v, w = float(tw.linear.x), float(tw.angular.z)
                 if math.isfinite(v) and math.isfinite(w):
                     self.commands[i] = (v, w)
+                    self.command_ns[i] = now
                     self.commands_received[i] += 1
                 else:
                     self.commands_rejected += 1
+            last = self.command_ns[i]
+            if last is not None and now - last > self.command_timeout_ns:
+                if np.any(self.commands[i] != 0):
+                    self.command_timeouts[i] += 1
+                    if self.echo is not None:
+                        self.echo(f"virtual robots: no cmd_vel for robot {i + 1} in "
+                                  f"{self.command_timeout_ns / 1e6:.0f} ms: stopping it")
+                self.commands[i] = 0.0
+        if self.control_k0 is None and any(c is not None for c in self.command_ns):
+            self.control_k0 = self.steps
+            shifted = self._dists_control.copy()
+            shifted[:, 2:4] += self.steps * self.dt  # control time 0 = this step
+            self._batch.dists[0] = shifted
 
     def _held(self, i: int, t: float) -> bool:
         return any(r == i and a <= t < b for r, a, b in self.holds)
@@ -199,6 +262,9 @@ class VirtualRobots:
                 if f[0] == i and not f[4] and t >= f[1]:
                     f[4] = True
                     x, y = x + f[2], y + f[3]
+            for r, t_off, dx, dy in self.offsets:
+                if r == i and t >= t_off:
+                    x, y = x + dx, y + dy
             if i in self._pose_writers:
                 self._pose_writers[i].write(msg.pose_stamped(x, y, q, stamp, frame))
             if i in self._odom_writers:
@@ -211,12 +277,23 @@ class VirtualRobots:
 
     def step(self, k: int, wall_ns: int) -> None:
         """Sample, publish, apply the latest commands and advance the plant by one period."""
+        self.sample(k, wall_ns)
+        self.advance(k)
+
+    def control_time(self, k: int) -> float | None:
+        """Seconds of the bridge's control clock at step ``k`` (None before the first
+        command arrived)."""
+        return None if self.control_k0 is None else (k - self.control_k0) * self.dt
+
+    def sample(self, k: int, wall_ns: int) -> None:
+        """First half of :meth:`step`: apply the kicks due, capture and publish."""
         b = self._batch
         st = self._st
         t = k * self.dt
+        tc = self.control_time(k)
         for kick in self.kicks:
             d = kick[0]
-            if not kick[1] and t >= d.time - 1e-9:
+            if not kick[1] and tc is not None and tc >= d.time - 1e-9:
                 kick[1] = True
                 i = d.robot - 1
                 st.poses[0, i, 0] += d.dx
@@ -225,6 +302,11 @@ class VirtualRobots:
         st.measured[0] = np.nan  # rows still NaN after the capture were dropped
         E._capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
         self._publish(t, wall_ns)
+
+    def advance(self, k: int) -> None:
+        """Second half of :meth:`step`: apply the latest commands, advance the plant."""
+        b = self._batch
+        st = self._st
         st.cmd[0] = self.commands
         E._plant(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0])
         self.steps += 1
@@ -259,10 +341,7 @@ class VirtualRobots:
                 for _ in range(int(late // T)):
                     if k >= k_end:
                         break
-                    self._st.cmd[0] = self.commands
-                    b = self._batch
-                    E._plant(self._st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0],
-                             b.delay[0])
+                    self.advance(k)
                     k += 1
             self.step(k, time.time_ns())
             k += 1
@@ -271,5 +350,8 @@ class VirtualRobots:
     def summary(self) -> dict[str, object]:
         """Counts so far."""
         return {"steps": self.steps, "commands_received": list(self.commands_received),
-                "commands_rejected": self.commands_rejected, "published": list(self.published),
+                "commands_rejected": self.commands_rejected,
+                "command_timeouts": list(self.command_timeouts),
+                "control_started_at_step": self.control_k0,
+                "published": list(self.published),
                 "final_poses": self._st.poses[0].tolist()}
