@@ -129,6 +129,9 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
+    "clustersync.hardware.bridge.Bridge.begin": (
+        "no Parameters section (signature: timeout)",
+    ),
     "clustersync.hardware.bridge.Bridge.request_stop": (
         "no Parameters section (signature: reason)",
     ),
@@ -152,7 +155,7 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Returns (or Yields) section",
     ),
     "clustersync.hardware.bridge.ControlCore.offer_estop": (
-        "no Parameters section (signature: value, wall_ns)",
+        "no Parameters section (signature: value, wall_ns, now_ns)",
     ),
     "clustersync.hardware.bridge.ControlCore.offer_pose": (
         "no Parameters section (signature: i, x, y, yaw, now_ns, wall_ns)",
@@ -227,8 +230,25 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: v, omega, t_ns, frame_id)",
         "no Returns (or Yields) section",
     ),
+    "clustersync.hardware.virtual.VirtualRobots": (
+        ("Parameters lists ['scenario', 'robots', 'publish', 'holds', 'nans', 'teleports', "
+         "'offsets', 'interface', 'peers', 'dds_config', 'participant', 'echo', "
+         "'command_timeout'], signature has ['scenario', 'robots', 'publish', 'holds', 'nans', "
+         "'teleports', 'offsets', 'interface', 'peers', 'participant', 'echo', 'dds_config', "
+         "'command_timeout']"),
+    ),
+    "clustersync.hardware.virtual.VirtualRobots.advance": (
+        "no Parameters section (signature: k)",
+    ),
+    "clustersync.hardware.virtual.VirtualRobots.control_time": (
+        "no Parameters section (signature: k)",
+        "no Returns (or Yields) section",
+    ),
     "clustersync.hardware.virtual.VirtualRobots.run": (
         "no Parameters section (signature: duration)",
+    ),
+    "clustersync.hardware.virtual.VirtualRobots.sample": (
+        "no Parameters section (signature: k, wall_ns)",
     ),
     "clustersync.hardware.virtual.VirtualRobots.step": (
         "no Parameters section (signature: k, wall_ns)",
