@@ -34,6 +34,7 @@ from clustersync.report import cases, reproduce
 from clustersync.scenario import load_scenario, with_overrides
 from clustersync.sim import simulate
 from clustersync.stability import certify_gains
+from clustersync.trajectories import check_feasibility
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SVG_TAG = "{http://www.w3.org/2000/svg}svg"
@@ -265,6 +266,35 @@ def test_figures_of_an_unrecorded_result_are_a_range_error(tmp_path):
     # but its scenario and metrics can still be written
     written = write_run(res, tmp_path / "metrics-only", figures=False, timeseries=False)
     assert set(written) == {"scenario", "metrics"}
+
+
+# ---------------------------------------------------------------------------------------
+# the feasibility summary of `clustersync gains`
+
+
+def test_feasibility_summary_prints_the_limits_in_use():
+    """It printed the defaults (v_min = 0.01, 0.8 v_max) whatever the scenario said."""
+    s = load_scenario("s6")
+    c, robot = s.controller, s.robot()
+    assert (c.v_min, c.ref_speed_fraction) == (0.005, 0.9)  # the scenario's values
+    rep = check_feasibility(s.trajectory_object(), 20.0, robot=robot, gains=c.gains(), L=c.L,
+                            v_min=c.v_min, speed_fraction=c.ref_speed_fraction)
+    assert (rep.v_min, rep.speed_fraction) == (0.005, 0.9)
+    assert rep.speed_limit == pytest.approx(0.9 * robot.v_max)
+    text = rep.summary()
+    assert f"(limits v_min = 0.005, 0.9 v_max = {0.9 * robot.v_max:.4f})" in text
+    assert "0.01" not in text and "0.8 v_max" not in text
+
+
+def test_feasibility_speed_fraction_is_checked_and_named():
+    from clustersync.trajectories import circle
+
+    fast = check_feasibility(circle(period=30.0), 10.0, speed_fraction=0.5)  # 0.168 m/s
+    assert not fast.ok
+    assert "0.5·v_max = 0.11 m/s" in fast.reasons[0]
+    assert check_feasibility(circle(period=30.0), 10.0).ok  # under the default 0.8·v_max
+    with pytest.raises(RangeError, match=r"^speed_fraction: "):
+        check_feasibility(circle(), 10.0, speed_fraction=1.5)
 
 
 # ---------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ REP-103 (counter-clockwise from +x). Angles are plotted in radians.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,7 +24,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 ROBOT_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
 FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_errors",
-                "sync_errors", "velocities")
+                "sync_errors", "velocities", "wheel_speeds")
 
 
 def _check(result: SimulationResult, run: int) -> None:
@@ -40,19 +41,51 @@ def _figure(rows: int = 1, cols: int = 1, size=(7.0, 4.2), sharex: bool = True):
     return fig, axes
 
 
-def _desired_formation(result: SimulationResult, run: int, k: int) -> np.ndarray:
-    """Desired robot positions (n, 2) at step k from c_d (IK; φ irrelevant)."""
-    cd = result.diagnostics.c_d[run, k]
-    return cluster_inverse(cd)[:, :2]
-
-
 def _outline(ax, pts: np.ndarray, **kw) -> None:
     closed = np.vstack([pts, pts[:1]])
     ax.plot(closed[:, 0], closed[:, 1], **kw)
 
 
+def kick_displacements(result: SimulationResult, run: int = 0
+                       ) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
+    """Where each kick of a run moved its robot, from the recorded poses.
+
+    The engine applies a kick at the first control step at or after its time, before
+    that step is recorded; the pre-kick position is the recorded one minus (dx, dy).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+        Run index.
+
+    Returns
+    -------
+    list of (time, robot, before, after)
+        Kick time (s, as specified), robot index (0-based), and positions (2,) (m) just
+        before and after; kicks after the recorded time are left out.
+    """
+    from .scenario import KickSpec
+
+    _check(result, run)
+    out = []
+    for d in result.scenarios[run].disturbances:
+        if not isinstance(d, KickSpec):
+            continue
+        k = int(np.searchsorted(result.t, d.time - 1e-9 * max(1.0, d.time)))
+        if k >= len(result.t):
+            continue
+        after = result.poses[run, k, d.robot - 1, :2].copy()
+        out.append((d.time, d.robot - 1, after - (d.dx, d.dy), after))
+    return out
+
+
 def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> Figure:
-    """Top view: robot paths, desired paths and the formation drawn every ``every`` s.
+    """Top view: robot paths, desired paths, the formation every ``every`` s and the kicks.
+
+    A kick is drawn as an arrow from the robot's position before it to the one after,
+    labelled with its time.
 
     Parameters
     ----------
@@ -90,6 +123,14 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
         x, y, q = P[-1, i]
         ax.annotate("", xy=(x + 0.12 * np.cos(q), y + 0.12 * np.sin(q)), xytext=(x, y),
                     arrowprops={"arrowstyle": "->", "color": ROBOT_COLORS[i], "lw": 1.5})
+    for t_kick, i, before, after in kick_displacements(result, run):
+        ax.plot(*before, "x", color=ROBOT_COLORS[i], ms=6, mew=1.5)
+        ax.annotate(f"kick t = {t_kick:g} s", xy=tuple(after), xytext=tuple(before),
+                    fontsize=8, color=ROBOT_COLORS[i], ha="right", va="top", gid="kick",
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none",
+                          "alpha": 0.85},
+                    arrowprops={"arrowstyle": "-|>", "color": ROBOT_COLORS[i], "lw": 1.5,
+                                "shrinkA": 0, "shrinkB": 0})
     ax.plot([], [], "-", color="0.2", lw=0.8, label="formation (actual)")
     ax.plot([], [], "--", color="0.5", lw=0.8, label="formation (desired)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -122,6 +163,8 @@ def _disturbance_marks(result: SimulationResult, run: int, axes) -> None:
 def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
     """Cluster errors e_c = c_d − c vs time: centroid, θ_c, shape distances, shape angle.
 
+    θ_c is measured clockwise from +y (spec §2.3); its error is wrapped to (−π, π].
+
     Parameters
     ----------
     result : SimulationResult
@@ -138,18 +181,19 @@ def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
     fig, ax = _figure(2, 2, size=(8.0, 5.0))
     ax[0, 0].plot(t, e[:, 0], label="$e_{x_c}$")
     ax[0, 0].plot(t, e[:, 1], label="$e_{y_c}$")
-    ax[0, 0].set_ylabel("centroid (m)")
+    # the curves are errors c_d − c: the labels name the error, not the coordinate
+    ax[0, 0].set_ylabel("centroid error (m)")
     ax[0, 1].plot(t, e[:, 2], color="C2", label=r"$e_{\theta_c}$")
-    ax[0, 1].set_ylabel(r"$\theta_c$ (rad, CW from +y)")
+    ax[0, 1].set_ylabel(r"$e_{\theta_c}$ (rad)")
     if n == 3:
         ax[1, 0].plot(t, e[:, 6], label="$e_p$")
         ax[1, 0].plot(t, e[:, 7], label="$e_q$")
-        ax[1, 1].plot(t, e[:, 8], color="C3", label=r"$e_{\beta}$")
-        ax[1, 1].set_ylabel(r"shape angle $\beta_c$ (rad)")
+        ax[1, 1].plot(t, e[:, 8], color="C3", label=r"$e_{\beta_c}$")
+        ax[1, 1].set_ylabel(r"shape angle error $e_{\beta_c}$ (rad)")
     else:
         ax[1, 0].plot(t, e[:, 5], label="$e_d$")
         ax[1, 1].set_visible(False)
-    ax[1, 0].set_ylabel("shape (m)")
+    ax[1, 0].set_ylabel("shape error (m)")
     for a in ax.ravel():
         if a.get_visible():
             a.legend(fontsize=8)
@@ -250,6 +294,36 @@ def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
     return fig
 
 
+def plot_wheel_speeds(result: SimulationResult, run: int = 0) -> Figure:
+    """Commanded wheel speeds ω_R,i and ω_L,i vs time with the ±wheel_speed_max limit.
+
+    The wheel limit is the one that binds first on a TurtleBot3 (saturation scales v and
+    ω together to respect it), so this is where saturation shows.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    Figure
+        Two panels (right, left wheel), rad/s, one curve per robot, dashed limit lines.
+    """
+    _check(result, run)
+    W = result.diagnostics.wheels[run]  # (T, n, 2): (ω_R, ω_L) of the sent commands
+    fig = _per_robot(result, run, [W[..., 0], W[..., 1]],
+                     [r"$\omega_{R,i}$ (rad/s)", r"$\omega_{L,i}$ (rad/s)"],
+                     "wheel speeds (commanded)")
+    lim = result.scenarios[run].robot().wheel_speed_max
+    for ax in fig.axes:
+        for sgn in (1, -1):
+            ax.axhline(sgn * lim, color="k", ls="--", lw=0.8, gid="wheel_speed_limit")
+        ax.text(0.99, 0.02, f"limit ±{lim:.3g} rad/s", transform=ax.transAxes, ha="right",
+                fontsize=7)
+    return fig
+
+
 _MAKERS = {
     "paths": plot_paths,
     "cluster_errors": plot_cluster_errors,
@@ -257,6 +331,7 @@ _MAKERS = {
     "orientation_errors": plot_orientation_errors,
     "sync_errors": plot_sync_errors,
     "velocities": plot_velocities,
+    "wheel_speeds": plot_wheel_speeds,
 }
 
 
@@ -310,12 +385,45 @@ def error_norms(result: SimulationResult, run: int = 0) -> dict[str, np.ndarray]
     }
 
 
-def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]]) -> Figure:
+def _number(v: object) -> str:
+    text = f"{v:g}" if isinstance(v, float) else str(v)
+    return "−" + text[1:] if text.startswith("-") else text  # a typographic minus
+
+
+def overlay_title(name: str, sets: Sequence[str]) -> str:
+    """The title of a ``clustersync compare`` figure: scenario and the values compared.
+
+    Parameters
+    ----------
+    name : str
+        Base scenario name.
+    sets : sequence of str
+        The ``--set PATH=V1,V2,...`` texts.
+
+    Returns
+    -------
+    str
+        E.g. ``"s6: mu_bar = 0 vs −0.3"``; fields are joined by ``"; "``.
+    """
+    from .scenario import parse_override
+
+    parts = []
+    for text in sets:
+        path, values = parse_override(text)
+        parts.append(f"{path.split('.')[-1]} = " + " vs ".join(_number(v) for v in values))
+    return f"{name}: " + "; ".join(parts) if parts else name
+
+
+def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]],
+                 title: str | None = None) -> Figure:
     """Overlay of the error norms of several runs (for ``clustersync compare``).
 
     Parameters
     ----------
     runs : sequence of (label, SimulationResult, run index)
+    title : str, optional
+        Figure title (see :func:`overlay_title`); default the scenario name(s) and the
+        labels, ``"<name>: <label 1> vs <label 2> ..."``.
 
     Returns
     -------
@@ -333,7 +441,10 @@ def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]]) -> Figure:
             a.set_ylabel(f"{name} error ({units[name]})")
     ax[0, 0].legend(fontsize=8)
     _time_axes(ax)
-    fig.suptitle("comparison")
+    if title is None:
+        names = list(dict.fromkeys(res.scenarios[r].name for _, res, r in runs))
+        title = f"{', '.join(names)}: " + " vs ".join(lab for lab, _, _ in runs)
+    fig.suptitle(title)
     return fig
 
 
@@ -356,7 +467,7 @@ def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarra
     -------
     Figure
     """
-    fig, ax = _figure(size=(6.4, 5.4))
+    fig, ax = _figure(size=(6.4, 6.0))
     ax = ax[0, 0]
     mb = np.linspace(min(mu_bar.min(), -1.2 * beta_g), max(mu_bar.max(), 1.2 * beta_g), 301)
     bb = np.linspace(min(beta_bar.min(), -1.2 * beta_g), max(beta_bar.max(), 1.2 * beta_g), 301)
@@ -381,8 +492,10 @@ def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarra
     ax.set_xlabel(r"$\bar\mu$")
     ax.set_ylabel(r"$\bar\beta$")
     ax.set_title(rf"gain map ($\mu$ = {mu:g}, $\beta$ = {beta_g:g})")
-    ax.legend(fontsize=7, loc="lower left")
     ax.grid(alpha=0.3)
+    # below the axes: inside, any corner covers grid points (the grid spans the plot)
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2,
+               fontsize=7, frameon=False)
     return fig
 
 
@@ -419,11 +532,19 @@ def save_figures(figs: dict[str, Figure], directory: str | Path,
     return written
 
 
+def _show_progress(progress: bool | None) -> bool:
+    """Progress bars default to on when stderr is a terminal (not in logs or pipes)."""
+    return sys.stderr.isatty() if progress is None else bool(progress)
+
+
 def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
-            speedup: float = 10.0, tail: float = 20.0) -> Path:
+            speedup: float = 10.0, tail: float = 20.0, *,
+            progress: bool | None = None) -> Path:
     """Top-view animation: robots as triangles, actual and desired formation outlines.
 
     Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
+    The static part (axes, grid, labels) is drawn once; each frame restores it and redraws
+    only the moving artists (blitting), ~10× faster than a full redraw per frame.
 
     Parameters
     ----------
@@ -439,21 +560,23 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
         Simulated seconds per video second.
     tail : float
         Length of the path trail drawn behind each robot (s).
+    progress : bool, optional
+        Progress bar over the frames (on stderr); default when stderr is a terminal.
 
     Returns
     -------
     Path
         The written file (``.mp4`` or ``.gif``).
     """
-    from matplotlib import animation
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from tqdm.auto import tqdm
 
     _check(result, run)
     P = result.poses[run]
     desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
     n = result.n_robots
     fig = Figure(figsize=(5.0, 5.0), layout="constrained")
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
     ax = fig.subplots()
     pad = 0.3
     allx = np.concatenate([P[..., 0].ravel(), desired[..., 0].ravel()])
@@ -464,18 +587,28 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
     ax.grid(alpha=0.3)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0)
-    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0)
-    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0)[0] for i in range(n)]
-    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i])[0] for i in range(n)]
-    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
+    moving = dict(animated=True)  # left out of the background, drawn per frame
+    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
+    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
+    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0, **moving)[0]
+              for i in range(n)]
+    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i], **moving)[0]
+              for i in range(n)]
+    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, **moving)
+    artists = [*trails, actual_line, desired_line, *bodies, label]
     frame_dt = speedup / fps
     step = max(1, round(frame_dt / result.dt))
     frames = range(0, len(result.t), step)
     tail_steps = int(tail / result.dt)
     size = 0.06
+    name = result.scenarios[run].name
 
-    def draw(k):
+    canvas.draw()  # lays out once and renders the static background
+    fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
+    background = canvas.copy_from_bbox(fig.bbox)
+    width, height = canvas.get_width_height()
+
+    def draw(k: int) -> np.ndarray:
         for i in range(n):
             x, y, q = P[k, i]
             pts = np.array([[x + 2 * size * np.cos(q), y + 2 * size * np.sin(q)],
@@ -488,20 +621,42 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
         d = np.vstack([desired[k], desired[k, :1]])
         actual_line.set_data(a[:, 0], a[:, 1])
         desired_line.set_data(d[:, 0], d[:, 1])
-        label.set_text(f"{result.scenarios[run].name}  t = {result.t[k]:6.1f} s")
-        return [*bodies, *trails, actual_line, desired_line, label]
+        label.set_text(f"{name}  t = {result.t[k]:6.1f} s")
+        canvas.restore_region(background)
+        for art in artists:
+            ax.draw_artist(art)
+        # copy: the canvas buffer is reused by the next frame
+        return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
 
-    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(frames, desc="video", unit="frame", disable=not _show_progress(progress),
+               file=sys.stderr)
     try:
         import imageio_ffmpeg
-        from matplotlib import rcParams
 
-        rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError, OSError):
+        imageio_ffmpeg = None
+    if imageio_ffmpeg is not None:
         path = stem.with_suffix(".mp4")
-        anim.save(path, writer=animation.FFMpegWriter(fps=fps, bitrate=1800))
-    except (ImportError, RuntimeError, OSError, FileNotFoundError):
-        path = stem.with_suffix(".gif")
-        anim.save(path, writer=animation.PillowWriter(fps=fps))
+        writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
+                                             codec="libx264", pix_fmt_out="yuv420p",
+                                             bitrate="1800k", quality=None,
+                                             macro_block_size=1)
+        writer.send(None)
+        try:
+            for k in bar:
+                writer.send(draw(k))
+        finally:
+            writer.close()
+            bar.close()
+        return path
+    from PIL import Image
+
+    path = stem.with_suffix(".gif")
+    images = [Image.fromarray(draw(k)) for k in bar]
+    bar.close()
+    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps),
+                   loop=0)
     return path

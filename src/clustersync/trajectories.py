@@ -716,9 +716,9 @@ class FeasibilityReport:
     peak_omega : float
         sup |ω_id| over robots and samples (rad/s).
     speed_limit, omega_limit : float
-        0.8·v_max (m/s) and 0.5·ω_max (rad/s) of the robot (spec §2.7 [D]).
+        speed_fraction·v_max (m/s) and 0.5·ω_max (rad/s) of the robot (spec §2.7 [D]).
     v_min : float
-        Required minimum speed (m/s) for the tangent heading (assumption A1).
+        Required minimum speed (m/s) for the tangent heading (assumption A1), as checked.
     omega_bar : float or None
         ω̄ = Lkβ/(2n) of the gains (rad/s), if gains were given.
     g6_ok : bool or None
@@ -729,6 +729,9 @@ class FeasibilityReport:
         Every check passes.
     reasons : list of str
         One message per failed check, naming the numbers and the limit.
+    speed_fraction : float
+        The fraction of v_max that ``speed_limit`` is (0.8 by default, spec §2.7; a
+        scenario passes its ``controller.ref_speed_fraction``).
     """
 
     duration: float
@@ -744,14 +747,21 @@ class FeasibilityReport:
     formation_violations: list[str] = field(default_factory=list)
     ok: bool = True
     reasons: list[str] = field(default_factory=list)
+    speed_fraction: float = 0.8
 
     def summary(self) -> str:
-        """Multi-line human-readable summary."""
+        """Multi-line human-readable summary, with the limits that were checked.
+
+        Returns
+        -------
+        str
+        """
         lines = [
             f"trajectory sampled on [0, {self.duration:g}] s every {self.dt:g} s: "
             f"{'FEASIBLE' if self.ok else 'NOT FEASIBLE'}",
             f"  speed  {self.min_speed:.4f} .. {self.peak_speed:.4f} m/s "
-            f"(limits v_min = {self.v_min:g}, 0.8 v_max = {self.speed_limit:.4f})",
+            f"(limits v_min = {self.v_min:g}, {self.speed_fraction:g} v_max = "
+            f"{self.speed_limit:.4f})",
             f"  |omega| <= {self.peak_omega:.4f} rad/s (0.5 omega_max = {self.omega_limit:.4f}"
             + ("" if self.omega_bar is None else f", omega_bar = {self.omega_bar:.4f}") + ")",
         ]
@@ -764,11 +774,12 @@ class FeasibilityReport:
 def check_feasibility(traj: ClusterTrajectory, duration: float,
                       robot: RobotParams = BURGER, gains: Gains | None = None, L: float = 2.0,
                       dt: float = 0.05, v_min: float = 0.01,
-                      limits: OperationalLimits | None = None) -> FeasibilityReport:
+                      limits: OperationalLimits | None = None,
+                      speed_fraction: float = 0.8) -> FeasibilityReport:
     """Check a desired trajectory against hardware, gain and formation limits.
 
     Checks on t = 0, dt, …, duration (spec §2.7 [D], A1, §2.12 G6, §2.6):
-    peak ‖ṙ_id‖ ≤ 0.8·v_max, min ‖ṙ_id‖ ≥ v_min, sup|ω_id| ≤ 0.5·ω_max, sup|ω_id| ≤
+    peak ‖ṙ_id‖ ≤ speed_fraction·v_max, min ‖ṙ_id‖ ≥ v_min, sup|ω_id| ≤ 0.5·ω_max, sup|ω_id| ≤
     ω̄ = Lkβ/(2n) when ``gains`` is given, and the operational formation limits.
 
     Parameters
@@ -789,13 +800,20 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
         Minimum desired speed (m/s), > 0.
     limits : OperationalLimits, optional
         Formation limits; defaults to :class:`~clustersync.kinematics.OperationalLimits()`.
+    speed_fraction : float
+        Allowed peak desired speed as a fraction of v_max, in (0, 1]; 0.8 is the spec's
+        margin (§2.7), a scenario's reference clamp is ``controller.ref_speed_fraction``.
 
     Returns
     -------
     FeasibilityReport
+        It carries (and its summary prints) the v_min and speed_fraction checked.
     """
     duration = positive(duration, "duration")
     dt = positive(dt, "dt")
+    speed_fraction = positive(speed_fraction, "speed_fraction")
+    if speed_fraction > 1.0:
+        raise RangeError(f"speed_fraction: expected a value in (0, 1], got {speed_fraction!r}")
     t = np.linspace(0.0, duration, math.ceil(duration / dt) + 1)
     ref = robot_references(traj, t, v_min)
     n = traj.n_robots
@@ -808,7 +826,7 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
     i_w = np.unravel_index(np.argmax(np.abs(ref.omega)), ref.omega.shape)
     peak_v, min_v = float(ref.speed[i_v]), float(ref.speed[i_lo])
     peak_w = float(abs(ref.omega[i_w]))
-    v_lim, w_lim = 0.8 * robot.v_max, 0.5 * robot.omega_max
+    v_lim, w_lim = speed_fraction * robot.v_max, 0.5 * robot.omega_max
 
     def at(i) -> str:
         return f"robot {i[1] + 1} at t = {t[i[0]]:.4g} s"
@@ -816,7 +834,7 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
     reasons = []
     if peak_v > v_lim:
         reasons.append(f"peak desired speed {peak_v:.4g} m/s ({at(i_v)}) exceeds "
-                       f"0.8·v_max = {v_lim:.4g} m/s of {robot.name}")
+                       f"{speed_fraction:g}·v_max = {v_lim:.4g} m/s of {robot.name}")
     if min_v < v_min:
         reasons.append(f"desired speed drops to {min_v:.4g} m/s ({at(i_lo)}), below "
                        f"v_min = {v_min:.4g} m/s: the tangent heading is undefined (A1)")
@@ -833,4 +851,4 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
                            f"(L = {L:g}, k = {gains.k:g}, beta_g = {gains.beta_g:g}, n = {n})")
     reasons += formation
     return FeasibilityReport(duration, dt, peak_v, min_v, peak_w, v_lim, w_lim, v_min,
-                             omega_bar, g6_ok, formation, not reasons, reasons)
+                             omega_bar, g6_ok, formation, not reasons, reasons, speed_fraction)
