@@ -750,12 +750,7 @@ class FeasibilityReport:
     speed_fraction: float = 0.8
 
     def summary(self) -> str:
-        """Multi-line human-readable summary, with the limits that were checked.
-
-        Returns
-        -------
-        str
-        """
+        """Multi-line human-readable summary, with the limits that were checked (a str)."""
         lines = [
             f"trajectory sampled on [0, {self.duration:g}] s every {self.dt:g} s: "
             f"{'FEASIBLE' if self.ok else 'NOT FEASIBLE'}",
