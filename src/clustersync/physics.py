@@ -873,8 +873,18 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
             yield np.asarray(img)
 
 
+def _counted(frames, bar):
+    """Yield ``frames``, ticking ``bar`` after each one and closing it at the end."""
+    try:
+        for f in frames:
+            yield f
+            bar.update(1)
+    finally:
+        bar.close()
+
+
 def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
-                 speedup: float = 10.0, size: int = 480) -> Path:
+                 speedup: float = 10.0, size: int = 480, progress: bool | None = None) -> Path:
     """Write a headless MuJoCo top-view video of a run (MP4, GIF without ffmpeg).
 
     Parameters
@@ -886,6 +896,9 @@ def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
     run : int
     fps, speedup, size
         See :func:`render_frames`.
+    progress : bool, optional
+        Progress bar over the frames (on stderr; ~0.1 s a frame); default when stderr is
+        a terminal.
 
     Returns
     -------
@@ -899,7 +912,14 @@ def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
     """
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    frames = render_frames(result, run, fps=fps, speedup=speedup, size=size)
+    import sys
+
+    from tqdm.auto import tqdm
+
+    n_frames = len(range(0, len(result.t), max(1, round(speedup / fps / result.dt))))
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = tqdm(total=n_frames, desc="video", unit="frame", disable=not show, file=sys.stderr)
+    frames = _counted(render_frames(result, run, fps=fps, speedup=speedup, size=size), bar)
     try:
         first = next(frames)
     except Exception as exc:  # GL context failures come in many types
