@@ -108,3 +108,24 @@ def test_warm_up_compiles_once_per_cache_directory(tmp_path):
                             text=True, timeout=600, check=True)
     assert second.stderr == ""
     assert int(second.stdout) == 0
+
+
+def test_gain_map_warms_up_first(monkeypatch, tmp_path):
+    from clustersync import gainmap, sim
+    from clustersync.scenario import load_scenario
+
+    calls = []
+    real_simulate = sim.simulate
+
+    def spy_warm_up(scenario=None, *, parallel=False, progress=None, stream=None):
+        calls.append(("warm_up", scenario.name, parallel, progress))
+        return []
+
+    def spy_simulate(*args, **kwargs):
+        calls.append(("simulate",))
+        return real_simulate(*args, **kwargs)
+
+    monkeypatch.setattr(_jit, "warm_up", spy_warm_up)
+    monkeypatch.setattr(sim, "simulate", spy_simulate)
+    gainmap.gain_map(load_scenario("s1"), tmp_path, points=2, duration=2.0, progress=False)
+    assert calls == [("warm_up", "s1", False, False), ("simulate",)]

@@ -65,7 +65,8 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     duration : float, optional
         Simulated time per point (s); default the scenario's.
     progress : bool, optional
-        Progress bar.
+        Progress bars (the grid's; the one-time compile's, which defaults to on when
+        stderr is a terminal).
 
     Returns
     -------
@@ -76,12 +77,15 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     """
     import pandas as pd
 
+    from ._jit import warm_up
     from .plotting import plot_gain_map, save_figures
     from .sim import simulate
 
     if duration is not None:
         base = with_duration(base, duration)
     mu_bar, beta_bar, scen = gain_grid(base, points)
+    # a cold numba cache would otherwise be ~1 min of silence before the grid's bar
+    warm_up(base, parallel=len(scen) >= 64, progress=progress)  # simulate's own threshold
     result = simulate(scen, record=False, progress=progress)
     conv = np.array([m["converged"] > 0 for m in result.metrics]).reshape(len(mu_bar), -1)
     rows = []
