@@ -154,7 +154,14 @@ def test_overlay_uses_the_title_given_or_names_the_runs(kicked):
     runs = [("mu_bar=0", kicked, 0), ("mu_bar=-0.3", kicked, 0)]
     assert plot_overlay(runs, title="s6: mu_bar = 0 vs −0.3").get_suptitle() \
         == "s6: mu_bar = 0 vs −0.3"
-    assert plot_overlay(runs).get_suptitle() == "s6: mu_bar=0 vs mu_bar=-0.3"
+    name = kicked.scenarios[0].name  # "s6", or "s6+..." if overrides are named
+    assert plot_overlay(runs).get_suptitle() == f"{name}: mu_bar=0 vs mu_bar=-0.3"
+    # variants simulated separately, as `clustersync compare` labels them
+    s1 = load_scenario("s1")
+    a = simulate(with_overrides(s1, {"duration": 2, "controller.mu_bar": 0.0}))
+    b = simulate(with_overrides(s1, {"duration": 2, "controller.mu_bar": -0.3}))
+    title = plot_overlay([("mu_bar=0", a, 0), ("mu_bar=-0.3", b, 0)]).get_suptitle()
+    assert title.startswith("s1") and title.endswith(": mu_bar=0 vs mu_bar=-0.3")
 
 
 # ---------------------------------------------------------------------------------------

@@ -422,8 +422,8 @@ def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]],
     ----------
     runs : sequence of (label, SimulationResult, run index)
     title : str, optional
-        Figure title (see :func:`overlay_title`); default the scenario name(s) and the
-        labels, ``"<name>: <label 1> vs <label 2> ..."``.
+        Figure title (see :func:`overlay_title`); default the runs' common scenario name
+        and the labels, ``"<name>: <label 1> vs <label 2> ..."``.
 
     Returns
     -------
@@ -442,8 +442,14 @@ def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]],
     ax[0, 0].legend(fontsize=8)
     _time_axes(ax)
     if title is None:
-        names = list(dict.fromkeys(res.scenarios[r].name for _, res, r in runs))
-        title = f"{', '.join(names)}: " + " vs ".join(lab for lab, _, _ in runs)
+        # variants may carry their overrides in their names: keep the shared base name
+        names = [res.scenarios[r].name for _, res, r in runs]
+        base = names[0]
+        for nm in names[1:]:
+            while not nm.startswith(base):
+                base = base[:-1]
+        base = base.rstrip("+-_ ,=") or "comparison"
+        title = f"{base}: " + " vs ".join(lab for lab, _, _ in runs)
     fig.suptitle(title)
     return fig
 
