@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 
 import numpy as np
@@ -49,3 +51,31 @@ def random_poses(n: int, size: int, seed: int = 0, min_dist: float = 0.1) -> np.
         if min(d) > min_dist and far:
             out.append(P)
     return np.array(out)
+
+
+def cli(*args: str) -> tuple[int, str, str]:
+    """Run ``clustersync ARGS`` in-process: (exit code, stdout, stderr).
+
+    argparse's own exits (``--help``, usage errors) come back as their SystemExit code.
+    """
+    from clustersync.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main([str(a) for a in args])
+        except SystemExit as exc:
+            rc = exc.code
+    return rc, out.getvalue(), err.getvalue()
+
+
+def assert_clean_error(rc: int, err: str, *words: str) -> str:
+    """Exit code 2, exactly one stderr line ``error: ...`` containing ``words``, no traceback."""
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]

@@ -213,9 +213,14 @@ def test_fast_serialization_equals_typestore():
 # read_bag and analyze
 
 
+NOT_IN_A_BAG = "peak_wheel_speed_applied"  # a robot's wheel speeds are not logged
+
+
 def assert_metrics_equal(a: dict, b: dict, tol=1e-9):
+    """a: metrics read back from a bag; b: the simulator's."""
     assert a.keys() == b.keys()
-    for k in a:
+    assert math.isnan(a[NOT_IN_A_BAG]) and math.isfinite(b[NOT_IN_A_BAG])
+    for k in a.keys() - {NOT_IN_A_BAG}:
         x, y = a[k], b[k]
         assert (math.isnan(x) and math.isnan(y)) or abs(x - y) <= tol * max(1.0, abs(x)), \
             (k, x, y)
@@ -263,7 +268,8 @@ def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, expor
     out = tmp_path / "analysis"
     rc, stdout, stderr = cli("analyze", exported, "--out", out)
     assert rc == 0, stderr
-    assert metrics_summary(sim.metrics[0]) in stdout  # the table `clustersync run` prints
+    # the table `clustersync run` prints, without the applied wheel speed a bag lacks
+    assert metrics_summary({**sim.metrics[0], NOT_IN_A_BAG: math.nan}) in stdout
     for kind in FIGURE_KINDS:
         assert (out / f"{kind}.png").stat().st_size > 1000
         assert (out / f"{kind}.svg").exists()
@@ -274,7 +280,10 @@ def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, expor
     want = json.loads((ref / "metrics.json").read_text())
     assert got["scenario"] == want["scenario"] and got["seed"] == want["seed"]
     assert got["metrics"].keys() == want["metrics"].keys()
+    assert got["metrics"].pop(NOT_IN_A_BAG) is None
     for k, v in want["metrics"].items():
+        if k == NOT_IN_A_BAG:
+            continue
         assert (v is None and got["metrics"][k] is None) or abs(got["metrics"][k] - v) < 1e-9
 
 

@@ -9,8 +9,6 @@ several tests read runs once per module.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import math
 import re
@@ -27,7 +25,7 @@ import pytest
 from PIL import Image
 
 import clustersync
-from clustersync.cli import build_parser, main
+from clustersync.cli import build_parser
 from clustersync.metrics import GROUPS
 from clustersync.plotting import FIGURE_KINDS
 from clustersync.scenario import (
@@ -38,6 +36,8 @@ from clustersync.scenario import (
     with_overrides,
 )
 
+from conftest import assert_clean_error, cli
+
 DATA = Path(__file__).parent / "data"
 BROKEN = sorted((DATA / "broken").glob("*.toml"))
 SHIPPED = sorted(Path(p.name).stem for p in
@@ -47,32 +47,6 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SVG_TAG = "{http://www.w3.org/2000/svg}svg"
 # the default scenario shortened to 20 s; its kick (t = 60 s) is moved inside the run
 SHORT_DEFAULT = ["--set", "duration=20", "--set", "disturbances.0.time=10"]
-
-
-def cli(*args: str) -> tuple[int, str, str]:
-    """Run ``clustersync ARGS`` in-process: (exit code, stdout, stderr).
-
-    argparse's own exits (``--help``, usage errors) come back as their SystemExit code.
-    """
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main([str(a) for a in args])
-        except SystemExit as exc:
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
-
-
-def assert_clean_error(rc: int, err: str, *words: str) -> str:
-    """Exit code 2, exactly one stderr line ``error: ...`` containing ``words``, no traceback."""
-    assert rc == 2, err
-    assert "Traceback" not in err
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: "), err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
 
 
 def assert_png(path: Path, min_bytes: int = 10_000) -> None:
@@ -182,8 +156,8 @@ def test_run_default_exits_0_and_prints_the_metrics_table(default_run):
 
 def test_run_default_scenario_toml_loads_back_equal(default_run):
     path = default_run["out"] / "scenario.toml"
-    expected = with_overrides(default_scenario(),
-                              {"duration": 20, "disturbances.0.time": 10})
+    expected = with_overrides(default_scenario(),  # run --set keeps the scenario's name
+                              {"duration": 20, "disturbances.0.time": 10, "name": "paper"})
     assert load_scenario(path) == expected
     assert path.read_text(encoding="utf-8").startswith("# clustersync scenario 'paper'")
 
@@ -263,7 +237,8 @@ def test_run_shipped_name_with_seed_and_no_figures(tmp_path):
     assert stdout.startswith("scenario s3: S3: figure-eight")
     assert strict_json(out / "metrics.json")["seed"] == 5
     s = load_scenario(out / "scenario.toml")
-    assert s == replace(with_overrides(load_scenario("s3"), {"duration": 20}), seed=5)
+    same = with_overrides(load_scenario("s3"), {"duration": 20, "name": "s3"})
+    assert s == replace(same, seed=5)
     assert s.trajectory.preset == "S3"
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "scenario.toml",
                                                      "timeseries.parquet"]
@@ -413,7 +388,8 @@ def test_compare_writes_overlay_and_metrics_csv(compare_run):
     table = pd.read_csv(out / "metrics.csv")
     assert len(table) == 2
     assert list(table["variant"]) == list(LABELS)
-    assert list(table["scenario"]) == ["s1", "s1"]
+    # each variant is named for its overrides, so rows stay apart (issue 9: both were "s1")
+    assert list(table["scenario"]) == ["s1+mu_bar=0+duration=20", "s1+mu_bar=-0.3+duration=20"]
     numeric = table.drop(columns=["scenario", "variant"])
     for col in numeric:
         vals = numeric[col].to_numpy(dtype=float)
@@ -556,11 +532,14 @@ def test_reproduce_figures_referenced_by_the_markdown_exist(reproduce_run):
 def test_scenarios_lists_every_shipped_name():
     rc, out, err = cli("scenarios")
     assert rc == 0, err
-    first = [line.split()[0] for line in out.splitlines()[2:] if line.strip()]
+    lines = out.splitlines()[2:]
+    first = [line.split()[0] for line in lines if line.strip() and not line.startswith(" ")]
     assert first == SHIPPED
     assert {"paper", "s1", "s2", "s3", "s4", "s5", "s6"} <= set(first)
-    for name in SHIPPED:
-        assert load_scenario(name).description in out
+    flat = " ".join(" ".join(line.split()[1:] if not line.startswith(" ") else line.split())
+                    for line in lines)
+    for name in SHIPPED:  # descriptions wrapped to fit 100 columns, words in order
+        assert " ".join(load_scenario(name).description.split()) in flat
 
 
 # ---------------------------------------------------------------------------------------
@@ -622,7 +601,7 @@ def test_empty_scenario_file_is_the_schema_defaults(tmp_path):
 
 BAD_SETS = [
     (["run", "--set", "controller.kk=1"], "controller.kk", "did you mean 'k'"),
-    (["run", "--set", "controller.k=-1"], "controller.k", "> 0"),
+    (["run", "--set", "controller.k=-1"], "controller.k", "(0, 1000]"),
     (["run", "--set", "sensing.dropout=1.5"], "sensing.dropout", "[0, 1)"),
     (["run", "--set", "robots.count=4"], "robots.count", "[2, 3]"),
     (["run", "--set", "controller.mu=nan"], "controller.mu", "finite"),
@@ -633,12 +612,12 @@ BAD_SETS = [
     (["run", "--set", "controller.k=[1"], "controller.k", "cannot parse"),
     (["run", "--set", "nonsense"], "nonsense", "PATH=VALUE"),
     (["run", "--set", "controller.mu_bar=0,-0.3"], "controller.mu_bar", "compare"),
-    (["run", "--seed", "-1"], "seed", ">= 0"),
+    (["run", "--seed", "-1"], "seed", "[0, 2**63)"),
     (["gains", "--set", "controller.beta_bar=x1"], "controller.beta_bar", "number"),
     (["gains", "s1", "--set", "trajectory.variables.p.offset=0"], "trajectory.variables.p",
      "> 0"),
     (["compare", "s1", "--set", "controller.k=1,-1", "--set", "duration=20"], "controller.k",
-     "> 0"),
+     "(0, 1000]"),
 ]
 
 

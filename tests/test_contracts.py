@@ -256,11 +256,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.hardware.virtual.VirtualRobots.summary": (
         "no Returns (or Yields) section",
     ),
-    "clustersync.io.write_run": (
-        ("Parameters lists ['result', 'directory', 'run', 'figures', 'timeseries', 'video', "
-         "'formats'], signature has ['result', 'directory', 'run', 'figures', 'formats', "
-         "'timeseries', 'video']"),
-    ),
     "clustersync.kinematics.ConditioningReport.reasons": (
         "no Returns (or Yields) section",
     ),
@@ -283,16 +278,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.kinematics.position_part": (
         "no Parameters section (signature: c)",
         "no Returns (or Yields) section",
-    ),
-    "clustersync.metrics.empty_accumulators": (
-        "no Parameters section (signature: batch)",
-        "no Returns (or Yields) section",
-    ),
-    "clustersync.metrics.update": (
-        ("Parameters: malformed entry '|wheel speed| this step (rad/s); V : Lyapunov function "
-         "(52) this step (m²).' (expected 'name : type')"),
-        ("Parameters lists ['acc', 'signals'], signature has ['acc', 't', 'dt', 'signals', "
-         "'saturated', 'wheel_peak', 'V']"),
     ),
     "clustersync.physics.PhysicsWorld.displace": (
         "no Parameters section (signature: i, dx, dy, dq)",

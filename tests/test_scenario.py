@@ -224,9 +224,10 @@ def test_broken_scenario_is_rejected_naming_the_field(key, tmp_path):
 
 
 def test_messages_name_value_and_range():
-    cases = [({"controller": {"k": -1.0}}, "controller.k: expected a number > 0, got -1.0"),
+    cases = [({"controller": {"k": -1.0}},
+              "controller.k: expected a number in (0, 1000], got -1.0"),
              ({"controller": {"k": "fast"}},
-              "controller.k: expected a number > 0, got 'fast' (str)"),
+              "controller.k: expected a number in (0, 1000], got 'fast' (str)"),
              ({"sensing": {"dropout": 1.0}},
               "sensing.dropout: expected a number in [0, 1), got 1.0"),
              ({"robots": {"initial_poses": [[0, 0, 0], [1, 0, 0]]}},
@@ -324,8 +325,12 @@ def test_heading_degrees_converted_at_load_and_round_trip():
     np.testing.assert_allclose(s.initial_poses(),
                                [[0, 1, math.pi / 2], [-0.5, 0, math.pi], [0.5, 0, -math.pi / 4]])
     assert scenario_from_dict(tomllib.loads(dump_scenario(s))) == s
-    rad = scenario_from_dict({"robots": {"initial_poses": data["robots"]["initial_poses"]}})
-    np.testing.assert_array_equal(rad.initial_poses()[:, 2], [90.0, 180.0, -45.0])
+    rad = scenario_from_dict({"robots": {"initial_poses": [[0.0, 1.0, 3.0], [-0.5, 0.0, 12.0],
+                                                           [0.5, 0.0, -1.0]]}})
+    np.testing.assert_array_equal(rad.initial_poses()[:, 2], [3.0, 12.0, -1.0])
+    # degrees forgotten: 90 "rad" is 14 turns, refused with a hint rather than taken literally
+    with pytest.raises(ScenarioError, match=r"^robots\.initial_poses\.0\.2: .*heading_degrees"):
+        scenario_from_dict({"robots": {"initial_poses": data["robots"]["initial_poses"]}})
 
 
 # ---------------------------------------------------------------------------------------
@@ -454,11 +459,11 @@ def scenarios(draw) -> Scenario:
         "rate_hz": draw(st.floats(1.0, 1000.0)),
         "ref_speed_fraction": draw(st.floats(0.01, 1.0)),
     }
-    duration = draw(st.floats(1.0, 1e4))
+    duration = draw(st.floats(10.0, 1e4))  # ≥ 10 control periods at the slowest rate
     start = draw(st.floats(0.0, duration / 2))
     disturbances = [
         {"type": "kick", "robot": draw(st.integers(1, n)), "time": draw(st.floats(0, duration)),
-         "dx": draw(finite), "dtheta": draw(finite)},
+         "dx": draw(finite), "dtheta": draw(st.floats(-math.pi, math.pi))},
         {"type": "slip", "robot": draw(st.integers(1, n)), "start": start,
          "end": draw(st.floats(start + 1e-3, duration)), "wheel": "right",
          "factor": draw(st.floats(0.0, 2.0))},
@@ -466,8 +471,9 @@ def scenarios(draw) -> Scenario:
     sensing = {"position_noise": draw(st.floats(0.0, 0.5)),
                "capture_rate_hz": draw(st.one_of(st.none(), st.floats(1.0, 1e4)))}
     sensing = {k: v for k, v in sensing.items() if v is not None}
-    variables = {"x_c": {"offset": draw(finite), "terms": [[draw(finite), draw(positive),
-                                                             draw(finite)]]}}
+    variables = {"x_c": {"offset": draw(finite), "terms": [[draw(finite),
+                                                             draw(st.floats(0.1, 10.0)),
+                                                             draw(st.floats(-6.0, 6.0))]]}}
     return scenario_from_dict({
         "duration": duration, "seed": draw(st.integers(0, 2**62)),
         "robots": {"count": n}, "controller": controller, "sensing": sensing,

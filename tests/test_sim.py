@@ -569,16 +569,14 @@ def test_motor_lag_time_constant():
     np.testing.assert_allclose(v0[:10], BURGER.v_max, rtol=1e-12)
 
 
-def test_fractional_command_delay_is_honoured_or_refused():
-    s = sc("s1", duration=1.0, actuation__command_delay=0.01)
-    try:
-        r = simulate(s)
-    except RangeError as exc:
-        assert "command_delay" in str(exc)
-        return
-    r0 = simulate(sc("s1", duration=1.0))
-    # the robots cannot have moved for the full first period
-    assert pose_residual(r.poses[0, 1], r0.poses[0, 1]) > 1e-6
+def test_fractional_command_delay_is_refused_by_the_scenario():
+    """Commands act at control instants: half a period of delay is refused when the scenario
+    is built (it used to pass validation and fail only inside simulate)."""
+    with pytest.raises(ScenarioError) as info:
+        sc("s1", duration=1.0, actuation__command_delay=0.01)
+    assert info.value.field == "actuation.command_delay"
+    assert "multiple of the control period 0.02 s" in str(info.value)
+    assert sc("s1", duration=1.0, actuation__command_delay=0.04).actuation.command_delay == 0.04
 
 
 # ---------------------------------------------------------------------------------------
@@ -760,7 +758,7 @@ def test_metrics_match_signals_from_true_poses(long_runs):
     assert m["lyapunov_final"] == pytest.approx(V[-1], rel=1e-9)
     sat = r.diagnostics.saturated[0].any(axis=1)
     assert m["saturation_time"] == pytest.approx(sat.sum() * dt, abs=1e-9)
-    assert m["peak_wheel_speed"] == pytest.approx(np.abs(r.diagnostics.wheels[0]).max())
+    assert m["peak_wheel_speed_commanded"] == pytest.approx(np.abs(r.diagnostics.wheels[0]).max())
     assert m["converged"] == 1.0  # 2 mm noise: still within every threshold
 
 

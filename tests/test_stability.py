@@ -337,7 +337,7 @@ def test_summary_and_to_dict(kwargs):
     back = json.loads(json.dumps(d, allow_nan=False))
     assert back == d
     assert back["verdict"] is cert.verdict
-    assert [c["name"] for c in back["conditions"]] == ["G1", "G2", "G3", "G4", "G5", "G6"]
+    assert [c["name"] for c in back["conditions"]] == [f"G{i}" for i in range(1, 9)]
     np.testing.assert_allclose(back["Q3"], cert.Q3)
 
 

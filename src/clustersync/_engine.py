@@ -209,6 +209,7 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
     lag = plant[P_LAG]
     decay = math.exp(-h / lag) if lag > 0 else 0.0
     H = st.history.shape[1]
+    applied_peak = 0.0
     for s in range(n_sub):
         sub = k * n_sub + s
         t = sub * h
@@ -221,6 +222,8 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
                 wmax = plant[P_WHEEL_MAX]
                 wr = min(max(wr, -wmax), wmax)
                 wl = min(max(wl, -wmax), wmax)
+            # the motor target after the plant's limit (slip changes ground speed, not it)
+            applied_peak = max(applied_peak, abs(wr), abs(wl))
             wr = wr + (st.wheels[b, i, 0] - wr) * decay
             wl = wl + (st.wheels[b, i, 1] - wl) * decay
             st.wheels[b, i, 0] = wr
@@ -259,6 +262,7 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
             st.poses[b, i, 0] = x + vx * h
             st.poses[b, i, 1] = y + vy * h
             st.poses[b, i, 2] = wrap(q + wa * h)
+    M.note_applied_wheels(st.acc[b], applied_peak)
 
 
 @kernel

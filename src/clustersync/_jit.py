@@ -320,7 +320,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     list of str
         The kernels compiled (``"module.function"``); empty when the cache was warm.
     """
-    from .scenario import default_scenario, load_scenario, with_duration
+    from .scenario import MIN_STEPS, default_scenario, load_scenario, with_duration
     from .sim import simulate
 
     roots: list[object] = [simulate, default_scenario, load_scenario]
@@ -333,7 +333,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
         return []
     with compile_notice(len(cold), progress=progress, stream=stream) as compiled:
         s = default_scenario() if scenario is None else scenario  # loading compiles, too
-        # three control steps compile all that a full run uses (the types do not change)
-        simulate(with_duration(s, 3 * s.controller.dt), record=True, progress=False,
+        # the shortest valid run compiles all that a full run uses (the types do not change)
+        simulate(with_duration(s, MIN_STEPS * s.controller.dt), record=True, progress=False,
                  parallel=parallel)
     return compiled

@@ -26,6 +26,24 @@ from .errors import RangeError, ShapeError
 #: for n = 3 and (x_c, y_c, θ_c, d) for n = 2.
 N_POSITION_VARS = {2: 4, 3: 6}
 
+#: Accepted magnitude of each gain: k ∈ (0, K_MAX], k_qi ∈ (0, K_MAX] (1/s), K entries in
+#: (0, CLUSTER_GAIN_MAX] (1/s) and |μ|, |μ̄|, |β|, |β̄| ≤ SYNC_ENTRY_MAX (dimensionless).
+#: A gain of 1000 1/s turns a 1 mm error into a 1 m/s command, four times a TurtleBot3's
+#: top speed; at the fastest control rate (1 kHz) the sampled loop still has T·k < 2
+#: (condition G8). Larger values are typing errors, and ~1e300 overflows the certificate.
+K_MAX = 1000.0
+CLUSTER_GAIN_MAX = 100.0
+SYNC_ENTRY_MAX = 100.0
+
+
+def _bounded(value: float, name: str, hi: float, *, signed: bool) -> float:
+    """A finite gain in (0, hi] (or [−hi, hi] if ``signed``), else a named RangeError."""
+    x = finite(value, name) if signed else positive(value, name)
+    if abs(x) > hi:
+        rng = f"[{-hi:g}, {hi:g}]" if signed else f"(0, {hi:g}]"
+        raise RangeError(f"{name}: expected a value in {rng}, got {x!r}")
+    return x
+
 
 def _as_tuple(value: float | tuple[float, ...] | list[float] | np.ndarray) -> tuple[float, ...]:
     arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
@@ -62,8 +80,8 @@ class Gains:
     Raises
     ------
     RangeError
-        If k, any k_qi or any K entry is not finite and positive, or an S_G entry is not
-        finite.
+        If k or any k_qi is not in (0, :data:`K_MAX`], any K entry not in
+        (0, :data:`CLUSTER_GAIN_MAX`], or an S_G entry not in ±:data:`SYNC_ENTRY_MAX`.
 
     Notes
     -----
@@ -80,12 +98,15 @@ class Gains:
     K: tuple[float, ...] = field(default=(0.3,))
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k", positive(self.k, "k"))
+        object.__setattr__(self, "k", _bounded(self.k, "k", K_MAX, signed=False))
         for name in ("mu", "mu_bar", "beta_g", "beta_bar"):
-            object.__setattr__(self, name, finite(getattr(self, name), name))
-        for name in ("k_q", "K"):
+            object.__setattr__(self, name, _bounded(getattr(self, name), name,
+                                                    SYNC_ENTRY_MAX, signed=True))
+        for name, hi in (("k_q", K_MAX), ("K", CLUSTER_GAIN_MAX)):
             vals = _as_tuple(getattr(self, name))
             positive_array(np.asarray(vals), name, len(vals))
+            for x in vals:
+                _bounded(x, name, hi, signed=False)
             object.__setattr__(self, name, vals)
 
     def sync_matrix(self, n: int = 3) -> np.ndarray:

@@ -141,7 +141,8 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
 
 def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
               figures: bool | None = None, formats: tuple[str, ...] | None = None,
-              timeseries: bool | None = None, video: bool | None = None) -> dict[str, Path]:
+              timeseries: bool | None = None, video: bool | None = None,
+              progress: bool | None = None) -> dict[str, Path]:
     """Write one run's result directory.
 
     Parameters
@@ -152,10 +153,14 @@ def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
         Created if missing; existing files are overwritten.
     run : int
         Run index.
-    figures, timeseries, video : bool, optional
+    figures : bool, optional
         Override the scenario's ``[outputs]``.
     formats : tuple of str, optional
         Figure formats, default the scenario's (png, svg).
+    timeseries, video : bool, optional
+        Override the scenario's ``[outputs]``.
+    progress : bool, optional
+        Progress bar while the video renders; default when stderr is a terminal.
 
     Returns
     -------
@@ -189,5 +194,5 @@ def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
     if o.video if video is None else video:
         from .plotting import animate
 
-        written["video"] = animate(result, out / "animation", run=run)
+        written["video"] = animate(result, out / "animation", run=run, progress=progress)
     return written

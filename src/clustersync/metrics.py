@@ -17,9 +17,18 @@ sync           sqrt(Σ_i ‖Δ_i‖²), Δ = S_G e / n                          
 For each group: IAE = ∫|s|dt, ISE = ∫s²dt, RMS = sqrt(ISE/T), max, final value and the
 settling time (the time after which the signal stays below its threshold; NaN if it is
 above the threshold at the end). ``shape_iae`` is the formation-shape error
-∫‖(δp, δq, δβ)‖dt. Also: time in saturation (s, any robot saturated), the peak wheel speed
-(rad/s), and the Lyapunov function V = ½Σ_i(e_li² + e_pi²) = ½Σ_i‖e_i‖² of (52) with the
-fraction of steps on which it rises.
+∫‖(δp, δq, δβ)‖dt. Also: time in saturation (s, any robot's command changed by the
+saturation), the peak wheel speed the controller commanded and the peak motor target the
+plant applied after its limit (rad/s; they differ when the plant clips a command the
+controller did not saturate), and
+the Lyapunov function V = ½Σ_i(e_li² + e_pi²) = ½Σ_i‖e_i‖² of (52) with the fraction of
+steps on which it rises.
+
+Honesty rules. A run whose signals ever become NaN or inf is ``diverged``; it has no
+settling times (NaN) and is never ``converged``. Otherwise a run is ``diverged`` when its
+tracking or centroid error *grew*: it ends more than :data:`DIVERGENCE_GROWTH` above, and
+more than twice, its value at t = 0. A far start that closes in is not divergence, however
+far it began.
 
 The accumulator is a flat float array per run so the compiled simulator can update it
 without keeping the trajectories; :func:`finalize` turns it into a dict.
@@ -40,20 +49,48 @@ UNITS = {"tracking": "m", "centroid": "m", "orientation": "rad", "shape": "m, ra
 THRESHOLDS = np.array([0.02, 0.02, 0.05, 0.02, 0.05, 0.02])
 
 _G = len(GROUPS)
-_PER = 5  # iae, ise, max, final, last time above threshold
-I_SAT, I_WHEEL, I_VFINAL, I_VMAX, I_VRISE, I_VPREV, I_STEPS, I_NONFINITE = range(
-    _G * _PER, _G * _PER + 8)
+_PER = 6  # iae, ise, max, final, last time above threshold, initial value
+(I_SAT, I_WHEEL, I_VFINAL, I_VMAX, I_VRISE, I_VPREV, I_STEPS, I_NONFINITE,
+ I_WHEEL_APPLIED) = range(_G * _PER, _G * _PER + 9)
 #: Length of one run's accumulator.
-SIZE = _G * _PER + 8
-DIVERGENCE_LIMIT = 5.0  # m: a tracking or centroid error beyond this counts as divergence
+SIZE = _G * _PER + 9
+#: Growth (m) of the tracking or centroid error, from t = 0 to the end, that counts as
+#: divergence (with the end value also above twice the start value).
+DIVERGENCE_GROWTH = 1.0
 
 
 def empty_accumulators(batch: int) -> np.ndarray:
-    """Fresh accumulators for ``batch`` runs, shape (batch, SIZE)."""
+    """Fresh accumulators for ``batch`` runs.
+
+    Parameters
+    ----------
+    batch : int
+        Number of runs.
+
+    Returns
+    -------
+    ndarray, shape (batch, SIZE)
+    """
     acc = np.zeros((batch, SIZE))
     acc[:, [g * _PER + 4 for g in range(_G)]] = -1.0
     acc[:, I_VPREV] = np.nan
     return acc
+
+
+@kernel(inline="always")
+def note_applied_wheels(acc, wheel_peak):
+    """Record the largest |wheel speed| the plant applied in a substep (kernel).
+
+    Parameters
+    ----------
+    acc : ndarray, shape (SIZE,)
+        One run's accumulator.
+    wheel_peak : float
+        Largest |ω_R|, |ω_L| target over the robots in this substep (rad/s), after the
+        plant's limit (before a wheel slip, which changes the ground speed, not the motor's).
+    """
+    if not wheel_peak <= acc[I_WHEEL_APPLIED]:  # also keeps a NaN
+        acc[I_WHEEL_APPLIED] = wheel_peak
 
 
 @kernel(inline="always")
@@ -62,15 +99,29 @@ def update(acc, t, dt, signals, saturated, wheel_peak, V):
 
     Parameters
     ----------
-    acc : (SIZE,) accumulator row; t : time of the step (s); dt : control period (s);
-    signals : (6,) group signals; saturated : bool, any robot saturated; wheel_peak : largest
-    |wheel speed| this step (rad/s); V : Lyapunov function (52) this step (m²).
+    acc : ndarray, shape (SIZE,)
+        One run's accumulator.
+    t : float
+        Time of the step (s).
+    dt : float
+        Control period (s).
+    signals : ndarray, shape (6,)
+        The group signals, in the order of :data:`GROUPS`.
+    saturated : bool
+        Any robot's command was changed by the saturation.
+    wheel_peak : float
+        Largest commanded |wheel speed| this step (rad/s).
+    V : float
+        Lyapunov function (52) this step (m²).
     """
+    first = acc[I_STEPS] == 0
     for g in range(_G):
         s = signals[g]
         if not math.isfinite(s):
             acc[I_NONFINITE] = 1.0
         base = g * _PER
+        if first:
+            acc[base + 5] = s
         acc[base] += abs(s) * dt
         acc[base + 1] += s * s * dt
         if abs(s) > acc[base + 2]:
@@ -80,8 +131,10 @@ def update(acc, t, dt, signals, saturated, wheel_peak, V):
             acc[base + 4] = t
     if saturated:
         acc[I_SAT] += dt
-    if wheel_peak > acc[I_WHEEL]:
+    if not wheel_peak <= acc[I_WHEEL]:
         acc[I_WHEEL] = wheel_peak
+    if not math.isfinite(V) or not math.isfinite(wheel_peak):
+        acc[I_NONFINITE] = 1.0
     if V > acc[I_VMAX]:
         acc[I_VMAX] = V
     if acc[I_STEPS] > 0 and V > acc[I_VPREV] * (1.0 + 1e-12) + 1e-300:
@@ -107,30 +160,34 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
     -------
     dict of str to float
         ``{group}_{iae,ise,rms,max,final,settling_time}`` for each group, plus
-        ``saturation_time``, ``peak_wheel_speed``, ``lyapunov_final``, ``lyapunov_max``,
-        ``lyapunov_rise_fraction``, ``diverged`` (1.0/0.0) and ``converged`` (1.0/0.0: every
-        group's final value below its threshold).
+        ``saturation_time``, ``peak_wheel_speed_commanded``, ``peak_wheel_speed_applied``,
+        ``lyapunov_final``, ``lyapunov_max``, ``lyapunov_rise_fraction``, ``diverged``
+        (1.0/0.0: non-finite, or the error grew, see the module notes) and ``converged``
+        (1.0/0.0: finite, and every group's final value below its threshold).
     """
     out: dict[str, float] = {}
-    converged = True
-    diverged = bool(acc[I_NONFINITE] > 0)
+    nonfinite = bool(acc[I_NONFINITE] > 0)
+    converged = not nonfinite
+    diverged = nonfinite
     for g, name in enumerate(GROUPS):
-        iae, ise, mx, final, last = acc[g * _PER: g * _PER + _PER]
+        iae, ise, mx, final, last, initial = acc[g * _PER: g * _PER + _PER]
         out[f"{name}_iae"] = float(iae)
         out[f"{name}_ise"] = float(ise)
         span = acc[I_STEPS] * dt  # ISE sums T samples of dt each: T·dt of time
         out[f"{name}_rms"] = float(math.sqrt(ise / span)) if span > 0 else 0.0
         out[f"{name}_max"] = float(mx)
         out[f"{name}_final"] = float(final)
-        above_at_end = abs(final) >= THRESHOLDS[g]
-        out[f"{name}_settling_time"] = (math.nan if above_at_end else
+        above_at_end = not abs(final) < THRESHOLDS[g]  # NaN is not below
+        out[f"{name}_settling_time"] = (math.nan if above_at_end or nonfinite else
                                         0.0 if last < 0 else float(last + dt))
         converged &= not above_at_end
-        if name in ("tracking", "centroid") and not (mx <= DIVERGENCE_LIMIT):
+        grew = final - initial > DIVERGENCE_GROWTH and final > 2.0 * initial
+        if name in ("tracking", "centroid") and grew:
             diverged = True
     steps = max(acc[I_STEPS], 1.0)
     out["saturation_time"] = float(acc[I_SAT])
-    out["peak_wheel_speed"] = float(acc[I_WHEEL])
+    out["peak_wheel_speed_commanded"] = float(acc[I_WHEEL])
+    out["peak_wheel_speed_applied"] = float(acc[I_WHEEL_APPLIED])
     out["lyapunov_final"] = float(acc[I_VFINAL])
     out["lyapunov_max"] = float(acc[I_VMAX])
     out["lyapunov_rise_fraction"] = float(acc[I_VRISE] / max(steps - 1.0, 1.0))

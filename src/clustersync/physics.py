@@ -65,6 +65,7 @@ from ._jit import kernel
 from ._validate import positive
 from .controllers import make_workspace, step_kernel
 from .errors import ClusterSyncError, RangeError
+from .metrics import note_applied_wheels
 from .robots import RobotParams
 from .scenario import (
     BlockSpec,
@@ -571,6 +572,8 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
         target = np.column_stack([(v + 0.5 * wb * w) / r, (v - 0.5 * wb * w) / r])
         if limits:
             np.clip(target, -wmax, wmax, out=target)
+        # the motor target after the plant's limit, as the kinematic plant counts it
+        note_applied_wheels(st.acc[b], float(np.abs(target).max()))
         start = ctrl.copy()
         busy = dists.any_active(t, t + dt)
         pose0 = st.poses[b].copy()

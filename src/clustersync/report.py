@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import THRESHOLDS
-from .scenario import Scenario, load_scenario, with_duration
+from .scenario import MIN_STEPS, Scenario, load_scenario, with_duration
 from .stability import certify_gains
 
 MATRIX = ("s1", "s2", "s3", "s4", "s5", "s6")
@@ -130,7 +130,7 @@ def physics_results(cs: list[Case], progress: bool | None = None
     -------
     dict of int to dict, float
         Physics metrics by case index, and the wall time (s) the physics runs took
-        (after a 0.1-s warm-up run that compiles the loop).
+        (after a 10-step warm-up run that compiles the loop).
     """
     import time
 
@@ -139,7 +139,8 @@ def physics_results(cs: list[Case], progress: bool | None = None
     idx = [_find(cs, name, "A") for name in PHYSICS]
     out: dict[int, dict[str, float]] = {}
     warm = replace(cs[idx[0]].spec, plant="mujoco")
-    simulate_physics(with_duration(warm, 0.1), record=False, progress=False)  # compile
+    simulate_physics(with_duration(warm, MIN_STEPS * warm.controller.dt), record=False,
+                     progress=False)  # compile
     t0 = time.perf_counter()
     for dur in sorted({cs[i].spec.duration for i in idx}):
         group = [i for i in idx if cs[i].spec.duration == dur]

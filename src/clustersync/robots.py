@@ -161,11 +161,13 @@ def saturate_kernel(v: float, w: float, v_max: float, w_max: float, wheel_max: f
     vc = min(max(v, -v_max), v_max)
     wc = min(max(w, -w_max), w_max)
     wr, wl = wheel_from_body(vc, wc, r_w, b)
+    if abs(wr) <= wheel_max and abs(wl) <= wheel_max:
+        # no wheel clipped: return the box-clipped command itself; the wheel round trip
+        # would change it by an ulp and flag nearly every step as saturated
+        return vc, wc, (vc != v) or (wc != w)
     wr = min(max(wr, -wheel_max), wheel_max)
     wl = min(max(wl, -wheel_max), wheel_max)
-    vc = 0.5 * r_w * (wr + wl)
-    wc = r_w * (wr - wl) / b
-    return vc, wc, (vc != v) or (wc != w)
+    return 0.5 * r_w * (wr + wl), r_w * (wr - wl) / b, True
 
 
 @kernel

@@ -40,6 +40,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import reprlib
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -55,13 +56,14 @@ import numpy as np
 from .angles import wrap_angle
 from .controllers import MODES, ControllerConfig
 from .errors import ChiralityError, ClusterSyncError, SingularFormationError
-from .gains import N_POSITION_VARS, Gains
+from .gains import CLUSTER_GAIN_MAX, K_MAX, N_POSITION_VARS, SYNC_ENTRY_MAX, Gains
 from .kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
 from .robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from .trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 
 __all__ = [
     "DEFAULT_INITIAL_OFFSET",
+    "MIN_STEPS",
     "PAIR_HALF_DISTANCE",
     "ActuationSpec",
     "BlockSpec",
@@ -105,7 +107,7 @@ _ALL_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d")
 _PRESETS = ("S1", "S2", "S3", "S4", "S5", "S6")
 _NO_PRESET = "none"  # TOML has no null: this word means preset = None
 _FORMATS = ("png", "svg", "pdf")
-_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+=-]{0,119}")
 _SCENARIO_DIR = "scenarios"
 
 
@@ -201,8 +203,36 @@ def _translated(prefix: str) -> Iterator[None]:
         raise ScenarioError(str(exc), prefix) from None
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, 60, 60
+
+
 def _describe(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
+    # reprlib: a value nested 500 deep or 10 MB long must not blow up the error message
+    return f"{_REPR.repr(value)} ({type(value).__name__})"
+
+
+def toml_loads(text: str, source: str) -> dict[str, Any]:
+    """Parse TOML text, turning every parser failure into a one-line :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    text : str
+        TOML document.
+    source : str
+        Where it came from, for the message.
+
+    Returns
+    -------
+    dict
+    """
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
+    except RecursionError:  # tomllib recurses once per nesting level of arrays and tables
+        raise ScenarioError("invalid TOML: arrays or inline tables nested too deeply for the "
+                            "parser (a scenario needs at most 3 levels)", source=source) from None
 
 
 def _suggest(word: object, options: Sequence[str]) -> str:
@@ -304,10 +334,32 @@ def _choice(value: Any, options: Sequence[str]) -> str:
 def _name(value: Any) -> str:
     """A scenario name usable as a file or folder name."""
     if not isinstance(value, str) or not _NAME_RE.fullmatch(value):
-        raise ScenarioError("expected a name of letters, digits, '_', '.' and '-' starting "
-                            f"with a letter or digit (it names output folders), got "
-                            f"{_describe(value)}")
+        raise ScenarioError("expected a name of at most 120 letters, digits, '_', '.', '-', "
+                            "'+' and '=' starting with a letter or digit (it names output "
+                            f"folders), got {_describe(value)}")
     return value
+
+
+def _variant_name(base: str, overrides: Mapping[str, object]) -> str:
+    """``base+leaf=value+…``: a name that tells the variants of one scenario apart."""
+    parts = [base]
+    for path, value in overrides.items():
+        leaf = str(path).split(".")[-1]
+        if isinstance(value, bool):
+            text = str(value).lower()
+        elif isinstance(value, (int, float)):
+            text = f"{value:g}"
+        else:
+            text = str(value)
+        text = re.sub(r"[^A-Za-z0-9_.=-]+", "_", text).strip("_") or "_"
+        parts.append(f"{leaf}={text}")
+    name = "+".join(parts)
+    if len(name) > 120:  # keep it a valid folder name; the hash keeps variants apart
+        import hashlib
+
+        digest = hashlib.sha1(name.encode()).hexdigest()[:8]
+        name = f"{name[:111]}+{digest}"
+    return name
 
 
 def _sequence(value: Any, what: str) -> list:
@@ -347,8 +399,13 @@ def _triples(value: Any, what: str) -> tuple[tuple[float, ...], ...]:
     return tuple(out)
 
 
+def _maybe(value: Any, check: Callable[[Any], Any]) -> Any:
+    return None if value is None else check(value)
+
+
 def _optional(check: Callable[[Any], Any]) -> Callable[[Any], Any]:
-    return lambda value: None if value is None else check(value)
+    # a partial, not a lambda: the schema stays inspectable (the fuzz tests walk it)
+    return partial(_maybe, check=check)
 
 
 def _formats(value: Any) -> tuple[str, ...]:
@@ -364,12 +421,23 @@ def _formats(value: Any) -> tuple[str, ...]:
     return tuple(out)
 
 
+#: Bounds of a trajectory signal's parameters, in the variable's unit (m or rad) and s. A
+#: lab arena is a few metres wide; 1 km of offset and 100 m of amplitude leave room for
+#: outdoor fields, while 1e300 would overflow the references.
+_SIGNAL_OFFSET = _Range(-1e3, 1e3)
+_SIGNAL_RATE = _Range(-10.0, 10.0)
+_SIGNAL_AMPLITUDE = _Range(-100.0, 100.0)
+_SIGNAL_PERIOD = _Range(0.1, 1e6)
+_SIGNAL_PHASE = _Range(-2.0 * math.pi, 2.0 * math.pi)
+
+
 def _terms(value: Any) -> tuple[tuple[float, float, float], ...]:
-    """Sinusoid terms [[amplitude, period s > 0, phase rad], ...]."""
+    """Sinusoid terms [[amplitude, period s, phase rad], ...] within the signal bounds."""
     terms = _triples(value, "[amplitude, period s, phase rad] (3 numbers)")
-    for i, (_, period, _) in enumerate(terms):
-        with _at(f"{i}.1"):
-            _number(period, _POSITIVE)
+    for i, term in enumerate(terms):
+        for j, rng in enumerate((_SIGNAL_AMPLITUDE, _SIGNAL_PERIOD, _SIGNAL_PHASE)):
+            with _at(f"{i}.{j}"):
+                _number(term[j], rng)
     return terms
 
 
@@ -461,6 +529,12 @@ class _Spec:
 # sections
 
 
+#: Bounds of a start: positions within 1 km of the origin, offsets within 100 m of the
+#: desired formation, headings within two turns (rad, after any degree conversion).
+_START_REACH = {"initial_poses": _Range(-1e3, 1e3), "initial_offset": _Range(-100.0, 100.0)}
+_START_HEADING = _Range(-4.0 * math.pi, 4.0 * math.pi)
+
+
 @dataclass(frozen=True)
 class RobotsSpec(_Spec):
     """``[robots]``: robot model, count and start.
@@ -472,10 +546,12 @@ class RobotsSpec(_Spec):
     count : int
         Number of robots, 2 or 3.
     initial_poses : tuple of (float, float, float), optional
-        Explicit start (x m, y m, heading rad counter-clockwise from +x), one per robot.
+        Explicit start (x m, y m, heading rad counter-clockwise from +x), one per robot;
+        |x|, |y| ≤ 1000 m, |heading| ≤ 4π.
     initial_offset : tuple of (float, float, float), optional
         Used when ``initial_poses`` is None: (dx m, dy m, dheading rad) added per robot to
-        the desired formation at t = 0. None means :data:`DEFAULT_INITIAL_OFFSET`.
+        the desired formation at t = 0, |dx|, |dy| ≤ 100 m, |dheading| ≤ 4π. None means
+        :data:`DEFAULT_INITIAL_OFFSET`.
     heading_degrees : bool
         If true, the headings given in ``initial_poses`` / ``initial_offset`` are in
         degrees. They are converted at construction, so the stored headings are in radians
@@ -509,8 +585,17 @@ class RobotsSpec(_Spec):
                 raise ScenarioError(f"expected {self.count} {what} (robots.count), got "
                                     f"{len(rows)}", name)
             if self.heading_degrees:
-                object.__setattr__(self, name, tuple((x, y, math.radians(h))
-                                                     for x, y, h in rows))
+                rows = tuple((x, y, math.radians(h)) for x, y, h in rows)
+                object.__setattr__(self, name, rows)
+            reach = _START_REACH[name]
+            for i, (x, y, h) in enumerate(rows):
+                for j, (v, rng) in enumerate(((x, reach), (y, reach), (h, _START_HEADING))):
+                    if v not in rng:
+                        unit = "rad" if j == 2 else "m"
+                        hint = ("" if j != 2 else " (given in degrees)" if self.heading_degrees
+                                else "; headings in degrees need robots.heading_degrees = true")
+                        raise ScenarioError(f"expected a value {rng} {unit}, got {v:g} "
+                                            f"{unit}{hint}", f"{name}.{i}.{j}")
         object.__setattr__(self, "heading_degrees", False)
 
 
@@ -521,20 +606,22 @@ class SignalSpec(_Spec):
     Parameters
     ----------
     offset : float
-        Value at t = 0 of the polynomial part (m for x_c, y_c, p, q, d; rad for θ_c, β_c).
+        Value at t = 0 of the polynomial part (m for x_c, y_c, p, q, d; rad for θ_c, β_c),
+        in [−1000, 1000].
     rate : float
-        Constant slope (unit of the variable per s).
+        Constant slope (unit of the variable per s), in [−10, 10].
     terms : tuple of (float, float, float)
-        Sinusoids (amplitude in the variable's unit, period s > 0, phase rad).
+        Sinusoids: amplitude in the variable's unit, in [−100, 100]; period (s), in
+        [0.1, 1e6]; phase (rad), in [−2π, 2π].
 
     Raises
     ------
     ScenarioError
-        A number is not finite or a period is not positive.
+        A number is not finite or outside its range.
     """
 
-    offset: float = _num(0.0)
-    rate: float = _num(0.0)
+    offset: float = _num(0.0, _SIGNAL_OFFSET)
+    rate: float = _num(0.0, _SIGNAL_RATE)
     terms: tuple[tuple[float, float, float], ...] = _field((), _terms)
 
     def signal(self) -> Signal:
@@ -626,7 +713,14 @@ class TrajectorySpec(_Spec):
                 return ClusterTrajectory(**signals)
 
 
-_GAIN = _Range(0.0, lo_open=True)
+_GAIN = _Range(0.0, K_MAX, lo_open=True)
+_CLUSTER_GAIN = _Range(0.0, CLUSTER_GAIN_MAX, lo_open=True)
+_SYNC_ENTRY = _Range(-SYNC_ENTRY_MAX, SYNC_ENTRY_MAX)
+#: Control rate (Hz): a TurtleBot3's motor loop runs at 30 Hz; below 1 Hz a robot at top
+#: speed moves 0.2 m blind between commands, above 1 kHz no DDS link keeps up.
+_RATE = _Range(1.0, 1000.0)
+#: Fewest control steps a run may have: below this, IAE and settling times mean nothing.
+MIN_STEPS = 10
 
 
 @dataclass(frozen=True)
@@ -638,28 +732,28 @@ class ControllerSpec(_Spec):
     mode : str
         Joining mode (spec §2.10): ``"A"`` (cascade), ``"B"``, ``"C"`` or ``"classic"``.
     k : float
-        Inner-loop gain k > 0 (1/s).
+        Inner-loop gain (1/s), in (0, 1000].
     mu, mu_bar, beta_g, beta_bar : float
-        Entries μ, μ̄, β, β̄ of the synchronization matrix S_G (32), dimensionless, any sign
-        (the gain certificate judges them; it is not run here).
+        Entries μ, μ̄, β, β̄ of the synchronization matrix S_G (32), dimensionless, either
+        sign, in [−100, 100] (the gain certificate judges them; it is not run here).
     k_q : float or tuple of float
-        Heading gains k_qi > 0 (1/s): one for all robots, or one per robot.
+        Heading gains k_qi (1/s), in (0, 1000]: one for all robots, or one per robot.
     K : float or tuple of float
-        Cluster gain diagonal > 0 (1/s): one value, or 6 (n = 3) / 4 (n = 2) values in the
-        order (x_c, y_c, θ_c, p, q, β_c) / (x_c, y_c, θ_c, d).
+        Cluster gain diagonal (1/s), in (0, 100]: one value, or 6 (n = 3) / 4 (n = 2)
+        values in the order (x_c, y_c, θ_c, p, q, β_c) / (x_c, y_c, θ_c, d).
     rate_hz : float
-        Control rate (Hz), in (0, 1000].
+        Control rate (Hz), in [1, 1000]; a run needs at least 10 control steps.
     saturation : str
         ``"curvature"`` (scale v and ω together), ``"clip"`` or ``"none"``.
     ref_speed_fraction : float
         Reference speed clamp as a fraction of v_max, in (0, 1].
     omega_filter_tau : float
-        Time constant (s, >= 0) of the ω_id derivative filter; 0 disables it.
+        Time constant (s) of the ω_id derivative filter, in [0, 10]; 0 disables it.
     v_min : float
-        Reference speed (m/s, > 0) below which the tangent heading is held.
+        Reference speed (m/s) below which the tangent heading is held, in (0, 0.1].
     reference_leash : float
-        Anti-windup of modes A and C (m, >= 0; 0 disables): the integrated references stay
-        within this distance of the measured robots.
+        Anti-windup of modes A and C (m), in [0, 10]; 0 disables it: the integrated
+        references stay within this distance of the measured robots.
     signed_beta : bool
         Signed shape angle (default). False is the paper's unsigned β, which refuses
         clockwise starts and clockwise desired formations.
@@ -675,18 +769,18 @@ class ControllerSpec(_Spec):
 
     mode: str = _field("A", partial(_choice, options=tuple(MODES)))
     k: float = _num(1.0, _GAIN)
-    mu: float = _num(1.0)
-    mu_bar: float = _num(-0.3)
-    beta_g: float = _num(1.0)
-    beta_bar: float = _num(-0.3)
+    mu: float = _num(1.0, _SYNC_ENTRY)
+    mu_bar: float = _num(-0.3, _SYNC_ENTRY)
+    beta_g: float = _num(1.0, _SYNC_ENTRY)
+    beta_bar: float = _num(-0.3, _SYNC_ENTRY)
     k_q: float | tuple[float, ...] = _field(1.5, partial(_number_or_numbers, rng=_GAIN))
-    K: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_GAIN))
-    rate_hz: float = _num(50.0, _Range(0.0, 1000.0, lo_open=True))
+    K: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_CLUSTER_GAIN))
+    rate_hz: float = _num(50.0, _RATE)
     saturation: str = _field("curvature", partial(_choice, options=tuple(SATURATION_MODES)))
     ref_speed_fraction: float = _num(0.9, _Range(0.0, 1.0, lo_open=True))
-    omega_filter_tau: float = _num(0.2, _NONNEGATIVE)
-    v_min: float = _num(0.005, _POSITIVE)
-    reference_leash: float = _num(0.3, _NONNEGATIVE)
+    omega_filter_tau: float = _num(0.2, _Range(0.0, 10.0))
+    v_min: float = _num(0.005, _Range(0.0, 0.1, lo_open=True))
+    reference_leash: float = _num(0.3, _Range(0.0, 10.0))
     signed_beta: bool = _flag(True)
     L: float = _num(2.0, _Range(1.0, 3.0, lo_open=True))
 
@@ -749,7 +843,7 @@ class SensingSpec(_Spec):
     latency : float
         Measurement delay (s), in [0, 5).
     capture_rate_hz : float or None
-        Motion-capture rate (Hz), in (0, 10000]; None means the control rate.
+        Motion-capture rate (Hz), in [1, 10000]; None means the control rate.
     dropout : float
         Probability that a capture sample of a robot is lost, in [0, 1).
 
@@ -763,7 +857,7 @@ class SensingSpec(_Spec):
     heading_noise: float = _num(0.0, _Range(0.0, math.pi, hi_open=True))
     latency: float = _num(0.0, _Range(0.0, 5.0, hi_open=True))
     capture_rate_hz: float | None = _field(
-        None, _optional(partial(_number, rng=_Range(0.0, 1e4, lo_open=True))))
+        None, _optional(partial(_number, rng=_Range(1.0, 1e4))))
     dropout: float = _num(0.0, _Range(0.0, 1.0, hi_open=True))
 
 
@@ -778,7 +872,8 @@ class ActuationSpec(_Spec):
     motor_lag : float
         Time constant (s) of a first-order lag on the wheel speeds, in [0, 5); 0 = none.
     command_delay : float
-        Delay (s) between a command and its effect, in [0, 5).
+        Delay (s) between a command and its effect, in [0, 5), a multiple of the control
+        period 1/controller.rate_hz (checked by :class:`Scenario`).
 
     Raises
     ------
@@ -911,24 +1006,24 @@ class PhysicsSpec(_Spec):
     Parameters
     ----------
     timestep : float
-        Physics step (s), in (0, 0.001].
+        Physics step (s), in [1e-5, 0.001].
     actuator_kv : float
-        Velocity-actuator gain kv (N·m·s/rad), > 0.
+        Velocity-actuator gain kv (N·m·s/rad), in (0, 1000].
     torque_limit : float
-        Wheel torque limit (N·m), > 0.
+        Wheel torque limit (N·m), in (0, 100].
     impratio : float
-        Ratio of frictional to normal constraint impedance (elliptic cones), >= 1.
+        Ratio of frictional to normal constraint impedance (elliptic cones), in [1, 1000].
     friction : float
-        Sliding friction coefficient of the wheels, > 0.
+        Sliding friction coefficient of the wheels, in (0, 10].
     command_ramp : float
-        Time (s) over which a new wheel-speed command is ramped in, >= 0.
+        Time (s) over which a new wheel-speed command is ramped in, in [0, 1].
     wheel_mass : float
-        Mass (kg) of each drive wheel, > 0; the chassis carries the rest of the robot's
-        mass (two wheels must weigh less than the robot).
+        Mass (kg) of each drive wheel, in (0, 10]; the chassis carries the rest of the
+        robot's mass (two wheels must weigh less than the robot).
     wheel_armature : float
-        Reflected rotor inertia (kg·m²) of each wheel's gear motor, >= 0.
+        Reflected rotor inertia (kg·m²) of each wheel's gear motor, in [0, 1].
     contact_timeconst : float
-        Time constant (s) of the wheel–ground contact (MuJoCo solref), > 0; at least
+        Time constant (s) of the wheel–ground contact (MuJoCo solref), in (0, 1]; at least
         2 × timestep.
 
     Raises
@@ -937,15 +1032,15 @@ class PhysicsSpec(_Spec):
         A field has the wrong type or range.
     """
 
-    timestep: float = _num(0.001, _Range(0.0, 0.001, lo_open=True))
-    actuator_kv: float = _num(3.0, _POSITIVE)
-    torque_limit: float = _num(0.5, _POSITIVE)
-    impratio: float = _num(10.0, _Range(1.0))
-    friction: float = _num(1.0, _POSITIVE)
-    command_ramp: float = _num(0.02, _NONNEGATIVE)
-    wheel_mass: float = _num(0.03, _POSITIVE)
-    wheel_armature: float = _num(0.003, _NONNEGATIVE)
-    contact_timeconst: float = _num(0.005, _POSITIVE)
+    timestep: float = _num(0.001, _Range(1e-5, 0.001))
+    actuator_kv: float = _num(3.0, _Range(0.0, 1000.0, lo_open=True))
+    torque_limit: float = _num(0.5, _Range(0.0, 100.0, lo_open=True))
+    impratio: float = _num(10.0, _Range(1.0, 1000.0))
+    friction: float = _num(1.0, _Range(0.0, 10.0, lo_open=True))
+    command_ramp: float = _num(0.02, _Range(0.0, 1.0))
+    wheel_mass: float = _num(0.03, _Range(0.0, 10.0, lo_open=True))
+    wheel_armature: float = _num(0.003, _Range(0.0, 1.0))
+    contact_timeconst: float = _num(0.005, _Range(0.0, 1.0, lo_open=True))
 
 
 # ---------------------------------------------------------------------------------------
@@ -953,6 +1048,7 @@ class PhysicsSpec(_Spec):
 
 _ROBOT = _Range(1)
 _TIME = _NONNEGATIVE
+_KICK = _Range(-10.0, 10.0)  # m: a push across a large lab, not across a continent
 
 
 class _Disturbance(_Spec):
@@ -1006,18 +1102,18 @@ class KickSpec(_Disturbance):
     time : float
         When (s), in [0, duration].
     dx, dy : float
-        Displacement (m), world frame.
+        Displacement (m), world frame, in [−10, 10].
     dtheta : float
-        Heading change (rad).
+        Heading change (rad), in [−π, π].
     """
 
     kind = "kick"  # the TOML type (a class attribute, not a field)
     _times = ("time",)
     robot: int = _field(check=partial(_integer, rng=_ROBOT))
     time: float = _num(rng=_TIME)
-    dx: float = _num(0.0)
-    dy: float = _num(0.0)
-    dtheta: float = _num(0.0)
+    dx: float = _num(0.0, _KICK)
+    dy: float = _num(0.0, _KICK)
+    dtheta: float = _num(0.0, _Range(-math.pi, math.pi))
 
 
 @dataclass(frozen=True)
@@ -1051,7 +1147,7 @@ class SlipSpec(_Disturbance):
     wheel : str
         ``"left"`` or ``"right"``.
     factor : float
-        Wheel speed scale, >= 0 (0 = that wheel stalls).
+        Wheel speed scale, in [0, 2] (0 = that wheel stalls).
     """
 
     kind = "slip"  # the TOML type (a class attribute, not a field)
@@ -1059,7 +1155,7 @@ class SlipSpec(_Disturbance):
     start: float = _num(rng=_TIME)
     end: float = _num(rng=_TIME)
     wheel: str = _field("left", partial(_choice, options=("left", "right")))
-    factor: float = _num(0.5, _NONNEGATIVE)
+    factor: float = _num(0.5, _Range(0.0, 2.0))
 
 
 @dataclass(frozen=True)
@@ -1073,18 +1169,18 @@ class VelocitySpec(_Disturbance):
     start, end : float
         Interval (s), 0 <= start < end <= duration.
     vx, vy : float
-        Added velocity (m/s), world frame.
+        Added velocity (m/s), world frame, in [−1, 1].
     omega : float
-        Added turn rate (rad/s).
+        Added turn rate (rad/s), in [−10, 10].
     """
 
     kind = "velocity"  # the TOML type (a class attribute, not a field)
     robot: int = _field(check=partial(_integer, rng=_ROBOT))
     start: float = _num(rng=_TIME)
     end: float = _num(rng=_TIME)
-    vx: float = _num(0.0)
-    vy: float = _num(0.0)
-    omega: float = _num(0.0)
+    vx: float = _num(0.0, _Range(-1.0, 1.0))
+    vy: float = _num(0.0, _Range(-1.0, 1.0))
+    omega: float = _num(0.0, _Range(-10.0, 10.0))
 
 
 Disturbance = KickSpec | BlockSpec | SlipSpec | VelocitySpec
@@ -1142,9 +1238,9 @@ class Scenario(_Spec):
     description : str
         One-line description.
     duration : float
-        Simulated time (s), in (0, 1e5].
+        Simulated time (s), in (0, 1e5], and at least 10 control periods.
     seed : int
-        Random seed (>= 0) for noise and dropout.
+        Random seed, in [0, 2**63 − 1], for noise and dropout.
     robots : RobotsSpec
         Robot model, count and start.
     trajectory : TrajectorySpec
@@ -1176,7 +1272,7 @@ class Scenario(_Spec):
     name: str = _field("paper", _name)
     description: str = _field("", _string)
     duration: float = _num(150.0, _Range(0.0, 1e5, lo_open=True))
-    seed: int = _field(0, partial(_integer, rng=_NONNEGATIVE))
+    seed: int = _field(0, partial(_integer, rng=_Range(0, 2.0**63, hi_open=True)))
     robots: RobotsSpec = field(default_factory=RobotsSpec, metadata=_table(RobotsSpec))
     trajectory: TrajectorySpec = field(default_factory=TrajectorySpec,
                                        metadata=_table(TrajectorySpec))
@@ -1192,6 +1288,12 @@ class Scenario(_Spec):
 
     def _check(self) -> None:
         n, c = self.robots.count, self.controller
+        steps = self.duration * c.rate_hz
+        if steps < MIN_STEPS * (1.0 - 1e-9):
+            raise ScenarioError(f"expected at least {MIN_STEPS} control periods "
+                                f"({MIN_STEPS / c.rate_hz:g} s at controller.rate_hz = "
+                                f"{c.rate_hz:g} Hz), got {self.duration:g} s = {steps:.3g} "
+                                "periods", "duration")
         if self.ros.namespaces is not None and len(self.ros.namespaces) != n:
             raise ScenarioError(f"expected {n} namespaces (robots.count), got "
                                 f"{len(self.ros.namespaces)}", "ros.namespaces")
@@ -1200,6 +1302,12 @@ class Scenario(_Spec):
         with _at("controller.K"):
             _length(c.K, N_POSITION_VARS[n],
                     f"one per cluster variable {', '.join(_VARIABLES[n])}")
+        delay = self.actuation.command_delay * c.rate_hz
+        if abs(delay - round(delay)) > 1e-6:
+            raise ScenarioError(f"expected a multiple of the control period {c.dt:g} s "
+                                f"(controller.rate_hz = {c.rate_hz:g} Hz), got "
+                                f"{self.actuation.command_delay:g} s; commands take effect at "
+                                "control instants", "actuation.command_delay")
         traj = self.trajectory.build(n)
         for i, dist in enumerate(self.disturbances):
             with _at(f"disturbances.{i}"):
@@ -1374,11 +1482,7 @@ def _shipped() -> dict[str, Any]:
 
 
 def _parse_toml(text: str, source: str) -> Scenario:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
-    return scenario_from_dict(data, source)
+    return scenario_from_dict(toml_loads(text, source), source)
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:
@@ -1489,6 +1593,9 @@ def _split_items(text: str) -> list[str]:
 def _parse_value(item: str, path: str) -> object:
     try:
         return tomllib.loads(f"v = {item}")["v"]
+    except RecursionError:
+        raise ScenarioError(f"cannot parse {reprlib.repr(item)}: nested too deeply",
+                            path) from None
     except tomllib.TOMLDecodeError as exc:
         if item and not any(ch in item for ch in "\"'[]{}=#\n"):
             return item  # a bare word: a string
@@ -1589,6 +1696,9 @@ def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:
     Returns
     -------
     Scenario
+        Named ``<name>+<leaf>=<value>+…`` (e.g. ``s3+mu_bar=-0.3+beta_bar=-0.3``) unless
+        the overrides set ``name``, so that variants of one scenario stay apart in tables
+        and folders.
 
     Raises
     ------
@@ -1599,6 +1709,8 @@ def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:
     data = scenario_to_dict(s)
     for path, value in overrides.items():
         _set_path(data, str(path), value)
+    if overrides and "name" not in overrides:
+        data["name"] = _variant_name(s.name, overrides)
     try:
         return scenario_from_dict(data)
     except ScenarioError as exc:

@@ -15,6 +15,7 @@ Time series are recorded at every control step (``record=True``) or only the met
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -36,6 +37,96 @@ from .kinematics import cluster_forward
 from .scenario import BlockSpec, KickSpec, Scenario, SlipSpec, VelocitySpec
 
 LAG_SUBSTEP = 0.002  # s: plant substep when a motor lag is simulated
+#: Peak memory of writing one run's time series (DataFrame, Arrow table and Parquet
+#: buffers), as a multiple of its recorded arrays; measured 2.6× at 10^5 steps, rounded up.
+TIMESERIES_WRITE_FACTOR = 3.5
+#: Share of the available memory a run may plan to use.
+MEMORY_SHARE = 0.7
+
+
+def available_memory() -> int:
+    """Memory (bytes) the system can give this process now without swapping.
+
+    Returns
+    -------
+    int
+        ``MemAvailable`` of ``/proc/meminfo`` on Linux, else the free physical pages.
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):  # pragma: no cover - not POSIX
+        return 2**62
+
+
+def recorded_bytes_per_step(n: int) -> int:
+    """Bytes one recorded control step of one run of ``n`` robots occupies.
+
+    Parameters
+    ----------
+    n : int
+        Robots per run.
+
+    Returns
+    -------
+    int
+        The time stamp, true and measured poses and every diagnostic (782 B for n = 3).
+    """
+    return 8 + 2 * n * 3 * 8 + sum(a.nbytes for a in empty_diagnostics((1,), n))
+
+
+def check_memory(scenarios: Sequence[Scenario], record: bool = True,
+                 writes_timeseries: bool = False, available: int | None = None) -> int:
+    """Refuse, before it starts, a batch whose recording would not fit in memory.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The batch (its runs' steps are counted).
+    record : bool
+        Whether every step is kept (:func:`simulate`'s ``record``).
+    writes_timeseries : bool
+        Whether one run's series will then be written to Parquet (adds its write buffers).
+    available : int, optional
+        Bytes available; default :func:`available_memory`.
+
+    Returns
+    -------
+    int
+        The planned peak (bytes).
+
+    Raises
+    ------
+    RangeError
+        The plan exceeds 70 % of the available memory; the message names ``duration`` and
+        what to change.
+    """
+    scen = list(scenarios)
+    if not scen or not record:
+        return 0
+    n = scen[0].robots.count
+    steps = [round(s.duration * s.controller.rate_hz) + 1 for s in scen]
+    per_step = recorded_bytes_per_step(n)
+    need = sum(steps) * per_step
+    if writes_timeseries:
+        need += int(TIMESERIES_WRITE_FACTOR * max(steps) * per_step)
+    have = available_memory() if available is None else int(available)
+    if need > MEMORY_SHARE * have:
+        gib = 2.0**30
+        s0 = scen[0]
+        raise RangeError(
+            f"duration: recording {len(scen)} run(s) of {max(steps):,} control steps "
+            f"({s0.duration:g} s at {s0.controller.rate_hz:g} Hz) needs about "
+            f"{need / gib:.2g} GiB, more than {MEMORY_SHARE:.0%} of the {have / gib:.2g} GiB "
+            "available; shorten the run, lower controller.rate_hz, or keep only the metrics "
+            "(outputs.timeseries = false with --no-figures, or simulate(..., record=False))")
+    return need
 
 
 @dataclass(frozen=True)
@@ -439,9 +530,11 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
     Raises
     ------
     RangeError, ChiralityError
-        See :func:`compile_batch`.
+        See :func:`compile_batch`; also a recording that would not fit in memory
+        (:func:`check_memory`).
     """
     scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    check_memory(scen, record=record)
     # --- plant dispatch (issue 6): plant = "mujoco" runs go to clustersync.physics ---
     if any(s.plant == "mujoco" for s in scen):
         from .physics import simulate_mixed

@@ -1,4 +1,4 @@
-"""Gain certificate: the stability conditions G1–G6 of spec §2.12, checked for a set of gains.
+"""Gain certificate: the stability conditions G1–G8 (spec §2.12, formations §2.1) for a gain set.
 
 :func:`certify_gains` evaluates the paper's conditions on the inner-loop gains and returns a
 :class:`GainCertificate` that states which hold, the key numbers, and a verdict.
@@ -20,13 +20,25 @@ Provenance ([P] stated in the paper's preview, [R] reconstructed, [D] design cho
 - G5 [P (67)–(70)]: β̄ (and μ̄ "in a similar manner") in the paper's interval
   (69) (−(L−1)β, 0) ∪ (0, (L−1)β/2) for n = 3, or (−(L−1)β, (L−1)β) for n = 2.
 - G6 [R]: sup_t |ω_id(t)| ≤ ω̄, the bound on |ġ_i| of (58).
+- G7 [P, Lemma 1]: the reference keeps turning. A trajectory whose ω_id stays 0 for
+  :data:`STRAIGHT_MIN` seconds or more leaves the lateral error undamped in mode B (the
+  S5 line): a warning in modes A, C and classic, a failure in mode B.
+- G8 [R, sampled data, formations §2.1]: at control period T the along-track error
+  contracts by I − T(k/n)S_G per step and the heading error by 1 − T·k_qi, so
+  0 < T·k·λ_max(S_G)/n < 2 and 0 < T·k_qi < 2 are necessary; above 1 the error flips sign
+  from step to step (a warning). Without G8, k = 1000 at 50 Hz passes G1–G6 and never
+  converges.
 
 Caveat [R] (spec §2.12): Appendix B is not a valid proof. It uses the lower bound of ġ_i
 where an upper bound is needed, the printed (62) is inconsistent, and the candidate V of (59)
 increases along simulated trajectories. Treat G2 as necessary and G5–G6 as the paper's
 design rule. In particular (70) admits β̄ ∈ (−β, −β/2], where S_G is indefinite and the
 closed loop diverges (spec §4), which the certificate reports explicitly. The recommended
-runtime check [D] is G1 ∧ G2 ∧ G5 ∧ G6.
+runtime check [D] is G1 ∧ G2 ∧ G5 ∧ G6, with G8 when the control period is known and G7
+in mode B.
+
+Choice beyond the paper [D]: (66)–(70) assume μ = β and μ̄ = β̄. For other gains G5 is
+judged on Q3 ≻ 0 (63), evaluated numerically, and the verdict says so.
 """
 
 from __future__ import annotations
@@ -42,14 +54,22 @@ from .errors import RangeError
 from .gains import Gains, check_robot_count
 
 __all__ = [
+    "STRAIGHT_MIN",
     "Condition",
     "GainCertificate",
     "Interval",
     "admissible_beta_bar",
     "certify_gains",
     "q3_matrix",
+    "straight_time",
     "sync_matrix_minors",
 ]
+
+#: Longest time (s) the reference may go without turning before G7 flags it: over 5 s the
+#: undamped lateral error of mode B is already visible at the S5 speed (0.05 m/s).
+STRAIGHT_MIN = 5.0
+#: |ω_id| (rad/s) below which the reference counts as not turning.
+_STRAIGHT_EPS = 1e-6
 
 _SIGMA_X = np.array([[0.0, 1.0], [1.0, 0.0]])
 _MARK = {True: "✓", False: "✗", None: "–"}
@@ -60,6 +80,8 @@ _TITLE = {
     "G4": "paper parametrisation (65)–(66)",
     "G5": "β̄, μ̄ in the paper's interval (69)/(70)",
     "G6": "sup|ω_id| ≤ ω̄",
+    "G7": "the reference keeps turning (Lemma 1)",
+    "G8": "sampled data: 0 < T·k·λ_max(S_G)/n < 2, 0 < T·k_qi < 2",
 }
 
 
@@ -323,7 +345,7 @@ class GainCertificate:
     admissible : Interval
         Recommended set: ``S_G_interval`` ∩ ``paper_interval`` (:func:`admissible_beta_bar`).
     conditions : tuple of Condition
-        G1 … G6 in order; see :meth:`condition`.
+        G1 … G8 in order; see :meth:`condition`.
     in_paper_interval : bool
         β̄ (and μ̄ for n = 3) lie in ``paper_interval``.
     paper_interval_admits_unstable : bool
@@ -332,9 +354,14 @@ class GainCertificate:
     uncoupled : bool
         All off-diagonal S_G entries are 0: uncoupled trackers, no synchronization.
     verdict : bool
-        The recommended runtime check G1 ∧ G2 ∧ G5 ∧ G6 (G6 only when evaluated).
+        The recommended runtime check: every condition in ``required`` that was evaluated
+        holds (G3 standing in for G5 for the uncoupled ablation).
     reasons : tuple of str
         Human-readable explanations of the verdict and warnings.
+    required : tuple of str
+        The conditions the verdict needs: G1, G2, G5, G6, G8, and G7 in mode B.
+    dt : float or None
+        The control period used for G8 (s).
     """
 
     n: int
@@ -360,13 +387,15 @@ class GainCertificate:
     uncoupled: bool
     verdict: bool
     reasons: tuple[str, ...]
+    required: tuple[str, ...] = ("G1", "G2", "G5", "G6")
+    dt: float | None = None
 
     def condition(self, name: str) -> Condition:
-        """Return the condition called ``name`` (``"G1"`` … ``"G6"``)."""
+        """Return the condition called ``name`` (``"G1"`` … ``"G8"``)."""
         for c in self.conditions:
             if c.name == name:
                 return c
-        raise KeyError(f"name: expected one of G1..G6, got {name!r}")
+        raise KeyError(f"name: expected one of G1..G8, got {name!r}")
 
     def summary(self) -> str:
         """Return a readable multi-line table of the certificate."""
@@ -390,7 +419,9 @@ class GainCertificate:
         ]
         lines += [f"  {c.mark} {c.name}  {_TITLE[c.name]}: {c.detail}" for c in self.conditions]
         g5 = "G3" if self.uncoupled and self.verdict else "G5"
-        used = f"G1 ∧ G2 ∧ {g5}" + (" ∧ G6" if self.omega_peak is not None else "")
+        extra = [c.name for c in self.conditions if c.name in self.required
+                 and c.name not in ("G1", "G2", "G5") and c.satisfied is not None]
+        used = " ∧ ".join(["G1", "G2", g5, *extra])
         lines.append(f"  verdict: {'PASS' if self.verdict else 'FAIL'} ({used})")
         lines += [f"  - {r}" for r in self.reasons]
         return "\n".join(lines)
@@ -400,8 +431,44 @@ class GainCertificate:
         return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
 
 
+def straight_time(traj, duration: float, dt: float = 0.05) -> float:
+    """Longest interval on which some robot's reference does not turn (input of G7).
+
+    Parameters
+    ----------
+    traj : ClusterTrajectory
+        Desired cluster trajectory.
+    duration : float
+        Checked interval [0, duration] (s), > 0.
+    dt : float
+        Sampling step (s), > 0.
+
+    Returns
+    -------
+    float
+        The longest span (s) over which |ω_id| < 1e-6 rad/s for one robot (or its tangent
+        is undefined); 0 if the references always turn.
+    """
+    from .trajectories import robot_references
+
+    duration = positive(duration, "duration")
+    dt = positive(dt, "dt")
+    t = np.linspace(0.0, duration, math.ceil(duration / dt) + 1)
+    ref = robot_references(traj, t)
+    still = (np.abs(ref.omega) < _STRAIGHT_EPS) | ~ref.defined  # (T, n)
+    longest = 0.0
+    for i in range(still.shape[1]):  # n ≤ a few tens: a loop over robots, not samples
+        edges = np.diff(np.r_[0, still[:, i].astype(np.int8), 0])
+        starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        if starts.size:
+            spans = t[np.minimum(stops, t.size - 1)] - t[starts]
+            longest = max(longest, float(spans.max()))
+    return longest
+
+
 def certify_gains(
-    gains: Gains, n: int = 3, L: float = 2.0, omega_peak: float | None = None
+    gains: Gains, n: int = 3, L: float = 2.0, omega_peak: float | None = None, *,
+    dt: float | None = None, mode: str | None = None, straight: float | None = None,
 ) -> GainCertificate:
     """Check the stability conditions G1–G6 of spec §2.12 for ``gains``.
 
@@ -416,12 +483,21 @@ def certify_gains(
     omega_peak : float, optional
         The trajectory's sup_t |ω_id(t)| (rad/s), finite and ≥ 0. Without it G6 is not
         evaluated.
+    dt : float, optional
+        Control period T (s), > 0, for the sampled-data condition G8; not evaluated
+        without it.
+    mode : {"A", "B", "C", "classic"}, optional
+        Joining mode: G7 fails the verdict in mode B only.
+    straight : float, optional
+        Longest time (s) the reference goes without turning (:func:`straight_time`), for
+        G7; not evaluated without it.
 
     Returns
     -------
     GainCertificate
-        Conditions, key numbers, verdict (G1 ∧ G2 ∧ G5 ∧ G6; for the uncoupled ablation
-        μ̄ = β̄ = 0, which the printed interval excludes, G1 ∧ G2 ∧ G3 ∧ G6) and reasons.
+        Conditions, key numbers, verdict (G1 ∧ G2 ∧ G5 ∧ G6 ∧ G8, and G7 in mode B; for the
+        uncoupled ablation μ̄ = β̄ = 0, which the printed interval excludes, G3 replaces
+        G5) and reasons.
 
     Raises
     ------
@@ -438,6 +514,12 @@ def certify_gains(
     L = _check_L(L)
     if omega_peak is not None:
         omega_peak = positive(omega_peak, "omega_peak", allow_zero=True)
+    if dt is not None:
+        dt = positive(dt, "dt")
+    if straight is not None:
+        straight = positive(straight, "straight", allow_zero=True)
+    if mode is not None and mode not in ("A", "B", "C", "classic"):
+        raise RangeError(f"mode: expected one of 'A', 'B', 'C', 'classic', got {mode!r}")
 
     k, b, bb, mb = gains.k, gains.beta_g, gains.beta_bar, gains.mu_bar
     c = k / (2 * n)
@@ -506,12 +588,34 @@ def certify_gains(
         g6 = Condition("G6", ok, f"sup|ω_id| = {_f(omega_peak)} rad/s "
                        f"{'≤' if ok else '>'} ω̄ = {_f(omega_bar)} rad/s")
 
-    conditions = (g1, g2, g3, g4, g5, g6)
-    required = (g1, g2, g5, g6)
+    # G7
+    if straight is None:
+        g7 = Condition("G7", None, "not evaluated: pass straight = the longest time without "
+                       "turning (straight_time)")
+    else:
+        turns = straight < STRAIGHT_MIN
+        g7 = Condition("G7", turns, f"longest stretch with ω_id = 0: {_f(straight)} s "
+                       f"{'<' if turns else '≥'} {_f(STRAIGHT_MIN)} s")
+
+    # G8
+    if dt is None:
+        g8 = Condition("G8", None, "not evaluated: pass dt = the control period (s)")
+        step_gain = heading_step = math.nan
+    else:
+        step_gain = dt * k * float(lam_s[-1]) / n
+        heading_step = float(dt * np.max(k_q))
+        ok8 = 0.0 < step_gain < 2.0 and 0.0 < heading_step < 2.0
+        g8 = Condition("G8", ok8, f"T = {_f(dt)} s: T·k·λ_max(S_G)/n = {_f(step_gain)}, "
+                       f"T·max k_qi = {_f(heading_step)} (both must lie in (0, 2))")
+
+    conditions = (g1, g2, g3, g4, g5, g6, g7, g8)
+    g7_required = mode == "B"
+    common = (g1, g2, g6, g8) + ((g7,) if g7_required else ())
+    required = (*common[:2], g5, *common[2:])
     verdict = all(cnd.satisfied is not False for cnd in required)
     # The paper's own ablation (μ̄ = β̄ = 0, "3 uncoupled systems") is stable although the
-    # printed interval excludes 0; certify it on G1 ∧ G2 ∧ G3 ∧ G6 instead of G5.
-    uncoupled_ok = uncoupled and all(cnd.satisfied is not False for cnd in (g1, g2, g3, g6))
+    # printed interval excludes 0; certify it on G3 instead of G5.
+    uncoupled_ok = uncoupled and all(cnd.satisfied is not False for cnd in (g3, *common))
     verdict = verdict or uncoupled_ok
     admits_unstable = bool(g5.satisfied and not g2_ok)
     recommended = _recommended(b, n, L) if b > 0 else Interval(0.0, 0.0)
@@ -540,9 +644,27 @@ def certify_gains(
     if paper_applies and g2_ok and not in_paper and not uncoupled:
         reasons.append("S_G ≻ 0 but outside the paper's interval: its upper bound is "
                        "conservative (spec §4: β̄ = 0.9β converges, slowly)")
+    if not paper_applies:
+        reasons.append("choice beyond the paper: (66)–(70) assume μ = β and μ̄ = β̄, which "
+                       "these gains do not meet, so G5 is judged on Q3 ≻ 0 (63) evaluated "
+                       "numerically instead of the printed interval (70)")
+    if g7.satisfied is False:
+        what = ("fails in mode B: the lateral error is undamped there (spec S5); use mode A "
+                "or a turning reference" if g7_required else
+                "warning: in mode B the lateral error would be undamped (spec S5)")
+        reasons.append(f"G7 {what}; the reference goes {_f(straight)} s without turning")
+    if g8.satisfied is False:
+        reasons.append("G8: the sampled loop is unstable at this control rate: lower k, "
+                       "k_q or the S_G entries, or raise controller.rate_hz")
+    elif g8.satisfied and max(step_gain, heading_step) > 1.0:
+        reasons.append(f"G8 warning: T·k·λ_max/n = {_f(step_gain)}, T·k_q = "
+                       f"{_f(heading_step)}: above 1 the error changes sign every step "
+                       "(oscillates); raise controller.rate_hz")
     if verdict:
-        used = ("G1, G2, G3" if uncoupled_ok else "G1, G2, G5") + (
-            ", G6" if omega_peak is not None else " (G6 not evaluated)")
+        names = ["G1", "G2", "G3" if uncoupled_ok else "G5"]
+        names += [c.name for c in (g6, g7, g8) if c in required and c.satisfied is not None]
+        skipped = [c.name for c in (g6, g7, g8) if c in required and c.satisfied is None]
+        used = ", ".join(names) + (f" ({', '.join(skipped)} not evaluated)" if skipped else "")
         reasons.insert(0, f"certified: {used} hold")
 
     return GainCertificate(
@@ -559,4 +681,5 @@ def certify_gains(
         conditions=conditions, in_paper_interval=in_paper,
         paper_interval_admits_unstable=admits_unstable, uncoupled=uncoupled,
         verdict=verdict, reasons=tuple(reasons),
+        required=tuple(c.name for c in required), dt=dt,
     )

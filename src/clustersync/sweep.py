@@ -403,6 +403,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"TOML syntax error: {exc}", "", p.name) from None
+    except RecursionError:  # tomllib recurses once per nesting level
+        raise SweepError("TOML syntax error: arrays or inline tables nested too deeply for "
+                         "the parser", "", p.name) from None
     return parse_sweep(data, p.name, p.parent)
 
 

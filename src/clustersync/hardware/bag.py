@@ -755,7 +755,8 @@ def replay_metrics(scenario, t: np.ndarray, poses: np.ndarray,
     Returns
     -------
     dict of str to float
-        As :func:`clustersync.metrics.finalize`.
+        As :func:`clustersync.metrics.finalize`; ``peak_wheel_speed_applied`` is NaN (the
+        robots' wheel speeds are not in the bag).
     """
     n = scenario.robots.count
     P = stack_params([scenario.controller.config(n, scenario.robot())])
@@ -774,7 +775,9 @@ def replay_metrics(scenario, t: np.ndarray, poses: np.ndarray,
     dt = 1.0 / scenario.controller.rate_hz
     _replay_kernel(st, D, P, np.ascontiguousarray(t, dtype=np.float64), dt, np.empty(6),
                    make_workspace(n), acc)
-    return finalize(acc, dt, (T - 1) * dt)
+    out = finalize(acc, dt, (T - 1) * dt)
+    out["peak_wheel_speed_applied"] = float("nan")  # a robot's wheel speeds are not logged
+    return out
 
 
 def _open_reader(path: Path):
