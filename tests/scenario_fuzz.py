@@ -35,9 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from clustersync import scenario as sc
+from clustersync import scenario
 from clustersync.errors import ClusterSyncError
 from clustersync.metrics import GROUPS, THRESHOLDS
+from clustersync.scenario import _schema as kit
+from clustersync.scenario import specs
 
 #: Probability that a present field is drawn wrong.
 P_BAD = 0.02
@@ -56,7 +58,7 @@ def _deep(depth: int = 500) -> Any:
     return v
 
 
-def _in_range(rng: sc._Range, r: random.Random, integer: bool = False) -> float:
+def _in_range(rng: kit._Range, r: random.Random, integer: bool = False) -> float:
     lo = rng.lo if math.isfinite(rng.lo) else -1e3
     hi = rng.hi if math.isfinite(rng.hi) else lo + 1e3
     if integer:
@@ -77,7 +79,7 @@ def _in_range(rng: sc._Range, r: random.Random, integer: bool = False) -> float:
     return x
 
 
-def _out_of_range(rng: sc._Range, r: random.Random) -> Any:
+def _out_of_range(rng: kit._Range, r: random.Random) -> Any:
     options = []
     if math.isfinite(rng.lo):
         options += [rng.lo - abs(rng.lo) * 0.5 - 1e-3, rng.lo] if rng.lo_open else \
@@ -111,54 +113,55 @@ class Generator:
             return self.wrong(check)
         if isinstance(check, partial):
             f, kw = check.func, check.keywords
-            if f is sc._maybe:
+            if f is kit._maybe:
                 return None if r.random() < 0.3 else self.value(kw["check"], name, ctx)
-            if f is sc._number:
-                return self.number(name, kw.get("rng", sc._ANY), ctx)
-            if f is sc._integer:
-                return _in_range(kw.get("rng", sc._ANY), r, integer=True)
-            if f is sc._choice:
+            if f is kit._number:
+                return self.number(name, kw.get("rng", kit._ANY), ctx)
+            if f is kit._integer:
+                return _in_range(kw.get("rng", kit._ANY), r, integer=True)
+            if f is kit._choice:
                 return r.choice(list(kw["options"]))
-            if f is sc._number_or_numbers:
+            if f is kit._number_or_numbers:
                 rng = kw["rng"]
                 if r.random() < 0.6:
                     return _in_range(rng, r)
                 size = ctx["n"] if name == "k_q" else {2: 4, 3: 6}[ctx["n"]]
                 return [_in_range(rng, r) for _ in range(size)]
-            if f is sc._triples:
+            if f is kit._triples:
                 reach = 2.0 if name == "initial_poses" else 0.3
                 return [[r.uniform(-reach, reach), r.uniform(-reach, reach), r.uniform(-1, 1)]
                         for _ in range(ctx["n"])]
-            if f is sc._build:
+            if f is kit._build:
                 return self.table(kw.get("cls") or check.args[0], ctx)
-        if check is sc._boolean:
+        if check is kit._boolean:
             return r.random() < 0.5
-        if check is sc._name:
+        if check is kit._name:
             return r.choice(["fuzz", "a.b-c", "x+k=1", "n" * 120])
-        if check is sc._string:
+        if check is kit._string:
             return r.choice(["", "a description", "ü" * 40])
-        if check is sc._topic:
+        if check is kit._topic:
             return r.choice(["pose", "mocap/pose", "cmd_vel"])
-        if check is sc._formats:
+        if check is kit._formats:
             return r.sample(["png", "svg", "pdf"], r.randint(0, 3))
-        if check is sc._preset:
+        if check is specs._preset:
             return r.choice(["S1", "s2", "S3", "S4", "S5", "S6"])
-        if check is sc._terms:
-            return [[_in_range(sc._SIGNAL_AMPLITUDE, r) * 1e-3, _in_range(sc._SIGNAL_PERIOD, r),
-                     _in_range(sc._SIGNAL_PHASE, r)] for _ in range(r.randint(0, 2))]
-        if check is sc._variables:
+        if check is specs._terms:
+            return [[_in_range(specs._SIGNAL_AMPLITUDE, r) * 1e-3,
+                     _in_range(specs._SIGNAL_PERIOD, r), _in_range(specs._SIGNAL_PHASE, r)]
+                    for _ in range(r.randint(0, 2))]
+        if check is specs._variables:
             names = ["x_c", "y_c", "theta_c"] + (["p", "q", "beta_c"] if ctx["n"] == 3 else ["d"])
             out = {}
             for v in r.sample(names, r.randint(0, 2)):
-                out[v] = self.table(sc.SignalSpec, ctx)
+                out[v] = self.table(specs.SignalSpec, ctx)
             return out
-        if check is sc._disturbances:
+        if check is specs._disturbances:
             return [self.disturbance(ctx) for _ in range(r.randint(0, 3))]
-        if check is sc._namespaces:
+        if check is kit._namespaces:
             return [f"r{i}" for i in range(ctx["n"])]
         raise AssertionError(f"the fuzzer does not know the checker of {name}: {check!r}")
 
-    def number(self, name: str, rng: sc._Range, ctx: dict[str, Any]) -> float:
+    def number(self, name: str, rng: kit._Range, ctx: dict[str, Any]) -> float:
         r = self.r
         if name == "duration":  # keep most runs short enough to simulate
             rate = ctx.get("rate", 50.0)
@@ -171,9 +174,9 @@ class Generator:
 
     def wrong(self, check: Any) -> Any:
         r = self.r
-        if isinstance(check, partial) and check.func in (sc._number, sc._integer) \
+        if isinstance(check, partial) and check.func in (kit._number, kit._integer) \
                 and r.random() < 0.7:
-            return _out_of_range(check.keywords.get("rng", sc._ANY), r)
+            return _out_of_range(check.keywords.get("rng", kit._ANY), r)
         if r.random() < 0.05:
             return _deep()
         return r.choice(_WRONG)
@@ -183,7 +186,7 @@ class Generator:
         """A table for dataclass ``cls`` (required fields always present)."""
         r = self.r
         out: dict[str, Any] = {}
-        sub = dict(ctx, in_signal=cls is sc.SignalSpec)
+        sub = dict(ctx, in_signal=cls is specs.SignalSpec)
         for f in fields(cls):
             required = f.default is MISSING and f.default_factory is MISSING
             if not required and r.random() < P_OMIT:
@@ -191,7 +194,7 @@ class Generator:
             check = f.metadata.get("check")
             if check is None:
                 continue
-            if isinstance(check, partial) and check.func is sc._build:
+            if isinstance(check, partial) and check.func is kit._build:
                 v = self.table(check.args[0] if check.args else check.keywords["cls"], sub)
             else:
                 v = self.value(check, f.name, sub)
@@ -203,8 +206,8 @@ class Generator:
 
     def disturbance(self, ctx: dict[str, Any]) -> dict[str, Any]:
         r = self.r
-        kind = r.choice(list(sc._DISTURBANCES))
-        t = self.table(sc._DISTURBANCES[kind], ctx)
+        kind = r.choice(list(specs._DISTURBANCES))
+        t = self.table(specs._DISTURBANCES[kind], ctx)
         dur = ctx.get("duration", 10.0)
         if "robot" in t and isinstance(t["robot"], int) and r.random() > self.p_bad:
             t["robot"] = r.randint(1, ctx["n"])
@@ -220,9 +223,9 @@ class Generator:
         """One scenario table."""
         r = self.r
         n = r.choice([2, 3])
-        rate = _in_range(sc._RATE, r)
+        rate = _in_range(specs._RATE, r)
         ctx = {"n": n, "rate": rate}
-        data = self.table(sc.Scenario, ctx)
+        data = self.table(specs.Scenario, ctx)
         data.setdefault("robots", {})
         if isinstance(data["robots"], dict):
             data["robots"]["count"] = n if r.random() > self.p_bad else r.choice([1, 4, "3"])
@@ -263,16 +266,16 @@ def _refusal_ok(exc: ClusterSyncError, data: dict[str, Any]) -> str | None:
     if "\n" in msg or not msg:
         return "refusal message is not one line"
     field = getattr(exc, "field", None)
-    if isinstance(exc, sc.ScenarioError) and field:
+    if isinstance(exc, scenario.ScenarioError) and field:
         paths = _leaves(data)
         head = field.split(".")[0]
-        known = {f.name for f in fields(sc.Scenario)}
+        known = {f.name for f in fields(specs.Scenario)}
         if head not in known and head not in paths:
             return f"refusal names no field of the input: {field!r}"
     return None
 
 
-def check_run(s: sc.Scenario) -> str | None:
+def check_run(s: specs.Scenario) -> str | None:
     """The run contract for a valid scenario (module notes); None if it holds."""
     from clustersync.sim import simulate
 
@@ -337,7 +340,7 @@ def check_case(data: dict[str, Any]) -> str:
         ``"VIOLATION: <what>"``.
     """
     try:
-        s = sc.scenario_from_dict(data)
+        s = scenario.scenario_from_dict(data)
     except ClusterSyncError as exc:
         bad = _refusal_ok(exc, data)
         if bad:
@@ -384,4 +387,4 @@ def fuzz(cases: int, seed: int = 0, p_bad: float = P_BAD) -> Counter:
     return out
 
 
-assert is_dataclass(sc.Scenario)
+assert is_dataclass(specs.Scenario)

@@ -34,6 +34,7 @@ from clustersync.scenario import (
     parse_override,
     scenario_from_dict,
     scenario_to_dict,
+    specs,
     with_overrides,
 )
 from clustersync.trajectories import paper_trajectory, robot_references
@@ -477,7 +478,7 @@ def scenarios(draw) -> Scenario:
     return scenario_from_dict({
         "duration": duration, "seed": draw(st.integers(0, 2**62)),
         "robots": {"count": n}, "controller": controller, "sensing": sensing,
-        "trajectory": {"preset": draw(st.sampled_from(sc._PRESETS)), "variables": variables},
+        "trajectory": {"preset": draw(st.sampled_from(specs._PRESETS)), "variables": variables},
         "disturbances": disturbances,
         "outputs": {"formats": draw(st.lists(st.sampled_from(["png", "svg", "pdf"]),
                                              unique=True))},

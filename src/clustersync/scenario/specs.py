@@ -1,95 +1,52 @@
-"""Scenario files: an experiment described in TOML, validated into frozen dataclasses.
-
-A scenario says which robots start where, which desired cluster trajectory they fly, which
-controller and gains drive them, how sensing and actuation are degraded, which disturbances
-hit them and what is written out. It is a TOML file (a user edits it instead of code) or a
-plain dict; :func:`scenario_from_dict` turns either into a :class:`Scenario`, checking every
-field. Units are SI and radians throughout (headings may be given in degrees on request,
-``robots.heading_degrees = true``; they are converted at load and stored in radians).
-
-Layout of a file (every key optional; unknown keys are rejected at every level)::
-
-    name = "paper"          description = "..."     duration = 150.0    seed = 0
-    [robots]                model, count, initial_poses | initial_offset, heading_degrees
-    [trajectory]            preset = "S1" .. "S6" | "none"
-    [trajectory.variables.p] offset, rate, terms = [[amplitude, period, phase], ...]
-    [controller]            mode, k, mu, mu_bar, beta_g, beta_bar, k_q, K, rate_hz, ...
-    [sensing]               position_noise, heading_noise, latency, capture_rate_hz, dropout
-    [actuation]             limits, motor_lag, command_delay
-    [[disturbances]]        type = "kick" | "block" | "slip" | "velocity", robot (1-based), ...
-    [outputs]               figures, formats, timeseries, video
-
-The shipped scenarios live in ``clustersync/scenarios/*.toml`` (:func:`list_scenarios`);
-``paper.toml`` equals :func:`default_scenario`. Copy one as a template.
-
-Errors are :class:`ScenarioError`: one line naming the field by its dotted path, the value
-and the allowed range, e.g. ``controller.k: expected a number > 0, got -1.0 (in s1.toml)``.
-
-Examples
---------
->>> from clustersync.scenario import load_scenario, with_overrides
->>> s = load_scenario("s3")
->>> s.trajectory.preset, s.robots.count, s.duration
-('S3', 3, 150.0)
->>> with_overrides(s, {"controller.mu_bar": 0.0}).controller.mu_bar
-0.0
+"""The sections of a scenario and :class:`Scenario` itself: frozen dataclasses whose fields carry
+their checker and range, validated when constructed (see :mod:`clustersync.scenario`).
 """
 
 from __future__ import annotations
 
-import difflib
 import math
-import re
-import reprlib
-import tomllib
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
-from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from functools import partial
-from importlib import resources
-from numbers import Integral, Real
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from .angles import wrap_angle
-from .controllers import MODES, ControllerConfig
-from .errors import ChiralityError, ClusterSyncError, SingularFormationError
-from .gains import CLUSTER_GAIN_MAX, K_MAX, N_POSITION_VARS, SYNC_ENTRY_MAX, Gains
-from .kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
-from .robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
-from .trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
-
-__all__ = [
-    "DEFAULT_INITIAL_OFFSET",
-    "MIN_STEPS",
-    "PAIR_HALF_DISTANCE",
-    "ActuationSpec",
-    "BlockSpec",
-    "ControllerSpec",
-    "KickSpec",
-    "OutputsSpec",
-    "PhysicsSpec",
-    "RobotsSpec",
-    "RosSpec",
-    "Scenario",
-    "ScenarioError",
-    "SensingSpec",
-    "SignalSpec",
-    "SlipSpec",
-    "TrajectorySpec",
-    "VelocitySpec",
-    "default_scenario",
-    "dump_scenario",
-    "list_scenarios",
-    "load_scenario",
-    "parse_override",
-    "scenario_from_dict",
-    "scenario_to_dict",
-    "with_duration",
-    "with_overrides",
-]
+from ..angles import wrap_angle
+from ..controllers import MODES, ControllerConfig
+from ..errors import ChiralityError, SingularFormationError
+from ..gains import CLUSTER_GAIN_MAX, K_MAX, N_POSITION_VARS, SYNC_ENTRY_MAX, Gains
+from ..kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
+from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
+from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
+from ._schema import (
+    _NONNEGATIVE,
+    ScenarioError,
+    _at,
+    _build,
+    _choice,
+    _describe,
+    _field,
+    _flag,
+    _formats,
+    _integer,
+    _listing,
+    _name,
+    _namespaces,
+    _num,
+    _number,
+    _number_or_numbers,
+    _optional,
+    _Range,
+    _sequence,
+    _Spec,
+    _string,
+    _suggest,
+    _table,
+    _topic,
+    _translated,
+    _triples,
+)
 
 #: Offsets (dx m, dy m, dheading rad) added to the desired formation at t = 0 when a
 #: scenario gives neither ``initial_poses`` nor ``initial_offset`` (spec §3.5: "about
@@ -103,331 +60,24 @@ PAIR_HALF_DISTANCE = 0.25
 
 #: Position cluster variables a trajectory defines, per robot count.
 _VARIABLES = {n: tuple(CLUSTER_NAMES[n][i] for i in POSITION_INDEX[n]) for n in (2, 3)}
+
 _ALL_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d")
+
 _PRESETS = ("S1", "S2", "S3", "S4", "S5", "S6")
+
 _NO_PRESET = "none"  # TOML has no null: this word means preset = None
-_FORMATS = ("png", "svg", "pdf")
-_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+=-]{0,119}")
-_SCENARIO_DIR = "scenarios"
-
-
-# ---------------------------------------------------------------------------------------
-# the error and its path bookkeeping
-
-
-def _join(prefix: str, name: str) -> str:
-    return f"{prefix}.{name}" if prefix and name else prefix or name
-
-
-class ScenarioError(ClusterSyncError):
-    """An invalid scenario: a one-line message naming the field, the value and the range.
-
-    The message is ``"<field>: <detail> (in <source>)"``, e.g. ``"controller.k: expected a
-    number > 0, got -1.0 (in s1.toml)"``; a CLI prints it as is, without a traceback.
-    Errors raised while a spec dataclass is constructed directly name the field relative to
-    it (``k``); :func:`scenario_from_dict`, :class:`Scenario` and the spec methods name it
-    from the top of the scenario (``controller.k``).
-
-    Parameters
-    ----------
-    detail : str
-        What is wrong and what is allowed (whitespace is collapsed to keep one line).
-    field : str
-        Dotted path of the offending field, e.g. ``"disturbances.0.time"``; empty when the
-        error concerns the whole input (a TOML syntax error, a missing file).
-    source : str
-        Where the input came from (a file name); empty for none.
-
-    Attributes
-    ----------
-    detail, field, source : str
-        As given.
-    """
-
-    def __init__(self, detail: str, field: str = "", source: str = "") -> None:
-        self.detail = " ".join(str(detail).split())
-        self.field = field
-        self.source = source
-        message = f"{field}: {self.detail}" if field else self.detail
-        super().__init__(f"{message} (in {source})" if source else message)
-
-    def within(self, prefix: str) -> ScenarioError:
-        """Return the same error with ``prefix`` put in front of its field path.
-
-        Parameters
-        ----------
-        prefix : str
-            Dotted path of the enclosing table, e.g. ``"controller"``.
-
-        Returns
-        -------
-        ScenarioError
-        """
-        return ScenarioError(self.detail, _join(prefix, self.field), self.source)
-
-    def located(self, source: str) -> ScenarioError:
-        """Return the same error naming ``source`` (a file name) as its origin.
-
-        Parameters
-        ----------
-        source : str
-            File name or description of the input.
-
-        Returns
-        -------
-        ScenarioError
-        """
-        return ScenarioError(self.detail, self.field, source)
-
-
-@contextmanager
-def _at(prefix: str) -> Iterator[None]:
-    """Prefix the field path of any ScenarioError raised inside the block."""
-    try:
-        yield
-    except ScenarioError as exc:
-        raise exc.within(prefix) from None
-
-
-@contextmanager
-def _translated(prefix: str) -> Iterator[None]:
-    """Turn another ClusterSyncError ("name: detail") into a ScenarioError under ``prefix``."""
-    try:
-        yield
-    except ScenarioError:
-        raise
-    except ClusterSyncError as exc:
-        name, sep, detail = str(exc).partition(": ")
-        if sep and name.isidentifier():
-            raise ScenarioError(detail, _join(prefix, name)) from None
-        raise ScenarioError(str(exc), prefix) from None
-
-
-_REPR = reprlib.Repr()
-_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, 60, 60
-
-
-def _describe(value: Any) -> str:
-    # reprlib: a value nested 500 deep or 10 MB long must not blow up the error message
-    return f"{_REPR.repr(value)} ({type(value).__name__})"
-
-
-def toml_loads(text: str, source: str) -> dict[str, Any]:
-    """Parse TOML text, turning every parser failure into a one-line :class:`ScenarioError`.
-
-    Parameters
-    ----------
-    text : str
-        TOML document.
-    source : str
-        Where it came from, for the message.
-
-    Returns
-    -------
-    dict
-    """
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
-    except RecursionError:  # tomllib recurses once per nesting level of arrays and tables
-        raise ScenarioError("invalid TOML: arrays or inline tables nested too deeply for the "
-                            "parser (a scenario needs at most 3 levels)", source=source) from None
-
-
-def _suggest(word: object, options: Sequence[str]) -> str:
-    close = difflib.get_close_matches(str(word), list(options), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _listing(options: Sequence[str]) -> str:
-    return ", ".join(repr(o) for o in options)
-
-
-# ---------------------------------------------------------------------------------------
-# field checkers: each takes a raw (TOML-like) value, returns it normalised or raises a
-# ScenarioError with an empty field (the caller's _at adds the path)
-
-
-@dataclass(frozen=True)
-class _Range:
-    """Interval of allowed values; ``str`` gives the wording used in messages."""
-
-    lo: float = -math.inf
-    hi: float = math.inf
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def __contains__(self, x: float) -> bool:
-        above = x > self.lo if self.lo_open else x >= self.lo
-        below = x < self.hi if self.hi_open else x <= self.hi
-        return above and below
-
-    def __str__(self) -> str:
-        lo_inf, hi_inf = math.isinf(self.lo), math.isinf(self.hi)
-        if lo_inf and hi_inf:
-            return ""
-        if hi_inf:
-            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        if lo_inf:
-            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        return (f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
-                f"{')' if self.hi_open else ']'}")
-
-
-_ANY = _Range()
-_POSITIVE = _Range(0.0, lo_open=True)
-_NONNEGATIVE = _Range(0.0)
-
-
-def _want(what: str, rng: _Range) -> str:
-    return f"{what} {rng}" if str(rng) else what
-
-
-def _number(value: Any, rng: _Range = _ANY) -> float:
-    """A finite real number (not a bool) inside ``rng``, as float."""
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise ScenarioError(f"expected {_want('a number', rng)}, got {_describe(value)}")
-    try:
-        x = float(value)
-    except OverflowError:  # an integer beyond float range
-        x = math.inf if value > 0 else -math.inf
-    if not math.isfinite(x):
-        raise ScenarioError(f"expected {_want('a finite number', rng)}, got {x!r}")
-    if x not in rng:
-        raise ScenarioError(f"expected {_want('a number', rng)}, got {value!r}")
-    return x
-
-
-def _integer(value: Any, rng: _Range = _ANY) -> int:
-    """An integer (not a bool, not a float) inside ``rng``."""
-    if isinstance(value, bool) or not isinstance(value, Integral):
-        raise ScenarioError(f"expected {_want('an integer', rng)}, got {_describe(value)}")
-    if value not in rng:
-        raise ScenarioError(f"expected {_want('an integer', rng)}, got {value!r}")
-    return int(value)
-
-
-def _boolean(value: Any) -> bool:
-    """true or false."""
-    if not isinstance(value, bool):
-        raise ScenarioError(f"expected true or false, got {_describe(value)}")
-    return value
-
-
-def _string(value: Any) -> str:
-    """Any string."""
-    if not isinstance(value, str):
-        raise ScenarioError(f"expected a string, got {_describe(value)}")
-    return value
-
-
-def _choice(value: Any, options: Sequence[str]) -> str:
-    """One of ``options`` (exact spelling)."""
-    if not isinstance(value, str) or value not in options:
-        hint = _suggest(value, options) if isinstance(value, str) else ""
-        raise ScenarioError(f"expected one of {_listing(options)}, got {_describe(value)}"
-                            f"{hint}")
-    return value
-
-
-def _name(value: Any) -> str:
-    """A scenario name usable as a file or folder name."""
-    if not isinstance(value, str) or not _NAME_RE.fullmatch(value):
-        raise ScenarioError("expected a name of at most 120 letters, digits, '_', '.', '-', "
-                            "'+' and '=' starting with a letter or digit (it names output "
-                            f"folders), got {_describe(value)}")
-    return value
-
-
-def _variant_name(base: str, overrides: Mapping[str, object]) -> str:
-    """``base+leaf=value+…``: a name that tells the variants of one scenario apart."""
-    parts = [base]
-    for path, value in overrides.items():
-        leaf = str(path).split(".")[-1]
-        if isinstance(value, bool):
-            text = str(value).lower()
-        elif isinstance(value, (int, float)):
-            text = f"{value:g}"
-        else:
-            text = str(value)
-        text = re.sub(r"[^A-Za-z0-9_.=-]+", "_", text).strip("_") or "_"
-        parts.append(f"{leaf}={text}")
-    name = "+".join(parts)
-    if len(name) > 120:  # keep it a valid folder name; the hash keeps variants apart
-        import hashlib
-
-        digest = hashlib.sha1(name.encode()).hexdigest()[:8]
-        name = f"{name[:111]}+{digest}"
-    return name
-
-
-def _sequence(value: Any, what: str) -> list:
-    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
-        raise ScenarioError(f"expected {what}, got {_describe(value)}")
-    return list(value)
-
-
-def _numbers(value: Any, rng: _Range = _ANY, size: int | None = None,
-             what: str | None = None) -> tuple[float, ...]:
-    """An array of numbers inside ``rng`` (of exactly ``size`` items if given)."""
-    what = what or (f"an array of {size} numbers" if size else "an array of numbers")
-    items = _sequence(value, what)
-    if (size is not None and len(items) != size) or not items:
-        raise ScenarioError(f"expected {what}, got {value!r}")
-    out = []
-    for i, item in enumerate(items):
-        with _at(str(i)):
-            out.append(_number(item, rng))
-    return tuple(out)
-
-
-def _number_or_numbers(value: Any, rng: _Range) -> float | tuple[float, ...]:
-    """A number, or a non-empty array of numbers, inside ``rng``."""
-    if isinstance(value, Sequence) and not isinstance(value, str):
-        return _numbers(value, rng, what=_want("an array of numbers", rng))
-    return _number(value, rng)
-
-
-def _triples(value: Any, what: str) -> tuple[tuple[float, ...], ...]:
-    """An array of arrays of 3 numbers, e.g. poses [[x, y, heading], ...]."""
-    items = _sequence(value, f"an array of {what}")
-    out = []
-    for i, item in enumerate(items):
-        with _at(str(i)):
-            out.append(_numbers(item, size=3, what=what))
-    return tuple(out)
-
-
-def _maybe(value: Any, check: Callable[[Any], Any]) -> Any:
-    return None if value is None else check(value)
-
-
-def _optional(check: Callable[[Any], Any]) -> Callable[[Any], Any]:
-    # a partial, not a lambda: the schema stays inspectable (the fuzz tests walk it)
-    return partial(_maybe, check=check)
-
-
-def _formats(value: Any) -> tuple[str, ...]:
-    """A subset of png, svg, pdf without repeats."""
-    items = _sequence(value, f"an array of formats from {_listing(_FORMATS)}")
-    out = []
-    for i, item in enumerate(items):
-        with _at(str(i)):
-            fmt = _choice(item, _FORMATS)
-            if fmt in out:
-                raise ScenarioError(f"format {fmt!r} listed twice")
-            out.append(fmt)
-    return tuple(out)
-
 
 #: Bounds of a trajectory signal's parameters, in the variable's unit (m or rad) and s. A
 #: lab arena is a few metres wide; 1 km of offset and 100 m of amplitude leave room for
 #: outdoor fields, while 1e300 would overflow the references.
 _SIGNAL_OFFSET = _Range(-1e3, 1e3)
+
 _SIGNAL_RATE = _Range(-10.0, 10.0)
+
 _SIGNAL_AMPLITUDE = _Range(-100.0, 100.0)
+
 _SIGNAL_PERIOD = _Range(0.1, 1e6)
+
 _SIGNAL_PHASE = _Range(-2.0 * math.pi, 2.0 * math.pi)
 
 
@@ -468,70 +118,10 @@ def _variables(value: Any) -> dict[str, SignalSpec]:
     return out
 
 
-def _check_fields(obj: Any) -> None:
-    """Run every field's checker (``metadata["check"]``) and store the normalised value."""
-    for f in fields(obj):
-        check = f.metadata.get("check")
-        if check is not None:
-            with _at(f.name):
-                object.__setattr__(obj, f.name, check(getattr(obj, f.name)))
-
-
-def _build(cls: type, value: Any, ignore: tuple[str, ...] = ()) -> Any:
-    """Build dataclass ``cls`` from a table (unknown or missing keys named), or pass an
-    instance through. Keys in ``ignore`` are allowed and dropped."""
-    if isinstance(value, cls):
-        return value
-    if not isinstance(value, Mapping):
-        raise ScenarioError(f"expected a table, got {_describe(value)}")
-    allowed = [*ignore, *(f.name for f in fields(cls))]
-    for key in value:
-        if key not in allowed:
-            raise ScenarioError(f"unknown key{_suggest(key, allowed)}; allowed: "
-                                f"{', '.join(allowed)}", str(key))
-    for f in fields(cls):
-        if f.default is MISSING and f.default_factory is MISSING and f.name not in value:
-            kind = getattr(cls, "kind", None)
-            raise ScenarioError("required" + (f" for a {kind!r} disturbance" if kind else ""),
-                                f.name)
-    return cls(**{k: v for k, v in value.items() if k not in ignore})
-
-
-def _table(cls: type) -> dict[str, Any]:
-    return {"check": partial(_build, cls)}
-
-
-def _field(default: Any = MISSING, check: Callable[[Any], Any] | None = None,
-           **metadata: Any) -> Any:
-    return field(default=default, metadata={"check": check, **metadata})
-
-
-def _num(default: Any = MISSING, rng: _Range = _ANY) -> Any:
-    return _field(default, partial(_number, rng=rng))
-
-
-def _flag(default: bool) -> Any:
-    return _field(default, _boolean)
-
-
-class _Spec:
-    """Mixin: validate the fields (their checkers), then the cross-field rules."""
-
-    def __post_init__(self) -> None:
-        _check_fields(self)
-        self._check()
-
-    def _check(self) -> None:
-        """Cross-field rules inside this table (after every field passed)."""
-
-
-# ---------------------------------------------------------------------------------------
-# sections
-
-
 #: Bounds of a start: positions within 1 km of the origin, offsets within 100 m of the
 #: desired formation, headings within two turns (rad, after any degree conversion).
 _START_REACH = {"initial_poses": _Range(-1e3, 1e3), "initial_offset": _Range(-100.0, 100.0)}
+
 _START_HEADING = _Range(-4.0 * math.pi, 4.0 * math.pi)
 
 
@@ -714,11 +304,15 @@ class TrajectorySpec(_Spec):
 
 
 _GAIN = _Range(0.0, K_MAX, lo_open=True)
+
 _CLUSTER_GAIN = _Range(0.0, CLUSTER_GAIN_MAX, lo_open=True)
+
 _SYNC_ENTRY = _Range(-SYNC_ENTRY_MAX, SYNC_ENTRY_MAX)
+
 #: Control rate (Hz): a TurtleBot3's motor loop runs at 30 Hz; below 1 Hz a robot at top
 #: speed moves 0.2 m blind between commands, above 1 kHz no DDS link keeps up.
 _RATE = _Range(1.0, 1000.0)
+
 #: Fewest control steps a run may have: below this, IAE and settling times mean nothing.
 MIN_STEPS = 10
 
@@ -913,28 +507,6 @@ class OutputsSpec(_Spec):
     video: bool = _flag(False)
 
 
-def _topic(value: Any) -> str:
-    """A ROS 2 topic name: letters, digits, ``_`` and ``/`` separators, no empty tokens."""
-    text = _string(value)
-    toks = text.strip("/").split("/")
-    if not text or not all(t and (t[0].isalpha() or t[0] == "_") and
-                           all(c.isalnum() or c == "_" for c in t) for t in toks):
-        raise ScenarioError(f"expected a ROS 2 name (tokens of letters, digits and '_' "
-                            f"separated by '/'), got {text!r}")
-    return text
-
-
-def _namespaces(value: Any) -> tuple[str, ...]:
-    items = _sequence(value, "an array of namespaces, one per robot")
-    out = []
-    for i, item in enumerate(items):
-        with _at(str(i)):
-            out.append(_topic(item).strip("/"))
-    if len(set(out)) != len(out):
-        raise ScenarioError(f"expected distinct namespaces, got {out}")
-    return tuple(out)
-
-
 @dataclass(frozen=True)
 class RosSpec(_Spec):
     """``[ros]``: how the DDS bridge reaches the robots (ROS 2 names, safety limits).
@@ -1043,11 +615,10 @@ class PhysicsSpec(_Spec):
     contact_timeconst: float = _num(0.005, _Range(0.0, 1.0, lo_open=True))
 
 
-# ---------------------------------------------------------------------------------------
-# disturbances ([[disturbances]] tables; robot is 1-based)
-
 _ROBOT = _Range(1)
+
 _TIME = _NONNEGATIVE
+
 _KICK = _Range(-10.0, 10.0)  # m: a push across a large lab, not across a continent
 
 
@@ -1184,6 +755,7 @@ class VelocitySpec(_Disturbance):
 
 
 Disturbance = KickSpec | BlockSpec | SlipSpec | VelocitySpec
+
 _DISTURBANCES: dict[str, type] = {c.kind: c for c in (KickSpec, BlockSpec, SlipSpec,
                                                       VelocitySpec)}
 
@@ -1209,10 +781,6 @@ def _disturbances(value: Any) -> tuple[Disturbance, ...]:
         with _at(str(i)):
             out.append(_disturbance(item))
     return tuple(out)
-
-
-# ---------------------------------------------------------------------------------------
-# the scenario
 
 
 def _length(value: float | tuple[float, ...], size: int, what: str) -> None:
@@ -1380,341 +948,3 @@ class Scenario(_Spec):
         poses += np.array(offset)
         poses[:, 2] = wrap_angle(poses[:, 2])
         return poses
-
-
-# ---------------------------------------------------------------------------------------
-# dict / TOML conversion
-
-
-def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
-    """Validate a scenario given as a (TOML-shaped) mapping.
-
-    Parameters
-    ----------
-    data : mapping
-        Top-level keys name, description, duration (s), seed, robots, trajectory,
-        controller, sensing, actuation, disturbances (array of tables with ``type``),
-        outputs; any may be missing (defaults of :class:`Scenario`).
-    source : str
-        Origin named in error messages (``" (in <source>)"``); ``"<dict>"`` adds nothing.
-
-    Returns
-    -------
-    Scenario
-
-    Raises
-    ------
-    ScenarioError
-        Unknown key, wrong type, out-of-range or non-finite value, missing required key,
-        inconsistent fields; the one-line message names the dotted field path.
-    """
-    try:
-        return _build(Scenario, data)
-    except ScenarioError as exc:
-        raise exc.located("" if source == "<dict>" else source) from None
-
-
-def _plain(value: Any) -> Any:
-    """Dataclasses → dicts (None omitted; a field's ``null`` word written instead), tuples
-    → lists, disturbances get their ``type``."""
-    if is_dataclass(value):
-        kind = getattr(type(value), "kind", None)
-        out: dict[str, Any] = {"type": kind} if kind else {}
-        for f in fields(value):
-            v = getattr(value, f.name)
-            v = f.metadata.get("null") if v is None else v
-            if v is not None:
-                out[f.name] = _plain(v)
-        return out
-    if isinstance(value, Mapping):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    return value
-
-
-def scenario_to_dict(s: Scenario) -> dict[str, Any]:
-    """The TOML-shaped dict form of a scenario (the inverse of :func:`scenario_from_dict`).
-
-    Parameters
-    ----------
-    s : Scenario
-        The scenario.
-
-    Returns
-    -------
-    dict
-        Every field, nested tables as dicts, arrays as lists, disturbances as a list of
-        tables with ``type``; None values omitted (``trajectory.preset = None`` is written
-        ``"none"``), headings in radians. ``scenario_from_dict(scenario_to_dict(s)) == s``.
-    """
-    return _plain(s)
-
-
-def dump_scenario(s: Scenario) -> str:
-    """Write a scenario as TOML text.
-
-    Parameters
-    ----------
-    s : Scenario
-        The scenario.
-
-    Returns
-    -------
-    str
-        TOML text with every field (SI units, radians) that loads back to an equal scenario:
-        ``scenario_from_dict(tomllib.loads(dump_scenario(s))) == s``.
-    """
-    import tomli_w  # only needed for writing
-
-    return (f"# clustersync scenario {s.name!r}: SI units, radians\n"
-            + tomli_w.dumps(scenario_to_dict(s)))
-
-
-# ---------------------------------------------------------------------------------------
-# files and shipped scenarios
-
-
-def _shipped() -> dict[str, Any]:
-    """Shipped scenario files by stem."""
-    folder = resources.files(__package__).joinpath(_SCENARIO_DIR)
-    return {Path(p.name).stem: p for p in folder.iterdir() if p.name.endswith(".toml")}
-
-
-def _parse_toml(text: str, source: str) -> Scenario:
-    return scenario_from_dict(toml_loads(text, source), source)
-
-
-def load_scenario(path_or_name: str | Path) -> Scenario:
-    """Load and validate a scenario file, or a shipped scenario by name.
-
-    Parameters
-    ----------
-    path_or_name : str or Path
-        A path to a ``.toml`` file (a Path, or a string ending in ``.toml`` or containing a
-        directory separator), or the name of a shipped scenario (:func:`list_scenarios`),
-        e.g. ``"paper"``, ``"s3"``, ``"far-start"``.
-
-    Returns
-    -------
-    Scenario
-
-    Raises
-    ------
-    ScenarioError
-        No such file or shipped name (the message lists the shipped names), unreadable
-        file, TOML syntax error (with line and column), or invalid content.
-    """
-    text = str(path_or_name)
-    is_path = (isinstance(path_or_name, Path) or text.endswith(".toml") or "/" in text
-               or "\\" in text)
-    shipped = _shipped()
-    names = ", ".join(sorted(shipped))
-    if not is_path:
-        if text not in shipped:
-            raise ScenarioError(f"unknown scenario {text!r}{_suggest(text, list(shipped))}: "
-                                f"not a shipped name and not a .toml path; shipped: {names}")
-        return _parse_toml(shipped[text].read_text(encoding="utf-8"), f"{text}.toml")
-    path = Path(path_or_name)
-    try:
-        content = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"no such scenario file; shipped scenarios (load by name): "
-                            f"{names}", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read the scenario file: {exc}", source=str(path)) \
-            from None
-    return _parse_toml(content, str(path))
-
-
-def list_scenarios() -> list[tuple[str, str]]:
-    """The shipped scenarios.
-
-    Returns
-    -------
-    list of (str, str)
-        (name, description) of every file in ``clustersync/scenarios/``, sorted by name.
-        Each file is loaded (and so validated).
-    """
-    return sorted((s.name, s.description) for s in map(load_scenario, _shipped()))
-
-
-def default_scenario() -> Scenario:
-    """The paper experiment (also shipped as ``scenarios/paper.toml``).
-
-    Three TurtleBot3 Burgers, the spec §3.4 gains (k = 1, μ = β = 1, μ̄ = β̄ = −0.3,
-    k_q = 1.5, K = 0.3, L = 2), mode A at 50 Hz, the S1 circle for 150 s, the default start
-    (:data:`DEFAULT_INITIAL_OFFSET`) and the S6 perturbation: robot 2 displaced by
-    (0.15, 0.10) m at t = 60 s.
-
-    Returns
-    -------
-    Scenario
-    """
-    return Scenario(
-        name="paper",
-        description="The paper experiment: three Burgers on the S1 circle with the spec §3.4 "
-                    "gains; robot 2 kicked by (0.15, 0.10) m at t = 60 s",
-        disturbances=(KickSpec(robot=2, time=60.0, dx=0.15, dy=0.10),),
-    )
-
-
-# ---------------------------------------------------------------------------------------
-# overrides
-
-
-_PATH_RE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*")
-
-
-def _split_items(text: str) -> list[str]:
-    """Split at commas outside brackets, braces and quotes."""
-    items, depth, quote, start, i = [], 0, "", 0, 0
-    while i < len(text):
-        ch = text[i]
-        if quote:
-            if ch == "\\" and quote == '"':
-                i += 1
-            elif ch == quote:
-                quote = ""
-        elif ch in "\"'":
-            quote = ch
-        elif ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            items.append(text[start:i])
-            start = i + 1
-        i += 1
-    items.append(text[start:])
-    return [item.strip() for item in items]
-
-
-def _parse_value(item: str, path: str) -> object:
-    try:
-        return tomllib.loads(f"v = {item}")["v"]
-    except RecursionError:
-        raise ScenarioError(f"cannot parse {reprlib.repr(item)}: nested too deeply",
-                            path) from None
-    except tomllib.TOMLDecodeError as exc:
-        if item and not any(ch in item for ch in "\"'[]{}=#\n"):
-            return item  # a bare word: a string
-        reason = "empty value" if not item else f"not a TOML value ({exc})"
-        raise ScenarioError(f"cannot parse {item!r}: {reason}", path) from None
-
-
-def parse_override(text: str) -> tuple[str, list[object]]:
-    """Parse a command-line override ``PATH=VALUE[,VALUE...]``.
-
-    Parameters
-    ----------
-    text : str
-        E.g. ``"controller.mu_bar=0,-0.3"``, ``"trajectory.preset=S3"``,
-        ``"controller.K=[0.3,0.3,0.3,0.3,0.3,0.3]"``. Each comma-separated item (commas
-        inside brackets or quotes do not split) is a TOML value (number, true/false, quoted
-        string, array, inline table); a bare word that is not TOML is taken as a string.
-
-    Returns
-    -------
-    (str, list)
-        The dotted path and the parsed values (several values = a sweep), e.g.
-        ``("controller.mu_bar", [0, -0.3])``.
-
-    Raises
-    ------
-    ScenarioError
-        No ``=``, a malformed path, or an item that is neither TOML nor a bare word.
-    """
-    path, sep, values = text.partition("=")
-    path = path.strip()
-    if not sep or not _PATH_RE.fullmatch(path):
-        raise ScenarioError(f"override {text!r}: expected PATH=VALUE[,VALUE...] with a dotted "
-                            "path, e.g. controller.mu_bar=0,-0.3")
-    return path, [_parse_value(item, path) for item in _split_items(values)]
-
-
-def _set_path(data: dict[str, Any], path: str, value: object) -> None:
-    """Set (or, for None, remove) the value at a dotted path in the dict form."""
-    parts = path.split(".")
-    if not all(parts):
-        raise ScenarioError("expected a dotted path like controller.k", path)
-    node: Any = data
-    for depth, part in enumerate(parts):
-        here = ".".join(parts[:depth])
-        last = depth == len(parts) - 1
-        if isinstance(node, list):
-            if not part.isdigit() or int(part) >= len(node):
-                raise ScenarioError(f"expected a 0-based index into {here} (length "
-                                    f"{len(node)}), got {part!r}", path)
-            key: Any = int(part)
-        elif isinstance(node, dict):
-            key = part
-        else:
-            raise ScenarioError(f"{here} is a value, not a table", path)
-        if not last:
-            if isinstance(node, dict) and key not in node:
-                node[key] = {}
-            node = node[key]
-        elif value is None and isinstance(node, dict):
-            node.pop(key, None)
-        else:
-            node[key] = value
-
-
-def with_duration(s: Scenario, duration: float) -> Scenario:
-    """The scenario run for ``duration`` seconds, without the disturbances that no longer fit.
-
-    Parameters
-    ----------
-    s : Scenario
-    duration : float
-        New simulated time (s).
-
-    Returns
-    -------
-    Scenario
-    """
-    keep = tuple(d for d in s.disturbances
-                 if max(getattr(d, "time", 0.0), getattr(d, "end", 0.0)) <= duration)
-    return replace(s, duration=float(duration), disturbances=keep)
-
-
-def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:
-    """Apply dotted-path overrides to a scenario and validate the result.
-
-    Parameters
-    ----------
-    s : Scenario
-        The base scenario.
-    overrides : mapping of str to object
-        Dotted path (as in the TOML, list entries by 0-based index) → new value in the
-        dict form, e.g. ``{"controller.mu_bar": -0.3, "duration": 60,
-        "trajectory.preset": "S3", "disturbances.0.time": 30}``. Missing tables on the way
-        are created (``"trajectory.variables.p.offset"``); None removes the key (back to its
-        default). Headings are radians unless ``robots.heading_degrees`` is set too.
-
-    Returns
-    -------
-    Scenario
-        Named ``<name>+<leaf>=<value>+…`` (e.g. ``s3+mu_bar=-0.3+beta_bar=-0.3``) unless
-        the overrides set ``name``, so that variants of one scenario stay apart in tables
-        and folders.
-
-    Raises
-    ------
-    ScenarioError
-        An unknown path, an index out of range, or a value the field does not accept; the
-        message names the path.
-    """
-    data = scenario_to_dict(s)
-    for path, value in overrides.items():
-        _set_path(data, str(path), value)
-    if overrides and "name" not in overrides:
-        data["name"] = _variant_name(s.name, overrides)
-    try:
-        return scenario_from_dict(data)
-    except ScenarioError as exc:
-        near = [p for p in overrides if exc.field and (p == exc.field or
-                p.startswith(exc.field + ".") or exc.field.startswith(p + "."))]
-        what = f"override {near[0]} = {overrides[near[0]]!r}" if near else "overrides"
-        raise exc.located(f"{what} of scenario {s.name!r}") from None
