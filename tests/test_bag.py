@@ -291,7 +291,7 @@ def test_run_bag_option_exports(sim, tmp_path):
     """``clustersync run --bag DIR``: the option and the export cmd_run calls."""
     import argparse
 
-    from clustersync.hardware.bag_cli import (
+    from clustersync.cli.bag import (
         add_run_options,
         check_run_options,
         export_from_run,

@@ -51,27 +51,27 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: a)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_compare": (
+    "clustersync.cli.commands.cmd_compare": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_gains": (
+    "clustersync.cli.commands.cmd_gains": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_reproduce": (
+    "clustersync.cli.commands.cmd_reproduce": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_run": (
+    "clustersync.cli.commands.cmd_run": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_scenarios": (
+    "clustersync.cli.commands.cmd_scenarios": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.cli.cmd_sweep": (
+    "clustersync.cli.commands.cmd_sweep": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
@@ -125,7 +125,7 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: n)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.hardware.bag_cli.cmd_analyze": (
+    "clustersync.cli.bag.cmd_analyze": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
@@ -164,11 +164,11 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.hardware.bridge.StepOutput": (
         "no Parameters section (signature: commands, stopped, diagnostics, events)",
     ),
-    "clustersync.hardware.bridge_cli.cmd_bridge": (
+    "clustersync.cli.bridge.cmd_bridge": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.hardware.bridge_cli.cmd_virtual": (
+    "clustersync.cli.bridge.cmd_virtual": (
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),

@@ -33,7 +33,7 @@ def _network(sp) -> None:
 
 def _check_network(args) -> str | None:
     """Check the network options; return the ``--dds-config`` XML (or None)."""
-    from .dds import read_dds_config
+    from ..hardware.dds import read_dds_config
 
     if args.peer and not args.interface:
         raise ClusterSyncError("--peer: only with --interface (loopback needs no peers)")
@@ -71,7 +71,7 @@ def _open_logger(args, scenario):
     ``--no-bag``. Default directory: ``clustersync-out/bridge-<scenario>-<date-time>``."""
     if args.no_bag:
         return None
-    from .bag import BagLogger
+    from ..hardware.bag import BagLogger
 
     path = Path(args.bag) if args.bag else (
         Path("clustersync-out") / f"bridge-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -81,8 +81,8 @@ def _open_logger(args, scenario):
 
 def cmd_bridge(args) -> int:
     """`clustersync bridge`: drive the robots over DDS."""
-    from ..cli import _load
-    from .bridge import Bridge, check_topics
+    from ..hardware.bridge import Bridge, check_topics
+    from ._common import _load
 
     dds_config = _check_network(args)
     s = _load(args.scenario, args.set)
@@ -90,7 +90,7 @@ def cmd_bridge(args) -> int:
     duration = None if args.duration is None else _positive(args.duration, "--duration")
     echo = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     if args.realtime:
-        from .bridge import enable_realtime
+        from ..hardware.bridge import enable_realtime
 
         problem = enable_realtime()
         if problem and echo:
@@ -152,9 +152,9 @@ def _fault(text: str, what: str, fields: int) -> tuple:
 
 def cmd_virtual(args) -> int:
     """`clustersync virtual-robots`: simulated robots on DDS."""
-    from ..cli import _load
-    from .bridge import check_topics
-    from .virtual import VirtualRobots
+    from ..hardware.bridge import check_topics
+    from ..hardware.virtual import VirtualRobots
+    from ._common import _load
 
     dds_config = _check_network(args)
     s = _load(args.scenario, args.set)
@@ -169,7 +169,7 @@ def cmd_virtual(args) -> int:
                                    f"{args.robots!r}") from None
     echo = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     if args.realtime:
-        from .bridge import enable_realtime
+        from ..hardware.bridge import enable_realtime
 
         problem = enable_realtime(40)
         if problem and echo:

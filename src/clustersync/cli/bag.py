@@ -12,9 +12,9 @@ from pathlib import Path
 
 def cmd_analyze(args) -> int:
     """`clustersync analyze`: metrics and figures of a bag, like a simulation result."""
-    from ..cli import metrics_summary
+    from ..hardware.bag import read_bag, recover_bag
     from ..io import write_run
-    from .bag import read_bag, recover_bag
+    from ._common import metrics_summary
 
     bag = Path(args.bag)
     if args.recover:
@@ -67,7 +67,7 @@ def check_run_options(args) -> None:
     """
     bag = getattr(args, "bag", None)
     if bag and Path(bag).exists():
-        from .bag import BagError
+        from ..hardware.bag import BagError
 
         raise BagError(f"--bag {bag}: exists already; give a new directory")
 
@@ -83,7 +83,7 @@ def export_from_run(args, result) -> None:
         The simulated run.
     """
     if getattr(args, "bag", None):
-        from .bag import export_bag
+        from ..hardware.bag import export_bag
 
         path = export_bag(result, args.bag)
         print(f"wrote bag {path}/")

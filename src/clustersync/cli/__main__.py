@@ -1,0 +1,7 @@
+"""``python -m clustersync.cli``: the ``clustersync`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
