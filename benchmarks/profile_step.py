@@ -2,7 +2,7 @@
 
     python benchmarks/profile_step.py
 
-Each stage of ``clustersync._engine.run_steps`` is called N times from a compiled loop on
+Each stage of ``clustersync.engine.run_steps`` is called N times from a compiled loop on
 the state of an S1 run (3 robots, ideal sensing), and the full loop is timed with the same
 scenario; the stages add up to the loop. numba cannot attribute samples inside JIT code to
 source lines, so this stage-by-stage timing stands in for a profiler. Medians of 5.
@@ -17,9 +17,9 @@ import numpy as np
 from numba import njit
 
 import clustersync as cs
-from clustersync import _engine as E
+from clustersync import batch, sim
+from clustersync import engine as E
 from clustersync import metrics as M
-from clustersync import sim
 from clustersync.controllers import make_workspace, step_kernel
 from clustersync.trajectories import eval_trajectory_kernel
 
@@ -70,8 +70,8 @@ def median_ns(fn, n: int) -> float:
 
 def main() -> None:
     s = cs.with_overrides(cs.load_scenario("s1"), {"duration": 120.0})
-    b = sim.compile_batch([s])
-    st, D = sim.new_state(b, 1)
+    b = batch.compile_batch([s])
+    st, D = batch.new_state(b, 1)
     # fill the state and the diagnostics with a real step (50 steps of the loop itself)
     E.advance_serial(0, 50, b.n_steps, b.dt, b.n_sub, b.coeffs, b.params, b.plant, b.sensing,
                      b.dists, b.delay, b.keys, st, D, False, np.zeros((1, 1, 3, 3)),

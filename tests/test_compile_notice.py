@@ -87,8 +87,8 @@ def test_engine_kernels_are_found_by_the_walk():
     from clustersync.sim import simulate
 
     names = {_jit._name(d) for d in _jit._reachable([simulate, default_scenario])}
-    assert {"_engine.advance_serial", "_engine.run_steps", "controllers._init_batch"} <= names
-    assert "_engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
+    assert {"engine.advance_serial", "engine.run_steps", "controllers._init_batch"} <= names
+    assert "engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
 
 
 _WARM_UP = ("import sys; from clustersync._jit import warm_up; "

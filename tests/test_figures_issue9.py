@@ -11,7 +11,6 @@ from matplotlib.text import Annotation
 from clustersync import plotting
 from clustersync.plotting import (
     FIGURE_KINDS,
-    animate,
     figures,
     kick_displacements,
     overlay_title,
@@ -21,6 +20,7 @@ from clustersync.plotting import (
     plot_paths,
     plot_wheel_speeds,
 )
+from clustersync.render import animate
 from clustersync.scenario import load_scenario, with_overrides
 from clustersync.sim import simulate
 
@@ -204,7 +204,7 @@ def test_animate_falls_back_to_gif(kicked, tmp_path, monkeypatch, capsys):
 
 def test_render_video_shows_frame_progress_only_when_asked(kicked, tmp_path, capsys):
     from clustersync.errors import ClusterSyncError
-    from clustersync.physics import render_video
+    from clustersync.render import render_video
 
     n = _n_frames(kicked, 2, 10.0)
     try:

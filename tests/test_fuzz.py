@@ -58,7 +58,7 @@ def test_the_contract_checker_catches_a_lie(monkeypatch):
         out["diverged"] = 0.0
         return out
 
-    monkeypatch.setattr("clustersync.sim.M.finalize", lying)
+    monkeypatch.setattr(M, "finalize", lying)  # results calls M.finalize at run time
     s = scenario_from_dict({"duration": 2.0})  # 2 s: far from converged
     assert F.check_run(s) == "converged flag disagrees with the final errors"
 

@@ -14,11 +14,11 @@ import pytest
 
 import clustersync as cs
 from clustersync import metrics as M
+from clustersync.batch import check_memory, recorded_bytes_per_step
 from clustersync.gains import Gains
 from clustersync.report import heading_decay_rate
 from clustersync.robots import BURGER, saturate
 from clustersync.scenario import ScenarioError, load_scenario, scenario_from_dict, with_overrides
-from clustersync.sim import check_memory, recorded_bytes_per_step
 from clustersync.stability import certify_gains, straight_time
 
 from conftest import assert_clean_error, cli

@@ -24,12 +24,12 @@ from clustersync.io import write_run
 from clustersync.kinematics import CLUSTER_NAMES
 from clustersync.plotting import (
     FIGURE_KINDS,
-    animate,
     figures,
     plot_gain_map,
     plot_overlay,
     save_figures,
 )
+from clustersync.render import animate
 from clustersync.report import cases, reproduce
 from clustersync.scenario import load_scenario, with_overrides
 from clustersync.sim import simulate

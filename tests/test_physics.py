@@ -32,9 +32,9 @@ from clustersync.physics import (
     build_mjcf,
     check_model,
     open_loop,
-    render_video,
     simulate_physics,
 )
+from clustersync.render import render_video
 from clustersync.robots import BURGER, WAFFLE_PI, RobotParams, unicycle_step
 from clustersync.scenario import (
     PhysicsSpec,
@@ -352,17 +352,17 @@ def test_render_video_writes_a_playable_top_view(tmp_path):
 
 
 def test_run_video_of_a_physics_run_is_a_mujoco_render(tmp_path, capsys, monkeypatch):
-    from clustersync import physics
+    from clustersync import render as physics_render
     from clustersync.cli import main
 
     calls = []
-    real = physics.render_video
+    real = physics_render.render_video
 
     def spy(*args, **kwargs):
         calls.append(args)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(physics, "render_video", spy)
+    monkeypatch.setattr(physics_render, "render_video", spy)
     rc = main(["run", "s1", "--set", "plant=mujoco", "--set", "duration=4",
                "--no-figures", "--video", "--out", str(tmp_path / "out")])
     assert rc == 0, capsys.readouterr().err

@@ -15,6 +15,7 @@ import pytest
 
 from clustersync import metrics as M
 from clustersync.angles import wrap_angle
+from clustersync.batch import compile_batch
 from clustersync.errors import RangeError
 from clustersync.kinematics import cluster_forward
 from clustersync.robots import BURGER, unicycle_step
@@ -25,7 +26,7 @@ from clustersync.scenario import (
     scenario_to_dict,
     with_overrides,
 )
-from clustersync.sim import compile_batch, simulate
+from clustersync.sim import simulate
 from clustersync.stability import certify_gains
 
 POS = [0, 1, 2, 6, 7, 8]  # position part (x_c, y_c, θ_c, p, q, β_c) of a 9-vector c / e_c

@@ -59,6 +59,7 @@ from .kinematics import (
     formation_conditioning,
     robot_positions_jet,
 )
+from .results import SimulationResult
 from .robots import (
     BURGER,
     WAFFLE_PI,
@@ -77,7 +78,7 @@ from .scenario import (
     load_scenario,
     with_overrides,
 )
-from .sim import SimulationResult, simulate
+from .sim import simulate
 from .stability import GainCertificate, admissible_beta_bar, certify_gains
 from .trajectories import (
     ClusterTrajectory,

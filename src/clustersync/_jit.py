@@ -38,17 +38,17 @@ def _invalidate_stale_cache() -> None:
     kernel could load stale machine code. A stamp of every source file's hash guards it.
     """
     digest = hashlib.sha256()
-    for f in sorted(_PKG.glob("*.py")):
+    for f in sorted(_PKG.rglob("*.py")):  # subpackages (physics, hardware) hold kernels too
         text = f.read_bytes()
-        if f.name == "_jit.py" or b"from ._jit import kernel" in text:  # kernel modules
-            digest.update(f.name.encode())
+        if f.name == "_jit.py" or b"_jit import kernel" in text:  # kernel modules
+            digest.update(str(f.relative_to(_PKG)).encode())
             digest.update(text)
     stamp = _PKG / "__pycache__" / "numba-sources.sha256"
     try:
         if stamp.exists() and stamp.read_text() == digest.hexdigest():
             return
         stamp.parent.mkdir(exist_ok=True)
-        for cached in stamp.parent.glob("*.nb[ic]"):
+        for cached in _PKG.rglob("__pycache__/*.nb[ic]"):
             cached.unlink(missing_ok=True)
         stamp.write_text(digest.hexdigest())
     except OSError:  # read-only install: numba falls back to its user cache directory

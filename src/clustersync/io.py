@@ -19,7 +19,7 @@ from .kinematics import CLUSTER_NAMES
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
-    from .sim import SimulationResult
+    from .results import SimulationResult
 
 
 def _robot_cols(prefix: str, arr: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -192,7 +192,7 @@ def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
         figs = make_figures(result, run=run)
         written |= save_figures(figs, out, formats or o.formats)
     if o.video if video is None else video:
-        from .plotting import animate
+        from .render import animate
 
         written["video"] = animate(result, out / "animation", run=run, progress=progress)
     return written

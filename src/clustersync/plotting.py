@@ -1,6 +1,6 @@
 """Figures like the paper's, built with matplotlib's object API (no global pyplot state).
 
-Every function takes a :class:`~clustersync.sim.SimulationResult` (recorded) and returns
+Every function takes a :class:`~clustersync.results.SimulationResult` (recorded) and returns
 :class:`matplotlib.figure.Figure` objects; :func:`save_figures` writes them as PNG/SVG/PDF.
 θ_c in the cluster plots is the spec's clockwise-from-+y angle (§2.3); robot headings are
 REP-103 (counter-clockwise from +x). Angles are plotted in radians.
@@ -8,7 +8,6 @@ REP-103 (counter-clockwise from +x). Angles are plotted in radians.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,7 +19,7 @@ from .errors import RangeError
 from .kinematics import POSITION_INDEX, cluster_inverse
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .sim import SimulationResult
+    from .results import SimulationResult
 
 ROBOT_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
 FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_errors",
@@ -536,133 +535,3 @@ def save_figures(figs: dict[str, Figure], directory: str | Path,
             fig.savefig(p, dpi=dpi)
             written[f"{name}.{fmt}"] = p
     return written
-
-
-def _show_progress(progress: bool | None) -> bool:
-    """Progress bars default to on when stderr is a terminal (not in logs or pipes)."""
-    return sys.stderr.isatty() if progress is None else bool(progress)
-
-
-def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
-            speedup: float = 10.0, tail: float = 20.0, *,
-            progress: bool | None = None) -> Path:
-    """Top-view animation: robots as triangles, actual and desired formation outlines.
-
-    Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
-    The static part (axes, grid, labels) is drawn once; each frame restores it and redraws
-    only the moving artists (blitting), ~10× faster than a full redraw per frame.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        Recorded result.
-    path_stem : str or Path
-        Output path without suffix.
-    run : int
-        Run index.
-    fps : int
-        Frames per second of the video.
-    speedup : float
-        Simulated seconds per video second.
-    tail : float
-        Length of the path trail drawn behind each robot (s).
-    progress : bool, optional
-        Progress bar over the frames (on stderr); default when stderr is a terminal.
-
-    Returns
-    -------
-    Path
-        The written file (``.mp4`` or ``.gif``).
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from tqdm.auto import tqdm
-
-    _check(result, run)
-    P = result.poses[run]
-    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
-    n = result.n_robots
-    fig = Figure(figsize=(5.0, 5.0), layout="constrained")
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    pad = 0.3
-    allx = np.concatenate([P[..., 0].ravel(), desired[..., 0].ravel()])
-    ally = np.concatenate([P[..., 1].ravel(), desired[..., 1].ravel()])
-    ax.set_xlim(allx.min() - pad, allx.max() + pad)
-    ax.set_ylim(ally.min() - pad, ally.max() + pad)
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    moving = dict(animated=True)  # left out of the background, drawn per frame
-    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
-    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
-    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0, **moving)[0]
-              for i in range(n)]
-    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i], **moving)[0]
-              for i in range(n)]
-    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, **moving)
-    artists = [*trails, actual_line, desired_line, *bodies, label]
-    frame_dt = speedup / fps
-    step = max(1, round(frame_dt / result.dt))
-    frames = range(0, len(result.t), step)
-    tail_steps = int(tail / result.dt)
-    size = 0.06
-    name = result.scenarios[run].name
-
-    canvas.draw()  # lays out once and renders the static background
-    fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
-    background = canvas.copy_from_bbox(fig.bbox)
-    width, height = canvas.get_width_height()
-
-    def draw(k: int) -> np.ndarray:
-        for i in range(n):
-            x, y, q = P[k, i]
-            pts = np.array([[x + 2 * size * np.cos(q), y + 2 * size * np.sin(q)],
-                            [x + size * np.cos(q + 2.5), y + size * np.sin(q + 2.5)],
-                            [x + size * np.cos(q - 2.5), y + size * np.sin(q - 2.5)]])
-            bodies[i].set_xy(pts)
-            k0 = max(0, k - tail_steps)
-            trails[i].set_data(P[k0:k + 1, i, 0], P[k0:k + 1, i, 1])
-        a = np.vstack([P[k, :, :2], P[k, :1, :2]])
-        d = np.vstack([desired[k], desired[k, :1]])
-        actual_line.set_data(a[:, 0], a[:, 1])
-        desired_line.set_data(d[:, 0], d[:, 1])
-        label.set_text(f"{name}  t = {result.t[k]:6.1f} s")
-        canvas.restore_region(background)
-        for art in artists:
-            ax.draw_artist(art)
-        # copy: the canvas buffer is reused by the next frame
-        return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
-
-    stem = Path(path_stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(frames, desc="video", unit="frame", disable=not _show_progress(progress),
-               file=sys.stderr)
-    try:
-        import imageio_ffmpeg
-
-        imageio_ffmpeg.get_ffmpeg_exe()
-    except (ImportError, RuntimeError, OSError):
-        imageio_ffmpeg = None
-    if imageio_ffmpeg is not None:
-        path = stem.with_suffix(".mp4")
-        writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
-                                             codec="libx264", pix_fmt_out="yuv420p",
-                                             bitrate="1800k", quality=None,
-                                             macro_block_size=1)
-        writer.send(None)
-        try:
-            for k in bar:
-                writer.send(draw(k))
-        finally:
-            writer.close()
-            bar.close()
-        return path
-    from PIL import Image
-
-    path = stem.with_suffix(".gif")
-    images = [Image.fromarray(draw(k)) for k in bar]
-    bar.close()
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps),
-                   loop=0)
-    return path

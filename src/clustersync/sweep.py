@@ -206,7 +206,8 @@ def _materialize(base: Scenario, paths: Iterable[str] = ()) -> dict[str, Any]:
 
 def _apply(base: Scenario, data: dict[str, Any], over: Mapping[str, Any], seed: int | None,
            tag: str) -> Scenario:
-    from .scenario import _set_path, scenario_from_dict
+    from .scenario import scenario_from_dict
+    from .scenario.overrides import _set_path
 
     d = json.loads(json.dumps(data))  # deep copy of plain data
     try:

@@ -24,8 +24,9 @@ from ._common import (
 def cmd_run(args) -> int:
     """`clustersync run`: simulate one scenario, print metrics, write its directory."""
     from .._jit import warm_up
+    from ..batch import check_memory
     from ..io import write_run
-    from ..sim import check_memory, simulate
+    from ..sim import simulate
     from .bag import check_run_options, export_from_run
 
     warm_up(progress=args.progress)  # a first run compiles for ~45 s: say so, with a bar
@@ -58,7 +59,7 @@ def cmd_run(args) -> int:
     written = write_run(result, out, figures=figures, timeseries=s.outputs.timeseries,
                         video=video and not mujoco_video, progress=args.progress)
     if mujoco_video:
-        from ..physics import render_video
+        from ..render import render_video
 
         written["video"] = render_video(result, out / "animation", progress=args.progress)
     print(f"wrote {len(written)} files to {out}/")
@@ -83,8 +84,9 @@ def _variants(base, sets: Sequence[str]):
 def cmd_compare(args) -> int:
     """`clustersync compare`: run the variants of --set side by side."""
     from .._jit import warm_up
+    from ..batch import check_memory
     from ..plotting import overlay_title, plot_overlay, save_figures
-    from ..sim import check_memory, simulate
+    from ..sim import simulate
 
     warm_up(progress=args.progress)
     base = _load(args.scenario)

@@ -63,14 +63,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .._engine import EngineState
-from .._engine import account_step as _account_step
 from .._jit import kernel
 from ..controllers import Diagnostics, empty_diagnostics, make_workspace, stack_params
+from ..engine import EngineState
+from ..engine import account_step as _account_step
 from ..errors import ClusterSyncError, RangeError, ShapeError
 from ..kinematics import CLUSTER_NAMES
 from ..metrics import empty_accumulators, finalize
-from ..sim import SimulationResult
+from ..results import SimulationResult
 from .dds import ros_topic
 
 SCENARIO_TOPIC = "/clustersync/scenario"
@@ -699,7 +699,7 @@ def export_bag(result: SimulationResult, path: str | Path, run: int = 0, *,
 
 @dataclass(frozen=True)
 class BagResult(SimulationResult):
-    """A bag read back as a one-run :class:`~clustersync.sim.SimulationResult`.
+    """A bag read back as a one-run :class:`~clustersync.results.SimulationResult`.
 
     ``t`` is the time since the first control step (s); ``measured`` the logged poses in
     (the latest one at or before each step); ``poses`` the ground truth when the bag has it
@@ -728,9 +728,9 @@ def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
-@kernel(cache=False)  # inlines _engine._signals: a cached copy could outlive an edit of it
+@kernel(cache=False)  # inlines engine._signals: a cached copy could outlive an edit of it
 def _replay_kernel(st, D, P, t, dt, sig, ws, acc):
-    """The simulator's metric accumulation over recorded steps (as ``_engine.run_steps``
+    """The simulator's metric accumulation over recorded steps (as ``engine.run_steps``
     does after each step): step k is row k of ``st.poses`` (true poses) and of ``D``; one
     configuration in ``P``."""
     for k in range(t.shape[0]):

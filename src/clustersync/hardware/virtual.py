@@ -6,7 +6,7 @@ whole bridge loop runs on one machine. Per robot it subscribes to ``/<ns>/cmd_ve
 ``geometry_msgs/PoseStamped`` on ``/<ns>/pose`` and/or ``nav_msgs/Odometry`` on
 ``/<ns>/odom`` at the capture rate, starting from :meth:`Scenario.initial_poses`.
 
-The plant and the sensing are the simulator's own compiled kernels (``clustersync._engine``:
+The plant and the sensing are the simulator's own compiled kernels (``clustersync.engine``:
 exact unicycle arcs under zero-order hold, the robot's wheel-speed limits, the first-order
 motor lag, command delay, blocked robot / wheel slip / drift disturbances; motion-capture
 noise, latency and dropouts with the scenario's seed), stepped once per capture period with
@@ -42,7 +42,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .. import _engine as E
+from .. import engine as E
 from ..errors import ClusterSyncError
 from ..scenario import KickSpec, Scenario
 from . import messages as msg
@@ -115,7 +115,7 @@ class VirtualRobots:
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
 
-        from ..sim import compile_batch, new_state
+        from ..batch import compile_batch, new_state
 
         n = scenario.robots.count
         self.scenario = scenario

@@ -1,0 +1,332 @@
+"""Lowering a batch of scenarios to the engine's arrays, and planning its memory.
+
+Layer: batch lowering and results, above the engine. :func:`compile_batch` turns
+scenarios into a :class:`CompiledBatch` (trajectory coefficients, controller parameters,
+plant, sensing and disturbance tables, random keys); :func:`new_state` allocates the
+engine state; :func:`check_memory` refuses, before it starts, a recording that would not
+fit. It may import the core math, the scenario package and the engine.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import engine as E
+from . import metrics as M
+from .controllers import (
+    Diagnostics,
+    controller_init,
+    empty_diagnostics,
+    stack_params,
+    state_size,
+)
+from .errors import ChiralityError, RangeError
+from .gains import N_POSITION_VARS
+from .kinematics import cluster_forward
+from .scenario import BlockSpec, KickSpec, Scenario, SlipSpec, VelocitySpec
+
+LAG_SUBSTEP = 0.002  # s: plant substep when a motor lag is simulated
+
+#: Peak memory of writing one run's time series (DataFrame, Arrow table and Parquet
+#: buffers), as a multiple of its recorded arrays; measured 2.6× at 10^5 steps, rounded up.
+TIMESERIES_WRITE_FACTOR = 3.5
+
+#: Share of the available memory a run may plan to use.
+MEMORY_SHARE = 0.7
+
+
+def available_memory() -> int:
+    """Memory (bytes) the system can give this process now without swapping.
+
+    Returns
+    -------
+    int
+        ``MemAvailable`` of ``/proc/meminfo`` on Linux, else the free physical pages.
+    """
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):  # pragma: no cover - not POSIX
+        return 2**62
+
+
+def recorded_bytes_per_step(n: int) -> int:
+    """Bytes one recorded control step of one run of ``n`` robots occupies.
+
+    Parameters
+    ----------
+    n : int
+        Robots per run.
+
+    Returns
+    -------
+    int
+        The time stamp, true and measured poses and every diagnostic (782 B for n = 3).
+    """
+    return 8 + 2 * n * 3 * 8 + sum(a.nbytes for a in empty_diagnostics((1,), n))
+
+
+def check_memory(scenarios: Sequence[Scenario], record: bool = True,
+                 writes_timeseries: bool = False, available: int | None = None) -> int:
+    """Refuse, before it starts, a batch whose recording would not fit in memory.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The batch (its runs' steps are counted).
+    record : bool
+        Whether every step is kept (:func:`simulate`'s ``record``).
+    writes_timeseries : bool
+        Whether one run's series will then be written to Parquet (adds its write buffers).
+    available : int, optional
+        Bytes available; default :func:`available_memory`.
+
+    Returns
+    -------
+    int
+        The planned peak (bytes).
+
+    Raises
+    ------
+    RangeError
+        The plan exceeds 70 % of the available memory; the message names ``duration`` and
+        what to change.
+    """
+    scen = list(scenarios)
+    if not scen or not record:
+        return 0
+    n = scen[0].robots.count
+    steps = [round(s.duration * s.controller.rate_hz) + 1 for s in scen]
+    per_step = recorded_bytes_per_step(n)
+    need = sum(steps) * per_step
+    if writes_timeseries:
+        need += int(TIMESERIES_WRITE_FACTOR * max(steps) * per_step)
+    have = available_memory() if available is None else int(available)
+    if need > MEMORY_SHARE * have:
+        gib = 2.0**30
+        s0 = scen[0]
+        raise RangeError(
+            f"duration: recording {len(scen)} run(s) of {max(steps):,} control steps "
+            f"({s0.duration:g} s at {s0.controller.rate_hz:g} Hz) needs about "
+            f"{need / gib:.2g} GiB, more than {MEMORY_SHARE:.0%} of the {have / gib:.2g} GiB "
+            "available; shorten the run, lower controller.rate_hz, or keep only the metrics "
+            "(outputs.timeseries = false with --no-figures, or simulate(..., record=False))")
+    return need
+
+
+@dataclass(frozen=True)
+class CompiledBatch:
+    """A batch of scenarios as the engine's arrays (see :func:`compile_batch`).
+
+    Attributes
+    ----------
+    scenarios : tuple of Scenario
+        One per run.
+    seeds : ndarray of int64, (B,)
+        Seed of each run.
+    n, n_steps : int
+        Robots per run and control steps (including t = 0).
+    n_sub : ndarray of int64, (B,)
+        Plant substeps per control step of each run (1, or dt / 2 ms with a motor lag);
+        per run, so a run integrates the same whatever its batch mates.
+    dt : float
+        Control period (s).
+    coeffs : ndarray, (B, m, W)
+        Desired-trajectory coefficients.
+    params : ControllerParams
+        One configuration per run.
+    plant, sensing, dists : ndarray
+        Engine parameter tables (B, ...).
+    delay : ndarray of int64, (B,)
+        Command delay in control steps.
+    keys : ndarray of uint64, (B,)
+        Random-number keys derived from the seeds.
+    initial_poses : ndarray, (B, n, 3)
+        Start poses (m, m, rad).
+    history_len, ring_len : int
+        Sizes of the engine's sample-history and command-delay buffers.
+    """
+
+    scenarios: tuple[Scenario, ...]
+    seeds: np.ndarray
+    n: int
+    n_steps: int
+    n_sub: np.ndarray
+    dt: float
+    coeffs: np.ndarray
+    params: object
+    plant: np.ndarray
+    sensing: np.ndarray
+    dists: np.ndarray
+    delay: np.ndarray
+    keys: np.ndarray
+    initial_poses: np.ndarray
+    history_len: int
+    ring_len: int
+
+
+def seed_key(seed: int) -> np.uint64:
+    """The engine's 64-bit random key for a seed (via :class:`numpy.random.SeedSequence`).
+
+    Parameters
+    ----------
+    seed : int
+        Non-negative seed.
+
+    Returns
+    -------
+    numpy.uint64
+    """
+    return np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint64)[0]
+
+
+def _disturbance_rows(s: Scenario) -> list[list[float]]:
+    rows = []
+    for d in s.disturbances:
+        i = d.robot - 1
+        if isinstance(d, KickSpec):
+            rows.append([E.DIST_KICK, i, d.time, d.time, d.dx, d.dy, d.dtheta])
+        elif isinstance(d, BlockSpec):
+            rows.append([E.DIST_BLOCK, i, d.start, d.end, 0.0, 0.0, 0.0])
+        elif isinstance(d, SlipSpec):
+            rows.append([E.DIST_SLIP, i, d.start, d.end, 0.0 if d.wheel == "right" else 1.0,
+                         d.factor, 0.0])
+        elif isinstance(d, VelocitySpec):
+            rows.append([E.DIST_VELOCITY, i, d.start, d.end, d.vx, d.vy, d.omega])
+        else:  # pragma: no cover - the scenario schema admits nothing else
+            raise RangeError(f"disturbances: unknown disturbance {d!r}")
+    return rows
+
+
+def _check_chirality(s: Scenario, poses: np.ndarray) -> None:
+    if s.controller.signed_beta or poses.shape[0] != 3:
+        return
+    if cluster_forward(poses)[8] < 0:
+        raise ChiralityError(
+            f"{s.name}: the robots start in clockwise order 1→2→3 but controller.signed_beta "
+            "= false (the paper's unsigned β) only handles counter-clockwise formations; "
+            "renumber the robots or set signed_beta = true")
+
+
+def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = None
+                  ) -> CompiledBatch:
+    """Turn scenarios into the engine's arrays.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        One per run; all with the same robot count, control rate and duration.
+    seeds : sequence of int, optional
+        One per run; default each scenario's own ``seed``.
+
+    Returns
+    -------
+    CompiledBatch
+
+    Raises
+    ------
+    RangeError
+        Empty batch, mismatched robot count / rate / duration, or wrong number of seeds.
+    ChiralityError
+        A clockwise start with ``controller.signed_beta = false``.
+    """
+    scen = tuple(scenarios)
+    if not scen:
+        raise RangeError("scenarios: expected at least one scenario, got none")
+    s0 = scen[0]
+    n, rate, dur = s0.robots.count, s0.controller.rate_hz, s0.duration
+    for s in scen:
+        if (s.robots.count, s.controller.rate_hz, s.duration) != (n, rate, dur):
+            raise RangeError(
+                "scenarios: a batch needs one robot count, control rate and duration; got "
+                f"{s.name!r} with ({s.robots.count}, {s.controller.rate_hz} Hz, {s.duration} s) "
+                f"beside ({n}, {rate} Hz, {dur} s)")
+    raw = [s.seed for s in scen] if seeds is None else list(seeds)
+    if len(raw) != len(scen):
+        raise RangeError(f"seeds: expected {len(scen)} seeds (one per scenario), got {len(raw)}")
+    for x in raw:
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
+            raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
+    sd = np.array(raw, dtype=np.int64)
+    # the scenarios carry the seed actually used, so a saved scenario.toml reproduces the run
+    scen = tuple(s if s.seed == x else replace(s, seed=int(x)) for s, x in zip(scen, sd,
+                                                                             strict=True))
+    dt = 1.0 / rate
+    n_steps = round(dur / dt) + 1
+    n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
+                      for s in scen], dtype=np.int64)
+    robots = [s.robot() for s in scen]
+    configs = [s.controller.config(n, r) for s, r in zip(scen, robots, strict=True)]
+    coeff_rows = [s.trajectory_object().coefficients() for s in scen]
+    W = max(c.shape[1] for c in coeff_rows)
+    m = N_POSITION_VARS[n]
+    coeffs = np.zeros((len(scen), m, W))
+    for b, c in enumerate(coeff_rows):
+        coeffs[b, :, : c.shape[1]] = c
+    plant = np.array([[r.wheel_speed_max, r.wheel_radius, r.wheel_separation,
+                       1.0 if s.actuation.limits else 0.0, s.actuation.motor_lag]
+                      for s, r in zip(scen, robots, strict=True)])
+    sensing = np.array([[s.sensing.position_noise, s.sensing.heading_noise, s.sensing.latency,
+                         1.0 / (s.sensing.capture_rate_hz or rate), s.sensing.dropout]
+                        for s in scen])
+    rows = [_disturbance_rows(s) for s in scen]
+    dists = np.zeros((len(scen), max(1, max(len(r) for r in rows)), E.DIST_COLS))
+    for b, r in enumerate(rows):
+        if r:
+            dists[b, : len(r)] = r
+    steps = [s.actuation.command_delay / dt for s in scen]
+    for s, x in zip(scen, steps, strict=True):
+        if abs(x - round(x)) > 1e-6:
+            raise RangeError(
+                f"actuation.command_delay: expected a multiple of the control period "
+                f"{dt:g} s, got {s.actuation.command_delay:g} s (in {s.name}); the engine "
+                "applies commands at control instants")
+    delay = np.array([round(x) for x in steps], dtype=np.int64)
+    poses = np.stack([s.initial_poses() for s in scen])
+    for s, p in zip(scen, poses, strict=True):
+        _check_chirality(s, p)
+    max_latency = max(s.sensing.latency for s in scen)
+    max_capture = float(sensing[:, E.S_CAPTURE_PERIOD].max())
+    nmax = int(n_sub.max())
+    history = math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
+    return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, stack_params(configs),
+                         plant, sensing, dists, delay,
+                         np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
+                         history, int(delay.max()) + 1)
+
+
+def new_state(batch: CompiledBatch, record_rows: int) -> tuple[E.EngineState, Diagnostics]:
+    """Fresh engine state and a diagnostics buffer of ``record_rows`` rows.
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+    record_rows : int
+        B·n_steps when recording every step, else B.
+
+    Returns
+    -------
+    EngineState, Diagnostics
+    """
+    B, n = len(batch.scenarios), batch.n
+    m = N_POSITION_VARS[n]
+    cfg0 = batch.scenarios[0].controller.config(n, batch.scenarios[0].robot())
+    st = E.EngineState(
+        poses=batch.initial_poses.copy(), wheels=np.zeros((B, n, 2)),
+        measured=batch.initial_poses.copy(), next_capture=np.zeros(B, dtype=np.int64),
+        ctrl=controller_init(batch.initial_poses, cfg0), ctrl_next=np.zeros((B, state_size(n))),
+        cmd=np.zeros((B, n, 2)), cmd_ring=np.zeros((B, batch.ring_len, n, 2)),
+        history=np.zeros((B, batch.history_len, n, E.H_COLS)), cd=np.zeros((B, 3, m)),
+        acc=M.empty_accumulators(B))
+    return st, empty_diagnostics((record_rows,), n)

@@ -1,0 +1,331 @@
+"""Videos of a run: the matplotlib top-view animation (:func:`animate`) and the MuJoCo top-view
+render of a physics run (:func:`render_video`).
+
+Layer: outputs. It may import every layer below (drivers, results, the core); MuJoCo is
+imported through :mod:`clustersync.physics`, which sets up headless rendering first.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .errors import ClusterSyncError, RangeError
+from .kinematics import cluster_inverse
+from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
+from .plotting import ROBOT_COLORS, _check
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .results import SimulationResult
+
+
+def _top_camera(xy: np.ndarray, aspect: float = 1.0, pad: float = 0.35):
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * max(hi[0] - lo[0], (hi[1] - lo[1]) * aspect)
+    cam.lookat[:] = (centre[0], centre[1], 0.0)
+    cam.distance = half / math.tan(math.radians(45.0 / 2)) * 1.02
+    cam.azimuth = 90.0
+    cam.elevation = -90.0
+    return cam
+
+
+def _add_line(scene, a, b, rgba, width=2.0) -> None:
+    if scene.ngeom >= scene.maxgeom:
+        return
+    g = scene.geoms[scene.ngeom]
+    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3),
+                        np.zeros(9), np.asarray(rgba, dtype=np.float32))
+    mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_LINE, width, np.asarray(a, float),
+                         np.asarray(b, float))
+    scene.ngeom += 1
+
+
+def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
+                  size: int = 480):
+    """Top-view frames of a run rendered by MuJoCo (a generator of (size, size, 3) uint8).
+
+    The robots are posed from the recorded true poses at each frame's control instant;
+    translucent discs mark the desired formation (exact IK of c_d), lines join the
+    actual (dark) and desired (grey) formation.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+    fps : int
+        Frames per second of the video.
+    speedup : float
+        Simulated seconds per video second.
+    size : int
+        Frame width and height (pixels).
+
+    Yields
+    ------
+    ndarray of uint8, (size, size, 3)
+    """
+    from PIL import Image, ImageDraw
+
+    from .io import check_run
+    from .kinematics import cluster_inverse
+
+    check_run(result, run)
+    if result.poses is None or result.diagnostics is None:
+        raise RangeError("result: time series were not recorded (simulate(record=False))")
+    s = result.scenarios[run]
+    robot = s.robot()
+    P = result.poses[run]
+    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
+    world = PhysicsWorld(robot, P[0], s.physics, markers=True)
+    m, d = world.model, world.data
+    cam = _top_camera(np.concatenate([P[..., :2].reshape(-1, 2), desired.reshape(-1, 2)]))
+    step = max(1, round(speedup / fps / result.dt))
+    z = robot.wheel_radius
+    with mujoco.Renderer(m, size, size) as renderer:
+        for k in range(0, len(result.t), step):
+            for i in range(world.n):
+                a = world.qadr[i]
+                x, y, q = P[k, i]
+                d.qpos[a:a + 3] = (x, y, z)
+                d.qpos[a + 3:a + 7] = (math.cos(q / 2), 0.0, 0.0, math.sin(q / 2))
+                d.mocap_pos[world.mocap[i]] = (desired[k, i, 0], desired[k, i, 1], 0.001)
+            mujoco.mj_forward(m, d)
+            renderer.update_scene(d, camera=cam)
+            n = world.n
+            for i in range(n):
+                j = (i + 1) % n
+                _add_line(renderer.scene, (*P[k, i, :2], 0.21), (*P[k, j, :2], 0.21),
+                          (0.2, 0.2, 0.2, 1.0))
+                _add_line(renderer.scene, (*desired[k, i], 0.2), (*desired[k, j], 0.2),
+                          (0.5, 0.5, 0.5, 1.0))
+                if n == 2:
+                    break
+            img = Image.fromarray(renderer.render())
+            ImageDraw.Draw(img).text((8, 6), f"{s.name} (MuJoCo)  t = {result.t[k]:6.1f} s",
+                                     fill=(0, 0, 0))
+            yield np.asarray(img)
+
+
+def _counted(frames, bar):
+    """Yield ``frames``, ticking ``bar`` after each one and closing it at the end."""
+    try:
+        for f in frames:
+            yield f
+            bar.update(1)
+    finally:
+        bar.close()
+
+
+def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
+                 speedup: float = 10.0, size: int = 480, progress: bool | None = None) -> Path:
+    """Write a headless MuJoCo top-view video of a run (MP4, GIF without ffmpeg).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result (any plant; the robots are drawn as the MuJoCo model).
+    path_stem : str or Path
+        Output path without suffix.
+    run : int
+    fps, speedup, size
+        See :func:`render_frames`.
+    progress : bool, optional
+        Progress bar over the frames (on stderr; ~0.1 s a frame); default when stderr is
+        a terminal.
+
+    Returns
+    -------
+    Path
+        The ``.mp4`` (or ``.gif``) written.
+
+    Raises
+    ------
+    ClusterSyncError
+        MuJoCo cannot open an OpenGL context (no EGL/OSMesa); the message says what to set.
+    """
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    import sys
+
+    from tqdm.auto import tqdm
+
+    n_frames = len(range(0, len(result.t), max(1, round(speedup / fps / result.dt))))
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = tqdm(total=n_frames, desc="video", unit="frame", disable=not show, file=sys.stderr)
+    frames = _counted(render_frames(result, run, fps=fps, speedup=speedup, size=size), bar)
+    try:
+        first = next(frames)
+    except Exception as exc:  # GL context failures come in many types
+        if isinstance(exc, ClusterSyncError):
+            raise
+        raise ClusterSyncError(
+            f"video: MuJoCo could not render headless (MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL', '')!r}): {exc}; set MUJOCO_GL=egl before mujoco "
+            "is first imported (import clustersync.physics first), and install EGL (Debian: "
+            "libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa with libosmesa6") from None
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+        have_ffmpeg = True
+    except (ImportError, RuntimeError, OSError):
+        have_ffmpeg = False
+    if have_ffmpeg:
+        path = stem.with_suffix(".mp4")
+        writer = imageio_ffmpeg.write_frames(str(path), (size, size), fps=fps,
+                                             codec="libx264", pix_fmt_out="yuv420p",
+                                             macro_block_size=1, quality=7)
+        writer.send(None)
+        try:
+            writer.send(np.ascontiguousarray(first))
+            for f in frames:
+                writer.send(np.ascontiguousarray(f))
+        finally:
+            writer.close()
+        return path
+    from PIL import Image
+
+    path = stem.with_suffix(".gif")
+    imgs = [Image.fromarray(first)] + [Image.fromarray(f) for f in frames]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=round(1000 / fps),
+                 loop=0)
+    return path
+
+
+def _show_progress(progress: bool | None) -> bool:
+    """Progress bars default to on when stderr is a terminal (not in logs or pipes)."""
+    return sys.stderr.isatty() if progress is None else bool(progress)
+
+
+def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
+            speedup: float = 10.0, tail: float = 20.0, *,
+            progress: bool | None = None) -> Path:
+    """Top-view animation: robots as triangles, actual and desired formation outlines.
+
+    Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
+    The static part (axes, grid, labels) is drawn once; each frame restores it and redraws
+    only the moving artists (blitting), ~10× faster than a full redraw per frame.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    path_stem : str or Path
+        Output path without suffix.
+    run : int
+        Run index.
+    fps : int
+        Frames per second of the video.
+    speedup : float
+        Simulated seconds per video second.
+    tail : float
+        Length of the path trail drawn behind each robot (s).
+    progress : bool, optional
+        Progress bar over the frames (on stderr); default when stderr is a terminal.
+
+    Returns
+    -------
+    Path
+        The written file (``.mp4`` or ``.gif``).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from tqdm.auto import tqdm
+
+    _check(result, run)
+    P = result.poses[run]
+    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
+    n = result.n_robots
+    fig = Figure(figsize=(5.0, 5.0), layout="constrained")
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    pad = 0.3
+    allx = np.concatenate([P[..., 0].ravel(), desired[..., 0].ravel()])
+    ally = np.concatenate([P[..., 1].ravel(), desired[..., 1].ravel()])
+    ax.set_xlim(allx.min() - pad, allx.max() + pad)
+    ax.set_ylim(ally.min() - pad, ally.max() + pad)
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    moving = dict(animated=True)  # left out of the background, drawn per frame
+    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
+    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
+    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0, **moving)[0]
+              for i in range(n)]
+    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i], **moving)[0]
+              for i in range(n)]
+    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, **moving)
+    artists = [*trails, actual_line, desired_line, *bodies, label]
+    frame_dt = speedup / fps
+    step = max(1, round(frame_dt / result.dt))
+    frames = range(0, len(result.t), step)
+    tail_steps = int(tail / result.dt)
+    size = 0.06
+    name = result.scenarios[run].name
+
+    canvas.draw()  # lays out once and renders the static background
+    fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
+    background = canvas.copy_from_bbox(fig.bbox)
+    width, height = canvas.get_width_height()
+
+    def draw(k: int) -> np.ndarray:
+        for i in range(n):
+            x, y, q = P[k, i]
+            pts = np.array([[x + 2 * size * np.cos(q), y + 2 * size * np.sin(q)],
+                            [x + size * np.cos(q + 2.5), y + size * np.sin(q + 2.5)],
+                            [x + size * np.cos(q - 2.5), y + size * np.sin(q - 2.5)]])
+            bodies[i].set_xy(pts)
+            k0 = max(0, k - tail_steps)
+            trails[i].set_data(P[k0:k + 1, i, 0], P[k0:k + 1, i, 1])
+        a = np.vstack([P[k, :, :2], P[k, :1, :2]])
+        d = np.vstack([desired[k], desired[k, :1]])
+        actual_line.set_data(a[:, 0], a[:, 1])
+        desired_line.set_data(d[:, 0], d[:, 1])
+        label.set_text(f"{name}  t = {result.t[k]:6.1f} s")
+        canvas.restore_region(background)
+        for art in artists:
+            ax.draw_artist(art)
+        # copy: the canvas buffer is reused by the next frame
+        return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
+
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    bar = tqdm(frames, desc="video", unit="frame", disable=not _show_progress(progress),
+               file=sys.stderr)
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError, OSError):
+        imageio_ffmpeg = None
+    if imageio_ffmpeg is not None:
+        path = stem.with_suffix(".mp4")
+        writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
+                                             codec="libx264", pix_fmt_out="yuv420p",
+                                             bitrate="1800k", quality=None,
+                                             macro_block_size=1)
+        writer.send(None)
+        try:
+            for k in bar:
+                writer.send(draw(k))
+        finally:
+            writer.close()
+            bar.close()
+        return path
+    from PIL import Image
+
+    path = stem.with_suffix(".gif")
+    images = [Image.fromarray(draw(k)) for k in bar]
+    bar.close()
+    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps),
+                   loop=0)
+    return path
