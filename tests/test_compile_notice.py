@@ -78,7 +78,9 @@ def test_inline_kernels_and_numba_internals_are_not_counted(cache_dir):
 def test_warm_up_is_silent_when_nothing_is_cold(monkeypatch):
     monkeypatch.setattr(_jit, "cold_kernels", lambda roots=None, parallel=False: [])
     out = io.StringIO()
-    assert _jit.warm_up(progress=True, stream=out) == []
+    from clustersync import sim
+
+    assert sim.warm_up(progress=True, stream=out) == []
     assert out.getvalue() == ""
 
 
@@ -91,7 +93,7 @@ def test_engine_kernels_are_found_by_the_walk():
     assert "engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
 
 
-_WARM_UP = ("import sys; from clustersync._jit import warm_up; "
+_WARM_UP = ("import sys; from clustersync.sim import warm_up; "
             "print(len(warm_up(progress=True)), file=sys.stdout)")
 
 
@@ -125,7 +127,7 @@ def test_gain_map_warms_up_first(monkeypatch, tmp_path):
         calls.append(("simulate",))
         return real_simulate(*args, **kwargs)
 
-    monkeypatch.setattr(_jit, "warm_up", spy_warm_up)
+    monkeypatch.setattr(sim, "warm_up", spy_warm_up)
     monkeypatch.setattr(sim, "simulate", spy_simulate)
     gainmap.gain_map(load_scenario("s1"), tmp_path, points=2, duration=2.0, progress=False)
     assert calls == [("warm_up", "s1", False, False), ("simulate",)]

@@ -6,7 +6,8 @@ drops a branch from every division (the controller step runs 1.5× faster); inpu
 validated at the public edges, so kernels never see the singular cases.
 
 A cold cache (first run of an install, or after a source change) means ~45 s of
-compiling: :func:`warm_up` detects it and says so with a progress bar.
+compiling: :func:`clustersync.sim.warm_up` detects it (:func:`cold_kernels`) and says so
+with a progress bar (:func:`compile_notice`).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from numba.core import event as ev
 from numba.core.dispatcher import Dispatcher
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .scenario import Scenario
+    pass
 
 _PKG = Path(__file__).resolve().parent
 
@@ -291,49 +292,3 @@ def compile_notice(total: int | None = None, *, progress: bool | None = None,
     finally:
         ev.unregister("numba:compile", listener)
         listener.close()
-
-
-def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
-            progress: bool | None = None, stream: TextIO | None = None) -> list[str]:
-    """Compile the simulation kernels before a run, saying so, if the cache is cold.
-
-    A warm cache (the usual case after the first run of an install) costs a look at
-    numba's index files (milliseconds) and prints nothing. A cold one — first run, a new
-    numba or Python, or a changed package source (:func:`_invalidate_stale_cache`) —
-    prints one line and a progress bar while a few steps of ``scenario`` are simulated,
-    which compiles every kernel its full run needs (~45 s).
-
-    Parameters
-    ----------
-    scenario : Scenario, optional
-        The scenario about to run (its plant and options select the kernels); default
-        :func:`clustersync.scenario.default_scenario`.
-    parallel : bool
-        Also compile the multi-core engine (batches of ≥ 64 runs, e.g. ``gains --map``).
-    progress : bool, optional
-        Show the bar; default when ``stream`` is a terminal.
-    stream : text file, optional
-        Default ``sys.stderr``.
-
-    Returns
-    -------
-    list of str
-        The kernels compiled (``"module.function"``); empty when the cache was warm.
-    """
-    from .scenario import MIN_STEPS, default_scenario, load_scenario, with_duration
-    from .sim import simulate
-
-    roots: list[object] = [simulate, default_scenario, load_scenario]
-    if scenario is not None and scenario.plant == "mujoco":
-        from .physics import simulate_mixed
-
-        roots.append(simulate_mixed)
-    cold = cold_kernels(roots, parallel=parallel)
-    if not cold:
-        return []
-    with compile_notice(len(cold), progress=progress, stream=stream) as compiled:
-        s = default_scenario() if scenario is None else scenario  # loading compiles, too
-        # the shortest valid run compiles all that a full run uses (the types do not change)
-        simulate(with_duration(s, MIN_STEPS * s.controller.dt), record=True, progress=False,
-                 parallel=parallel)
-    return compiled

@@ -77,9 +77,8 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     """
     import pandas as pd
 
-    from ._jit import warm_up
     from .plotting import plot_gain_map, save_figures
-    from .sim import simulate
+    from .sim import simulate, warm_up
 
     if duration is not None:
         base = with_duration(base, duration)

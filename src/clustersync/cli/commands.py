@@ -23,10 +23,9 @@ from ._common import (
 
 def cmd_run(args) -> int:
     """`clustersync run`: simulate one scenario, print metrics, write its directory."""
-    from .._jit import warm_up
     from ..batch import check_memory
     from ..io import write_run
-    from ..sim import simulate
+    from ..sim import simulate, warm_up
     from .bag import check_run_options, export_from_run
 
     warm_up(progress=args.progress)  # a first run compiles for ~45 s: say so, with a bar
@@ -83,10 +82,9 @@ def _variants(base, sets: Sequence[str]):
 
 def cmd_compare(args) -> int:
     """`clustersync compare`: run the variants of --set side by side."""
-    from .._jit import warm_up
     from ..batch import check_memory
     from ..plotting import overlay_title, plot_overlay, save_figures
-    from ..sim import simulate
+    from ..sim import simulate, warm_up
 
     warm_up(progress=args.progress)
     base = _load(args.scenario)
@@ -135,8 +133,8 @@ def cmd_gains(args) -> int:
 
 def cmd_reproduce(args) -> int:
     """`clustersync reproduce`: the reproduction report."""
-    from .._jit import warm_up
     from ..report import reproduce
+    from ..sim import warm_up
 
     warm_up(progress=args.progress)
     out = _out_dir(args.out, Path("clustersync-out/reproduce"))
