@@ -36,6 +36,7 @@ from clustersync.cli import main, metrics_summary
 from clustersync.controllers import empty_diagnostics
 from clustersync.errors import RangeError, ShapeError
 from clustersync.hardware import bag as B
+from clustersync.hardware.bag import schema as S
 from clustersync.io import write_run
 from clustersync.plotting import FIGURE_KINDS
 from clustersync.scenario import scenario_from_dict
@@ -179,7 +180,7 @@ def test_export_reads_back_with_mcap_ros2(sim, exported):
 def test_fast_serialization_equals_typestore():
     """The templated CDR of every message type equals rosbags' serializer."""
     T = TS.types
-    tpl = B._Templates(TS, "mocap_frame", N)
+    tpl = S._Templates(TS, "mocap_frame", N)
     g = np.random.default_rng(1)
     for _ in range(20):
         x, y, yaw = g.uniform(-5, 5, 3)
@@ -190,14 +191,14 @@ def test_fast_serialization_equals_typestore():
         q = T["geometry_msgs/msg/Quaternion"](0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
         pose = T[B.T_POSE](hdr, T["geometry_msgs/msg/Pose"](
             T["geometry_msgs/msg/Point"](x, y, 0.0), q))
-        assert B._pose_cdr(tpl.pose, t_ns, x, y, yaw) == bytes(
+        assert S._pose_cdr(tpl.pose, t_ns, x, y, yaw) == bytes(
             TS.serialize_cdr(pose, B.T_POSE, little_endian=True))
         v3 = T["geometry_msgs/msg/Vector3"]
         tw = T[B.T_TWIST](v3(x, 0.0, 0.0), v3(0.0, 0.0, yaw))
-        assert B._twist_cdr(x, yaw) == bytes(TS.serialize_cdr(tw, B.T_TWIST,
+        assert S._twist_cdr(x, yaw) == bytes(TS.serialize_cdr(tw, B.T_TWIST,
                                                               little_endian=True))
         hdr0 = T["std_msgs/msg/Header"](T["builtin_interfaces/msg/Time"](sec, nsec), "")
-        assert B._twist_stamped_cdr(tpl.twist_stamped, t_ns, x, yaw) == bytes(
+        assert S._twist_stamped_cdr(tpl.twist_stamped, t_ns, x, yaw) == bytes(
             TS.serialize_cdr(T[B.T_TWIST_STAMPED](hdr0, tw), B.T_TWIST_STAMPED,
                              little_endian=True))
         data = g.normal(size=tpl.internals_len)
