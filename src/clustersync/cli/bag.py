@@ -12,16 +12,20 @@ from pathlib import Path
 
 def cmd_analyze(args) -> int:
     """`clustersync analyze`: metrics and figures of a bag, like a simulation result."""
-    from ..hardware.bag import read_bag, recover_bag
+    from ..hardware.bag import has_summary, read_bag, repair_bag
     from ..io import write_run
     from ._common import metrics_summary
 
     bag = Path(args.bag)
-    if args.recover:
-        info = recover_bag(bag)
-        print(f"recovered {bag}: {info['messages']} messages kept, "
-              f"{info['bytes_cut']} damaged bytes cut")
+    if args.repair:
+        info = repair_bag(bag)
+        print(f"repaired {bag}: {info['messages']} messages kept, {info['bytes_cut']} "
+              f"damaged bytes cut, summary and index "
+              f"{'rebuilt' if info['reindexed'] else 'already present'}")
     result = read_bag(bag)
+    if not has_summary(bag):
+        print(f"note: {bag} has no MCAP summary (its writer was killed): it reads here, but "
+              "indexed readers such as Foxglove need `clustersync analyze --repair`")
     s = result.scenarios[0]
     print(f"bag {bag}: scenario {s.name}, {len(result.t)} control steps over "
           f"{result.t[-1]:.3g} s, {len(result.events)} events")
@@ -106,7 +110,11 @@ def add_commands(sub) -> None:
     a.add_argument("bag", help="bag directory (rosbag2: metadata.yaml + .mcap) or .mcap file")
     a.add_argument("--out", help="output directory (default clustersync-out/analyze-<bag>)")
     a.add_argument("--no-figures", action="store_true", help="skip the figures")
-    a.add_argument("--recover", action="store_true",
-                   help="first repair, in place, a bag whose writer died in the middle of a "
-                        "write (cut the damaged end, rewrite metadata.yaml)")
+    a.add_argument("--repair", "--recover", dest="repair", action="store_true",
+                   help="first repair, in place, a bag whose writer was killed: cut a write "
+                        "torn by the kill back to the last complete record, rebuild the MCAP "
+                        "summary and index (schemas, channels, statistics, chunk indexes, "
+                        "summary offsets) that indexed readers such as Foxglove need, by "
+                        "rewriting the file and atomically replacing it, and rewrite "
+                        "metadata.yaml. A bag that has its summary keeps its file")
     a.set_defaults(func=cmd_analyze)

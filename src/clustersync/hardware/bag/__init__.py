@@ -13,7 +13,8 @@ The package, by concept:
 ``reader``
     :func:`read_bag` and :class:`BagResult`.
 ``recovery``
-    :func:`recover_bag`: repair of a bag whose writer died mid-write.
+    :func:`repair_bag` (also named :func:`recover_bag`): a bag whose writer was killed gets
+    its torn end cut and its MCAP summary and index rebuilt; :func:`has_summary`.
 ``replay``
     :func:`replay_metrics`: metrics of recorded steps with the simulator's kernels.
 
@@ -26,7 +27,7 @@ from __future__ import annotations
 
 from .logger import BagLogger, export_bag
 from .reader import BagResult, read_bag
-from .recovery import recover_bag
+from .recovery import has_summary, recover_bag, repair_bag
 from .replay import replay_metrics
 from .schema import (
     BAG_VERSION,
@@ -63,7 +64,9 @@ __all__ = [
     "BagResult",
     "diagnostics_layout",
     "export_bag",
+    "has_summary",
     "read_bag",
     "recover_bag",
+    "repair_bag",
     "replay_metrics",
 ]

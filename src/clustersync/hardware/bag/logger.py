@@ -15,7 +15,6 @@ from ...results import SimulationResult
 from ..dds import ros_topic
 from .schema import (
     _MAX_NS,
-    BAG_VERSION,
     CLUSTER_TOPIC,
     EVENTS_TOPIC,
     GROUND_TRUTH_TOPIC,
@@ -35,7 +34,7 @@ from .schema import (
     _twist_stamped_cdr,
     _typestore,
 )
-from .writer import _COMMIT_BYTES, _CommitFile, _metadata_json, _write_atomic
+from .writer import McapFile, _write_atomic
 
 
 class BagLogger:
@@ -86,9 +85,6 @@ class BagLogger:
     def __init__(self, path: str | Path, scenario, *, flush_period: float | None = 1.0,
                  ground_truth: bool = False, start_ns: int | None = None,
                  fsync: bool = False):
-        from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
-        from rosbags.rosbag2.metadata import dump_qos_v8
-
         from ... import __version__
         from ...scenario import dump_scenario
 
@@ -110,19 +106,24 @@ class BagLogger:
         self._scenario_text = dump_scenario(scenario)
         if self.path.exists():
             raise BagError(f"bag {self.path}: exists already; give a new directory")
-        w = Writer(self.path, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
         try:
-            w.open()
-        except (WriterError, OSError) as exc:
+            self.path.mkdir(parents=True)
+            f = McapFile(self.path / f"{self.path.name}.mcap", self._fsync,
+                         f"clustersync {__version__}")
+        except OSError as exc:
             raise BagError(f"bag {self.path}: cannot create: {exc}") from None
-        self._writer = w
-        w.set_custom_data("clustersync.version", __version__)
-        w.set_custom_data("clustersync.internals_layout", LAYOUT_VERSION)
-        w.set_custom_data("clustersync.scenario", scenario.name)
+        self._file = f
+        self._meta_path = self.path / "metadata.yaml"
+        self._custom = {"clustersync.version": __version__,
+                        "clustersync.internals_layout": LAYOUT_VERSION,
+                        "clustersync.scenario": scenario.name}
+        defs: dict[str, tuple[str, str]] = {}
 
         def add(topic, msgtype, reliable=True, latched=False):
-            return w.add_connection(topic, msgtype, typestore=ts,
-                                    offered_qos_profiles=_qos(reliable, latched))
+            if msgtype not in defs:
+                defs[msgtype] = (ts.generate_msgdef(msgtype, ros_version=2)[0],
+                                 ts.hash_rihs01(msgtype))
+            return f.add_channel(topic, msgtype, *defs[msgtype], _qos(reliable, latched))
 
         self._c_scenario = add(SCENARIO_TOPIC, T_STRING, latched=True)
         self._c_pose = [add(ros_topic(x, ros.pose_topic), T_POSE, reliable=False)
@@ -134,20 +135,6 @@ class BagLogger:
         self._c_events = add(EVENTS_TOPIC, T_STRING)
         self._c_truth = ([add(ros_topic(x, GROUND_TRUTH_TOPIC), T_POSE, reliable=False)
                           for x in ns] if ground_truth else None)
-        self._qos_text = {c.id: dump_qos_v8(c.ext.offered_qos_profiles)  # slow: once
-                          for c in w.connections}
-        # the storage wrote the header to a buffered file and the schemas and channels into
-        # its pending chunk: put them on disk before any message, outside every chunk
-        st = w.storage
-        if not all(hasattr(st, a) for a in ("bio", "chunk", "close_chunk", "path")):
-            raise BagError("rosbags: its MCAP writer is not the one this logger was built "
-                           "on (rosbags 0.10-0.11: storage.bio, .chunk, .close_chunk)")
-        st.bio.close()
-        self._file = _CommitFile(st.path, st.path.stat().st_size, self._fsync)
-        st.bio = self._file
-        self._file.write(st.chunk.bio.getvalue())
-        st.chunk.bio.seek(0)
-        st.chunk.bio.truncate()
         self._lock = threading.Lock()
         self._last_ns = -_MAX_NS
         self._scenario_written = False
@@ -172,7 +159,7 @@ class BagLogger:
                                       T_STRING, little_endian=True)
         self._put(self._c_scenario, t_ns, data)
 
-    def _put(self, conn, t_ns: int, data) -> None:
+    def _put(self, channel: int, t_ns: int, data) -> None:
         if self._closed:
             raise BagError(f"bag {self.path}: the logger is closed")
         if self._error is not None:
@@ -182,35 +169,19 @@ class BagLogger:
             self._write_scenario(t_ns)
         t = max(int(t_ns), self._last_ns)
         self._last_ns = t
-        self._writer.write(conn, t, data)
+        self._file.write(channel, t, bytes(data))
         if self._oldest_pending is None:
             self._oldest_pending = time.monotonic()
-        if self.flush_period is not None:
-            if time.monotonic() - self._oldest_pending >= 0.5 * self.flush_period:
-                self._flush_locked()
-        elif self._file.pending() > _COMMIT_BYTES:
-            self._file.commit()
+        if (self.flush_period is not None
+                and time.monotonic() - self._oldest_pending >= 0.5 * self.flush_period):
+            self._flush_locked()
 
     def _flush_locked(self, force: bool = False) -> None:
         if self._oldest_pending is None and not force:
             return
-        st = self._writer.storage
-        if st.chunk.bio.tell():
-            st.close_chunk()
-        self._file.commit()
+        self._file.flush()
         self._oldest_pending = None
-        _write_atomic(self._writer.metapath, self._metadata_text(), self._fsync)
-
-    def _metadata_text(self) -> str:
-        """metadata.yaml with the counts so far (rosbags replaces it at close)."""
-        w = self._writer
-        count = sum(w.counts.values())
-        return _metadata_json(
-            w.storage.path.name,
-            [(c.topic, c.msgtype, self._qos_text[c.id], c.digest, w.counts[c.id])
-             for c in w.connections],
-            w.min_timestamp if count else 0,
-            max(0, w.max_timestamp - w.min_timestamp) if count else 0, w.custom_data)
+        _write_atomic(self._meta_path, self._file.metadata_text(self._custom), self._fsync)
 
     def _flusher(self) -> None:
         period = self.flush_period
@@ -357,7 +328,9 @@ class BagLogger:
             if not self._scenario_written:
                 self._write_scenario(0 if self._last_ns < 0 else self._last_ns)
             self._closed = True
-            self._writer.close()
+            self._file.close()
+            _write_atomic(self._meta_path, self._file.metadata_text(self._custom),
+                          self._fsync)
 
     def __enter__(self) -> BagLogger:
         return self
@@ -395,7 +368,7 @@ def export_bag(result: SimulationResult, path: str | Path, run: int = 0, *,
     Path
         The bag directory.
     """
-    from ...io import check_run
+    from ...results import check_run
 
     if result.poses is None or result.diagnostics is None or result.measured is None:
         raise RangeError("result: time series were not recorded (simulate(record=False)); "

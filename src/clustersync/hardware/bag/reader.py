@@ -71,7 +71,7 @@ def _open_reader(path: Path):
     except Exception as exc:  # rosbags raises ReaderError, OSError, KeyError, YAML errors
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise BagError(f"bag {path}: cannot read it: {text} (if its writer died mid-write, "
-                       "`clustersync analyze --recover` repairs it)") from None
+                       "`clustersync analyze --repair` repairs it)") from None
     return reader
 
 

@@ -111,21 +111,15 @@ def _parse_label(label: str) -> tuple[str, tuple[int, ...]]:
     return name, dims
 
 
-def _qos(reliable: bool, latched: bool = False):
-    from rosbags.interfaces import (
-        Qos,
-        QosDurability,
-        QosHistory,
-        QosLiveliness,
-        QosReliability,
-        QosTime,
-    )
-
-    inf = QosTime(2147483647, 4294967295)  # rosbag2's "infinite" duration
-    return [Qos(QosHistory.KEEP_LAST, 1 if latched else 10,
-                QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-                QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-                inf, inf, QosLiveliness.AUTOMATIC, inf, False)]
+def _qos(reliable: bool, latched: bool = False) -> str:
+    """Offered QoS profile of a topic as rosbag2 (metadata version 8) writes it: keep last
+    10 (1 if latched), reliable or best effort, volatile (transient local if latched),
+    automatic liveliness, rosbag2's "infinite" durations."""
+    inf = "{nsec: 4294967295, sec: 2147483647}"
+    return (f"- avoid_ros_namespace_conventions: false\n  deadline: {inf}\n"
+            f"  depth: {1 if latched else 10}\n  durability: {1 if latched else 2}\n"
+            f"  history: 1\n  lifespan: {inf}\n  liveliness: 1\n"
+            f"  liveliness_lease_duration: {inf}\n  reliability: {1 if reliable else 2}")
 
 
 # ---------------------------------------------------------------------------------------
