@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import array, float64, int32, uint32
 
+from .. import angles
+
 __all__ = [
     "Bool",
     "Header",
@@ -186,8 +188,8 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     Quaternion
         (0, 0, sin(yaw/2), cos(yaw/2)).
     """
-    h = 0.5 * float(yaw)
-    return Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h))
+    w, x, y, z = angles.yaw_to_quaternion(float(yaw))
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def quaternion_to_yaw(q: Quaternion) -> float:
@@ -206,8 +208,7 @@ def quaternion_to_yaw(q: Quaternion) -> float:
     """
     if not q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z > 1e-12:
         return math.nan
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y),
-                      q.w * q.w + q.x * q.x - q.y * q.y - q.z * q.z)
+    return float(angles.quaternion_to_yaw(q.w, q.x, q.y, q.z))
 
 
 def stamp(t_ns: int) -> Time:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...angles import quaternion_to_yaw
 from ...controllers import Diagnostics
 from ...results import SimulationResult
 from ..dds import ros_topic
@@ -53,10 +54,6 @@ class BagResult(SimulationResult):
     t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     commands: np.ndarray | None = None
     events: tuple[tuple[float, str], ...] = ()
-
-
-def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
 def _open_reader(path: Path):
@@ -151,7 +148,7 @@ def read_bag(path: str | Path) -> BagResult:
                 p = ts.deserialize_cdr(raw, conn.msgtype).pose
                 o = p.orientation
                 poses[tp][0].append(t)
-                poses[tp][1].append((p.position.x, p.position.y, _yaw(o.x, o.y, o.z, o.w)))
+                poses[tp][1].append((p.position.x, p.position.y, o.w, o.x, o.y, o.z))
             elif tp in cmds:
                 m = ts.deserialize_cdr(raw, conn.msgtype)
                 tw = m.twist if conn.msgtype == T_TWIST_STAMPED else m
@@ -194,6 +191,11 @@ def read_bag(path: str | Path) -> BagResult:
             out[ok, i] = vv[o][idx[ok]]
         return out
 
+    for tp, (_, vals) in poses.items():  # (x, y, quaternion) -> (x, y, yaw)
+        if vals:
+            a = np.asarray(vals, dtype=np.float64)
+            poses[tp] = (poses[tp][0], np.column_stack(
+                [a[:, 0], a[:, 1], quaternion_to_yaw(*a[:, 2:].T)]))
     measured = align({tp: poses[tp] for tp in pose_topics}, 3)
     has_truth = any(poses[tp][0] for tp in truth_topics)
     true = align({tp: poses[tp] for tp in truth_topics}, 3) if has_truth else measured

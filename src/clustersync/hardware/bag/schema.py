@@ -48,6 +48,7 @@ import struct
 
 import numpy as np
 
+from ...angles import yaw_to_quaternion
 from ...controllers import Diagnostics, empty_diagnostics
 from ...errors import ClusterSyncError, RangeError
 from ...kinematics import CLUSTER_NAMES
@@ -174,9 +175,8 @@ def _stamp(t_ns: int) -> tuple[int, int]:
 def _pose_cdr(template: bytes, stamp_ns: int, x: float, y: float, yaw: float) -> bytes:
     buf = bytearray(template)
     struct.pack_into("<iI", buf, 4, *_stamp(stamp_ns))
-    h = 0.5 * float(yaw)
-    struct.pack_into("<7d", buf, len(buf) - 56, float(x), float(y), 0.0, 0.0, 0.0,
-                     math.sin(h), math.cos(h))
+    qw, qx, qy, qz = yaw_to_quaternion(float(yaw))
+    struct.pack_into("<7d", buf, len(buf) - 56, float(x), float(y), 0.0, qx, qy, qz, qw)
     return bytes(buf)
 
 
