@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -51,9 +52,8 @@ def simulate(cfg, jets=circle_jets, T=150.0, P=None, record=None):
     """Closed loop through the public step API and the exact unicycle plant."""
     P = start_poses(cfg.n) if P is None else P
     state = C.controller_init(P, cfg)
-    prm = cfg.params()
     for k in range(round(T / cfg.dt)):
-        r = C.controller_step(P, jets(k * cfg.dt), state, cfg, prm)
+        r = C.controller_step(P, jets(k * cfg.dt), state, cfg)
         if record is not None:
             record.append(r.diagnostics)
         state = r.state
@@ -129,7 +129,7 @@ def test_mode_a_resolves_the_cluster_law_through_the_inverse_jacobian():
     np.testing.assert_allclose(d.rdot_d, rdot, atol=1e-12)
     # references start at the robots (e = 0) and integrate the reference velocity
     np.testing.assert_allclose(d.e, 0.0, atol=1e-15)
-    np.testing.assert_allclose(r.state[:6].reshape(3, 2), P[:, :2] + rdot * cfg.dt, atol=1e-15)
+    np.testing.assert_allclose(r.state.references, P[:, :2] + rdot * cfg.dt, atol=1e-15)
 
 
 def test_mode_a_reference_clamp():
@@ -155,7 +155,7 @@ def test_mode_c_virtual_cluster_converges_at_rate_k():
     for _ in range(600):  # robots held still: the virtual cluster alone must converge
         r = C.controller_step(P, jets, state, cfg)
         state = r.state
-        vpos = state[:6].reshape(3, 2)
+        vpos = state.references
         cv = cluster_forward(np.column_stack([vpos, np.zeros(3)]))
         errs.append(np.linalg.norm(jets[0] - cv[list(POSITION_INDEX[3])]))
     t = np.arange(1, 601) * cfg.dt
@@ -184,14 +184,15 @@ def test_batch_equals_per_sample():
     g = np.random.default_rng(3)
     P = start_poses() + g.normal(size=(4, 2, 3, 3)) * 0.05
     state = C.controller_init(P, cfg)
-    state[..., :6] += g.normal(size=(4, 2, 6)) * 0.05
+    state = replace(state, references=state.references + g.normal(size=(4, 2, 3, 2)) * 0.05)
     jets = circle_jets(5.0)
     batch = C.controller_step(P, jets, state, cfg)
     assert batch.commands.shape == (4, 2, 3, 2) and batch.diagnostics.c.shape == (4, 2, 9)
     for idx in np.ndindex(4, 2):
         one = C.controller_step(P[idx], jets, state[idx], cfg)
         np.testing.assert_array_equal(batch.commands[idx], one.commands)
-        np.testing.assert_array_equal(batch.state[idx], one.state)
+        for f in ("references", "heading", "omega", "heading_valid"):
+            np.testing.assert_array_equal(getattr(batch.state[idx], f), getattr(one.state, f))
         for a, b in zip(batch.diagnostics, one.diagnostics, strict=True):
             np.testing.assert_array_equal(a[idx], b)
 
@@ -253,7 +254,10 @@ def test_bad_input_is_named():
     with pytest.raises(ShapeError, match="desired"):
         C.controller_step(P, np.zeros((3, 4)), st0, cfg)
     with pytest.raises(ShapeError, match="state"):
-        C.controller_step(P, circle_jets(0), st0[:4], cfg)
+        C.controller_step(P, circle_jets(0), C.controller_init(start_poses(2),
+                                                               C.ControllerConfig(n=2)), cfg)
+    with pytest.raises(ShapeError, match="state"):
+        C.controller_step(P, circle_jets(0), np.zeros(15), cfg)
     with pytest.raises(RangeError, match="finite"):
         C.controller_step(P, circle_jets(0) * np.nan, st0, cfg)
     with pytest.raises(RangeError, match="mode"):
@@ -276,12 +280,14 @@ def test_per_run_parameters_equal_separate_runs():
     P = np.stack([start_poses()] * 4)
     jets = circle_jets(4.0)
     state = C.controller_init(P, cfgs[0])
-    batch = C.controller_step(P, jets, state, cfgs[0], C.stack_params(cfgs))
+    batch = C.controller_step(P, jets, state, cfgs)
     for i, cfg in enumerate(cfgs):
         one = C.controller_step(P[i], jets, state[i], cfg)
         np.testing.assert_array_equal(batch.commands[i], one.commands)
-    with pytest.raises(ShapeError, match="params"):
-        C.controller_step(P[:3], jets, state[:3], cfgs[0], C.stack_params(cfgs))
+    with pytest.raises(ShapeError, match="config"):
+        C.controller_step(P[:3], jets, state[:3], cfgs)
+    with pytest.raises(RangeError, match="same n and dt"):
+        C.controller_step(P[:2], jets, state[:2], [cfgs[0], C.ControllerConfig(dt=0.01)])
     with pytest.raises(RangeError, match="same n and dt"):
         C.stack_params([cfgs[0], C.ControllerConfig(dt=0.01)])
 
@@ -298,7 +304,7 @@ def test_reference_leash_bounds_windup_of_a_held_robot(mode):
         jets[0, 0] += 2.0  # the desired cluster is 2 m away and the robots never move
         for _ in range(500):
             state = C.controller_step(P, jets, state, c).state
-        far.append(np.hypot(*(state[:6].reshape(3, 2) - P[:, :2]).T).max())
+        far.append(np.hypot(*(state.references - P[:, :2]).T).max())
     assert far[0] <= 0.25 + 1e-12
     assert far[1] > 1.0  # without the leash the references run away (windup)
     with pytest.raises(RangeError, match="reference_leash"):

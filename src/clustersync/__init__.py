@@ -31,15 +31,18 @@ message names the argument, the expected shape or range, and the value received.
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 from .angles import angle_difference, wrap_angle
 from .controllers import (
     ControllerConfig,
+    ControllerState,
     Diagnostics,
     StepResult,
     controller_init,
     controller_step,
 )
+from .defaults import DEFAULTS
 from .errors import (
     ChiralityError,
     ClusterSyncError,
@@ -48,7 +51,9 @@ from .errors import (
     SingularFormationError,
 )
 from .gains import Gains
+from .io import write_run
 from .kinematics import (
+    ConditioningReport,
     OperationalLimits,
     check_operational_limits,
     cluster_error,
@@ -59,6 +64,7 @@ from .kinematics import (
     formation_conditioning,
     robot_positions_jet,
 )
+from .metrics import Metrics
 from .results import SimulationResult
 from .robots import (
     BURGER,
@@ -80,8 +86,11 @@ from .scenario import (
 )
 from .sim import simulate
 from .stability import GainCertificate, admissible_beta_bar, certify_gains
+from .sweep import SweepResult, SweepSpec, load_sweep, run_sweep
 from .trajectories import (
     ClusterTrajectory,
+    FeasibilityReport,
+    RobotReferences,
     Signal,
     check_feasibility,
     circle,
@@ -98,19 +107,39 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
+# clustersync.hardware (the bag reader, the bridge) costs ~0.4 s to import: loaded on use.
+_LAZY = {"read_bag": "clustersync.hardware.bag"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'clustersync' has no attribute {name!r}")
+
+
 __all__ = [
     "BURGER",
+    "DEFAULTS",
     "WAFFLE_PI",
     "ChiralityError",
     "ClusterSyncError",
     "ClusterTrajectory",
+    "ConditioningReport",
     "ControllerConfig",
+    "ControllerState",
     "Diagnostics",
+    "FeasibilityReport",
     "GainCertificate",
     "Gains",
+    "Metrics",
     "OperationalLimits",
     "RangeError",
     "RobotParams",
+    "RobotReferences",
     "Scenario",
     "ScenarioError",
     "ShapeError",
@@ -118,6 +147,8 @@ __all__ = [
     "SimulationResult",
     "SingularFormationError",
     "StepResult",
+    "SweepResult",
+    "SweepSpec",
     "admissible_beta_bar",
     "angle_difference",
     "body_velocity",
@@ -137,11 +168,14 @@ __all__ = [
     "lemniscate",
     "list_scenarios",
     "load_scenario",
+    "load_sweep",
     "paper_trajectory",
+    "read_bag",
     "robot_params",
     "robot_positions_jet",
     "robot_references",
     "rotating_formation",
+    "run_sweep",
     "saturate",
     "simulate",
     "straight_line",
@@ -150,4 +184,5 @@ __all__ = [
     "wheel_speeds",
     "with_overrides",
     "wrap_angle",
+    "write_run",
 ]

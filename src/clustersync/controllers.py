@@ -33,6 +33,7 @@ The uncoupled baseline is the synchronized law with μ̄ = β̄ = 0 (:meth:`Gain
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -41,6 +42,7 @@ import numpy as np
 from ._jit import kernel
 from ._validate import as_float_array, as_poses, positive, require_finite
 from .angles import wrap
+from .defaults import DEFAULTS
 from .errors import RangeError, ShapeError
 from .gains import N_POSITION_VARS, Gains, check_robot_count
 from .kinematics import (
@@ -137,6 +139,12 @@ class Diagnostics(NamedTuple):
         True where saturation changed the command.
     ref_clamped : ndarray of bool, shape (..., n)
         True where the reference speed clamp acted (modes A, C, classic).
+
+    Notes
+    -----
+    Fields may be added in later versions: do not unpack a Diagnostics positionally or
+    rebuild one field by field; use :meth:`map` (and the names) instead. Inside the compiled
+    kernels it is a NamedTuple of arrays.
     """
 
     c: np.ndarray
@@ -156,6 +164,29 @@ class Diagnostics(NamedTuple):
     wheels: np.ndarray
     saturated: np.ndarray
     ref_clamped: np.ndarray
+
+    def map(self, f: Callable[[np.ndarray], np.ndarray]) -> Diagnostics:
+        """The same diagnostics with ``f`` applied to every field.
+
+        Parameters
+        ----------
+        f : callable
+            Takes one field's array and returns its replacement (e.g. a slice, a reshape or
+            ``np.asarray``); it is called once per field, in field order.
+
+        Returns
+        -------
+        Diagnostics
+            Of the same type, field ``x`` being ``f(self.x)``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> d = empty_diagnostics((4,), 3).map(np.zeros_like)
+        >>> d.map(lambda a: a[:2]).v.shape
+        (2, 3)
+        """
+        return type(self)._make(f(a) for a in self)
 
 
 def state_size(n: int) -> int:
@@ -178,6 +209,8 @@ def empty_diagnostics(batch: tuple[int, ...], n: int) -> Diagnostics:
 @dataclass(frozen=True)
 class ControllerConfig:
     """Configuration of one controller (validated; see the module docstring for the laws).
+
+    Defaults come from :data:`clustersync.defaults.DEFAULTS` (dt = 1 / ``rate_hz``).
 
     Parameters
     ----------
@@ -209,16 +242,16 @@ class ControllerConfig:
         Default 0.3 m, far above the errors of normal tracking. [D] (not in the paper.)
     """
 
-    mode: str = "A"
+    mode: str = DEFAULTS["mode"]
     gains: Gains = field(default_factory=Gains)
     n: int = 3
     robot: RobotParams = BURGER
-    dt: float = 0.02
-    ref_speed_fraction: float = 0.9
-    v_min: float = 5e-3
-    omega_filter_tau: float = 0.2
-    saturation: str = "curvature"
-    reference_leash: float = 0.3
+    dt: float = 1.0 / DEFAULTS["rate_hz"]
+    ref_speed_fraction: float = DEFAULTS["ref_speed_fraction"]
+    v_min: float = DEFAULTS["v_min"]
+    omega_filter_tau: float = DEFAULTS["omega_filter_tau"]
+    saturation: str = DEFAULTS["saturation"]
+    reference_leash: float = DEFAULTS["reference_leash"]
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -484,44 +517,176 @@ def _init_batch(poses, state):
 # ---------------------------------------------------------------------------------------
 # public API
 
-class StepResult(NamedTuple):
+@dataclass(frozen=True, eq=False)
+class ControllerState:
+    """The controller's memory between two steps, for a batch of runs (leading axes).
+
+    Make one with :func:`controller_init`; :func:`controller_step` returns the next one.
+    The arrays are the state's own copies: treat them as read-only.
+
+    Parameters
+    ----------
+    references : ndarray, shape (..., n, 2)
+        Reference positions r_id (modes A, classic) or virtual points r_v (mode C) for
+        the next step (m); unused by mode B.
+    heading : ndarray, shape (..., n)
+        Previous reference heading q_id (rad, CCW from +x), held while the reference is
+        slower than ``v_min``.
+    omega : ndarray, shape (..., n)
+        Filtered reference turn rate ω_id (rad/s) of modes A, C and classic.
+    heading_valid : ndarray of bool, shape (..., n)
+        Whether ``heading`` holds a reference heading yet (False before the first step).
+
+    Raises
+    ------
+    ShapeError
+        If the arrays' shapes do not agree, or n is not 2 or 3.
+    """
+
+    references: np.ndarray
+    heading: np.ndarray
+    omega: np.ndarray
+    heading_valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        r = as_float_array(self.references, "references")
+        if r.ndim < 2 or r.shape[-1] != 2:
+            raise ShapeError(f"references: expected shape (..., n, 2), got {r.shape}")
+        check_robot_count(r.shape[-2])
+        h = as_float_array(self.heading, "heading")
+        w = as_float_array(self.omega, "omega")
+        v = np.asarray(self.heading_valid, dtype=np.bool_)
+        for name, a in (("heading", h), ("omega", w), ("heading_valid", v)):
+            if a.shape != r.shape[:-1]:
+                raise ShapeError(f"{name}: expected shape {r.shape[:-1]} (the batch and robot "
+                                 f"axes of references {r.shape}), got {a.shape}")
+        for name, a in (("references", r), ("heading", h), ("omega", w),
+                        ("heading_valid", v)):
+            object.__setattr__(self, name, a)
+
+    @property
+    def n(self) -> int:
+        """Number of robots n."""
+        return int(self.references.shape[-2])
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape (the leading axes; ``()`` for one run)."""
+        return tuple(self.references.shape[:-2])
+
+    def __getitem__(self, index) -> ControllerState:
+        """The state of part of the batch, ``index`` applied to the batch axes."""
+        if not self.shape:
+            raise ShapeError("ControllerState: a single run's state has no batch axes to index")
+        idx = index if isinstance(index, tuple) else (index,)
+        return ControllerState(self.references[(*idx, Ellipsis, slice(None), slice(None))],
+                               self.heading[(*idx, Ellipsis, slice(None))],
+                               self.omega[(*idx, Ellipsis, slice(None))],
+                               self.heading_valid[(*idx, Ellipsis, slice(None))])
+
+    def is_finite(self) -> bool:
+        """Whether every number of the state is finite.
+
+        Returns
+        -------
+        bool
+        """
+        return bool(np.all(np.isfinite(self.references)) and np.all(np.isfinite(self.heading))
+                    and np.all(np.isfinite(self.omega)))
+
+
+# The kernels keep a run's state as one flat vector of 5n floats (see state_size):
+# (x, y) per robot | heading | omega | heading-valid flag (1.0 / 0.0).
+
+def _state_to_flat(state: ControllerState) -> np.ndarray:
+    """The kernel's (..., 5n) vector of ``state``."""
+    r = state.references
+    return np.concatenate([r.reshape(*r.shape[:-2], -1), state.heading, state.omega,
+                           state.heading_valid.astype(np.float64)], axis=-1)
+
+
+def _state_from_flat(flat: np.ndarray, n: int) -> ControllerState:
+    """A :class:`ControllerState` of the kernel's (..., 5n) vector(s)."""
+    batch = flat.shape[:-1]
+    return ControllerState(flat[..., : 2 * n].reshape(*batch, n, 2).copy(),
+                           flat[..., 2 * n: 3 * n].copy(), flat[..., 3 * n: 4 * n].copy(),
+                           flat[..., 4 * n: 5 * n] > 0.5)
+
+
+@dataclass(frozen=True, eq=False)
+class StepResult:
     """Output of :func:`controller_step`.
 
-    Attributes
+    Parameters
     ----------
     commands : ndarray, shape (..., n, 2)
-        Saturated (v, ω) per robot (m/s, rad/s), ready for cmd_vel.
-    state : ndarray, shape (..., 5n)
+        Saturated (v, ω) per robot (m/s, rad/s), ready for cmd_vel: the package's one
+        command currency (the same layout the simulator and the bridge use).
+    state : ControllerState
         The controller state for the next step.
     diagnostics : Diagnostics
         Every internal signal, with the same leading batch axes.
     """
 
     commands: np.ndarray
-    state: np.ndarray
+    state: ControllerState
     diagnostics: Diagnostics
 
 
-def controller_init(poses: np.ndarray, config: ControllerConfig) -> np.ndarray:
+def _init_flat(poses: np.ndarray, n: int) -> np.ndarray:
+    """The kernel's initial (..., 5n) state vectors at ``poses`` (the engine's path)."""
+    P = as_poses(poses, "poses", n=n)
+    flat = P.reshape(-1, n, 3)
+    state = np.empty((flat.shape[0], state_size(n)))
+    _init_batch(flat, state)
+    return state.reshape(*P.shape[:-2], state.shape[-1])
+
+
+def controller_init(poses: np.ndarray, config: ControllerConfig | Sequence[ControllerConfig]
+                    ) -> ControllerState:
     """Initial controller state for runs starting at ``poses``.
 
     Parameters
     ----------
     poses : array_like, shape (..., n, 3)
         Measured initial poses (m, m, rad).
-    config : ControllerConfig
+    config : ControllerConfig or sequence of ControllerConfig
+        The controller (only its n is used), or one per run as for :func:`controller_step`.
 
     Returns
     -------
-    ndarray, shape (..., 5n)
-        References start at the robots' positions (modes A, C: r_d(0) = r(0)); no reference
-        heading is known yet, so the first step uses the tangent heading without a derivative.
+    ControllerState
+        With the batch shape of ``poses``. References start at the robots' positions
+        (modes A, C: r_d(0) = r(0)); no reference heading is known yet, so the first step
+        uses the tangent heading without a derivative.
     """
-    P = as_poses(poses, "poses", n=config.n)
-    flat = P.reshape(-1, config.n, 3)
-    state = np.empty((flat.shape[0], state_size(config.n)))
-    _init_batch(flat, state)
-    return state.reshape(*P.shape[:-2], state.shape[-1])
+    n = _configs(config)[0].n
+    return _state_from_flat(_init_flat(poses, n), n)
+
+
+def _configs(config) -> tuple[ControllerConfig, ...]:
+    cfgs = (config,) if isinstance(config, ControllerConfig) else tuple(config)
+    if not cfgs or not all(isinstance(c, ControllerConfig) for c in cfgs):
+        raise RangeError("config: expected a ControllerConfig or a non-empty sequence of "
+                         f"them, got {config!r}")
+    return cfgs
+
+
+_PARAMS_CACHE: dict[tuple[int, ...], tuple[tuple[ControllerConfig, ...], ControllerParams]] = {}
+
+
+def _params(cfgs: tuple[ControllerConfig, ...]) -> ControllerParams:
+    """:func:`stack_params` of ``cfgs``, cached by identity (a control loop passes the same
+    configuration objects every period; the cache keeps them alive, so ids stay valid)."""
+    key = tuple(map(id, cfgs))
+    hit = _PARAMS_CACHE.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], cfgs, strict=True)):
+        return hit[1]
+    prm = stack_params(list(cfgs))
+    if len(_PARAMS_CACHE) >= 32:
+        _PARAMS_CACHE.clear()
+    _PARAMS_CACHE[key] = (cfgs, prm)
+    return prm
 
 
 def _desired_jets(desired, m: int) -> np.ndarray:
@@ -548,9 +713,8 @@ def _desired_jets(desired, m: int) -> np.ndarray:
 def controller_step(
     poses: np.ndarray,
     desired: np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray],
-    state: np.ndarray,
-    config: ControllerConfig,
-    params: ControllerParams | None = None,
+    state: ControllerState,
+    config: ControllerConfig | Sequence[ControllerConfig],
 ) -> StepResult:
     """Run one control step for a batch of runs.
 
@@ -563,25 +727,50 @@ def controller_step(
         (x_c, y_c, θ_c, d) (m = 4) at this instant, with first and second time derivatives,
         e.g. from :meth:`clustersync.trajectories.ClusterTrajectory.evaluate`. Broadcast
         against the batch of ``poses``.
-    state : array_like, shape (..., 5n)
-        From :func:`controller_init` or the previous step.
-    config : ControllerConfig
-    params : ControllerParams, optional
-        ``config.params()`` precomputed, to save its cost in a Python loop; or
-        :func:`stack_params` of one configuration per run of the batch (then ``config``
-        supplies only n).
+    state : ControllerState
+        From :func:`controller_init` or the previous step; its batch shape broadcasts
+        against that of ``poses``.
+    config : ControllerConfig or sequence of ControllerConfig
+        One controller for the whole batch, or one per run of the (flattened) batch, all
+        with the same n and dt. Passing the same object again is cheap: its packed
+        parameters are cached.
 
     Returns
     -------
     StepResult
-        ``commands`` (..., n, 2), the next ``state`` (..., 5n) and ``diagnostics``.
+        ``commands`` (..., n, 2) as (v, ω) (m/s, rad/s), the next ``state`` and
+        ``diagnostics``, all with the broadcast batch shape.
+
+    Raises
+    ------
+    ShapeError
+        Shapes that do not agree with n or do not broadcast, or a number of configurations
+        other than 1 or the batch size.
+    RangeError
+        No configuration, or configurations that differ in n or dt.
 
     Notes
     -----
     Poses are not checked for singular formations here (a controller must keep running);
     :func:`clustersync.kinematics.formation_conditioning` reports them.
     """
-    n, m = config.n, N_POSITION_VARS[config.n]
+    cfgs = _configs(config)
+    n = cfgs[0].n
+    if not isinstance(state, ControllerState):
+        raise ShapeError("state: expected a ControllerState (from controller_init or the "
+                         f"previous step), got {type(state).__name__}")
+    if state.n != n:
+        raise ShapeError(f"state: expected the state of n = {n} robots, got n = {state.n}")
+    commands, flat, D = _step_flat(poses, desired, _state_to_flat(state), _params(cfgs))
+    return StepResult(commands, _state_from_flat(flat, n), D)
+
+
+def _step_flat(poses, desired, state: np.ndarray, prm: ControllerParams
+               ) -> tuple[np.ndarray, np.ndarray, Diagnostics]:
+    """One step on the kernel's flat (..., 5n) state and packed parameters (private path:
+    returns commands (..., n, 2), the next flat state and the diagnostics)."""
+    n = prm.S_G.shape[1]
+    m = N_POSITION_VARS[n]
     P = as_poses(poses, "poses", n=n)
     cd = _desired_jets(desired, m)
     st = as_float_array(state, "state")
@@ -592,22 +781,21 @@ def controller_step(
     try:
         batch = np.broadcast_shapes(P.shape[:-2], cd.shape[:-2], st.shape[:-1])
     except ValueError:
-        raise ShapeError(f"poses {P.shape}, desired {cd.shape} and state {st.shape} have "
-                         "batch shapes that do not broadcast") from None
+        raise ShapeError(f"poses {P.shape}, desired {cd.shape} and state {st.shape[:-1]} "
+                         "have batch shapes that do not broadcast") from None
     B = int(np.prod(batch, dtype=np.int64))
     Pf = np.ascontiguousarray(np.broadcast_to(P, (*batch, n, 3))).reshape(B, n, 3)
     cdf = np.ascontiguousarray(np.broadcast_to(cd, (*batch, 3, m))).reshape(B, 3, m)
     sf = np.ascontiguousarray(np.broadcast_to(st, (*batch, st.shape[-1]))).reshape(B, -1)
-    prm = config.params() if params is None else params
-    if prm.k.shape[0] not in (1, B) or prm.S_G.shape[1] != n:
-        raise ShapeError(f"params: expected 1 or {B} configurations of n = {n} robots, got "
-                         f"{prm.k.shape[0]} of n = {prm.S_G.shape[1]}")
+    if prm.k.shape[0] not in (1, B):
+        raise ShapeError(f"config: expected 1 or {B} configurations (one per run of the "
+                         f"batch {batch}), got {prm.k.shape[0]}")
     new_state = np.empty_like(sf)
     cmd = np.empty((B, n, 2))
     D = empty_diagnostics((B,), n)
     _step_batch(Pf, cdf, prm, sf, new_state, cmd, D)
-    D = Diagnostics(*(a.reshape(*batch, *a.shape[1:]) for a in D))
-    return StepResult(cmd.reshape(*batch, n, 2), new_state.reshape(*batch, -1), D)
+    D = D.map(lambda a: a.reshape(*batch, *a.shape[1:]))
+    return cmd.reshape(*batch, n, 2), new_state.reshape(*batch, -1), D
 
 
 def diagnostics_names(n: int = 3) -> dict[str, tuple[str, ...]]:

@@ -86,14 +86,14 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     # a cold numba cache would otherwise be ~1 min of silence before the grid's bar
     warm_up(base, parallel=len(scen) >= 64, progress=progress)  # simulate's own threshold
     result = simulate(scen, record=False, progress=progress)
-    conv = np.array([m["converged"] > 0 for m in result.metrics]).reshape(len(mu_bar), -1)
+    conv = np.array([m.converged for m in result.metrics]).reshape(len(mu_bar), -1)
     rows = []
     for s, m in zip(scen, result.metrics, strict=True):
         cert = certify_gains(s.controller.gains(), n=s.robots.count, L=s.controller.L)
         rows.append({"mu_bar": s.controller.mu_bar, "beta_bar": s.controller.beta_bar,
                      "S_G_positive_definite": bool(cert.condition("G2").satisfied),
                      "in_paper_interval": bool(cert.in_paper_interval),
-                     "converged": bool(m["converged"]), "diverged": bool(m["diverged"]),
+                     "converged": m.converged, "diverged": m.diverged,
                      "tracking_final": m["tracking_final"], "centroid_final": m["centroid_final"]})
     table = pd.DataFrame(rows)
     outdir = Path(out)

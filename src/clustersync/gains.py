@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ._validate import finite, positive, positive_array
+from .defaults import DEFAULTS
 from .errors import RangeError, ShapeError
 
 #: Number of controlled (position) cluster variables per robot count: (x_c, y_c, θ_c, p, q, β)
@@ -86,16 +87,17 @@ class Gains:
     Notes
     -----
     Defaults are the spec's §3.4 values: k = 1, μ = β = 1, μ̄ = β̄ = -0.3, k_q = 1.5,
-    K = 0.3·I. They satisfy G1, G2, G5 and, for the shipped scenarios, G6.
+    K = 0.3·I (read from :data:`clustersync.defaults.DEFAULTS`). They satisfy G1, G2, G5
+    and, for the shipped scenarios, G6.
     """
 
-    k: float = 1.0
-    mu: float = 1.0
-    mu_bar: float = -0.3
-    beta_g: float = 1.0
-    beta_bar: float = -0.3
-    k_q: tuple[float, ...] = field(default=(1.5,))
-    K: tuple[float, ...] = field(default=(0.3,))
+    k: float = DEFAULTS["k"]
+    mu: float = DEFAULTS["mu"]
+    mu_bar: float = DEFAULTS["mu_bar"]
+    beta_g: float = DEFAULTS["beta_g"]
+    beta_bar: float = DEFAULTS["beta_bar"]
+    k_q: tuple[float, ...] = field(default=(DEFAULTS["k_q"],))
+    K: tuple[float, ...] = field(default=(DEFAULTS["K"],))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "k", _bounded(self.k, "k", K_MAX, signed=False))

@@ -123,11 +123,13 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
     -------
     dict
         ``{"scenario", "seed", "clustersync_version", "git_commit", "duration", "dt",
-        "metrics": {...}}``; non-finite metrics (e.g. an unsettled settling time) are None.
+        "metrics": {...}}``; non-finite metrics (e.g. an unsettled settling time) are None,
+        ``converged`` and ``diverged`` are booleans (JSON true / false).
     """
     from . import __version__
 
-    mets = {k: (v if np.isfinite(v) else None) for k, v in result.metrics[run].items()}
+    mets = {k: (v if isinstance(v, bool) or np.isfinite(v) else None)
+            for k, v in result.metrics[run].as_dict().items()}
     return {
         "scenario": result.scenarios[run].name,
         "seed": int(result.seeds[run]),

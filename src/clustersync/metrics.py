@@ -31,12 +31,14 @@ more than twice, its value at t = 0. A far start that closes in is not divergenc
 far it began.
 
 The accumulator is a flat float array per run so the compiled simulator can update it
-without keeping the trajectories; :func:`finalize` turns it into a dict.
+without keeping the trajectories; :func:`finalize` turns it into a :class:`Metrics`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
+from dataclasses import make_dataclass
 
 import numpy as np
 
@@ -57,6 +59,91 @@ SIZE = _G * _PER + 9
 #: Growth (m) of the tracking or centroid error, from t = 0 to the end, that counts as
 #: divergence (with the end value also above twice the start value).
 DIVERGENCE_GROWTH = 1.0
+
+#: Statistics kept per error group, in the order of :func:`metric_names`.
+GROUP_STATS = ("iae", "ise", "rms", "max", "final", "settling_time")
+#: Run-wide float metrics after the group ones, in order.
+EXTRAS = ("saturation_time", "peak_wheel_speed_commanded", "peak_wheel_speed_applied",
+          "lyapunov_final", "lyapunov_max", "lyapunov_rise_fraction")
+#: The boolean verdicts, last.
+FLAGS = ("diverged", "converged")
+_NAMES = (*(f"{g}_{s}" for g in GROUPS for s in GROUP_STATS), *EXTRAS, *FLAGS)
+_NAME_SET = frozenset(_NAMES)
+
+_UNIT_OF = {"iae": "·s", "ise": "²·s", "rms": "", "max": "", "final": ""}
+
+
+def _metrics_doc() -> str:
+    lines = [
+        "Named metrics of one run (:func:`finalize`): a frozen dataclass that is also a",
+        "read-only mapping from metric name to value.",
+        "",
+        "``m.tracking_iae`` and ``m[\"tracking_iae\"]`` are the same number; ``keys()``,",
+        "``items()``, ``len`` and iteration follow :func:`metric_names`. ``converged`` and",
+        "``diverged`` are real booleans (``True == 1.0`` still holds).",
+        ":meth:`as_dict` gives a plain dict for tables and JSON, and",
+        "``dataclasses.replace(m, peak_wheel_speed_applied=math.nan)`` a changed copy.",
+        "Fields may be added in later versions: use the names, not positions.",
+        "",
+        "Attributes",
+        "----------",
+    ]
+    for g in GROUPS:
+        lines += [", ".join(f"{g}_{s}" for s in GROUP_STATS) + " : float",
+                  f"    {g.capitalize()} error ({UNITS[g]}): IAE (·s), ISE (²·s), RMS, max, "
+                  "final value, and", "    settling time (s; NaN if never settled)."]
+    lines += [
+        "saturation_time : float", "    Time in saturation (s).",
+        "peak_wheel_speed_commanded : float",
+        "    Largest |wheel speed| the controller commanded (rad/s).",
+        "peak_wheel_speed_applied : float",
+        "    Largest |wheel speed| the plant applied (rad/s); NaN when unknown (a bag).",
+        "lyapunov_final, lyapunov_max : float", "    V of (52) at the end and its maximum (m²).",
+        "lyapunov_rise_fraction : float", "    Fraction of steps on which V rose.",
+        "diverged : bool", "    Non-finite signals, or the tracking or centroid error grew.",
+        "converged : bool",
+        "    Finite, not diverged, and every group's final value below its threshold.",
+    ]
+    return "\n".join(lines)
+
+
+class _MetricsMapping(Mapping):
+    """The read-only mapping behaviour of :class:`Metrics` (by metric name)."""
+
+    __slots__ = ()
+
+    def __getitem__(self, key: str) -> float | bool:
+        if key not in _NAME_SET:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(_NAMES)
+
+    def __len__(self) -> int:
+        return len(_NAMES)
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{k}={getattr(self, k)!r}" for k in _NAMES)
+        return f"Metrics({inner})"
+
+    def as_dict(self) -> dict[str, float | bool]:
+        """The metrics as a plain dict, in the order of :func:`metric_names`.
+
+        Returns
+        -------
+        dict of str to float or bool
+            Floats, and ``converged`` / ``diverged`` as bool (JSON true / false; a bool
+            column in a DataFrame or Parquet file).
+        """
+        return {k: getattr(self, k) for k in _NAMES}
+
+
+Metrics = make_dataclass(
+    "Metrics", [(k, bool if k in FLAGS else float) for k in _NAMES],
+    bases=(_MetricsMapping,), frozen=True, eq=False)
+Metrics.__module__ = __name__
+Metrics.__doc__ = _metrics_doc()
 
 
 def empty_accumulators(batch: int) -> np.ndarray:
@@ -144,7 +231,7 @@ def update(acc, t, dt, signals, saturated, wheel_peak, V):
     acc[I_STEPS] += 1.0
 
 
-def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
+def finalize(acc: np.ndarray, dt: float, duration: float) -> Metrics:
     """Turn one run's accumulator into named metrics.
 
     Parameters
@@ -158,14 +245,14 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
 
     Returns
     -------
-    dict of str to float
+    Metrics
         ``{group}_{iae,ise,rms,max,final,settling_time}`` for each group, plus
         ``saturation_time``, ``peak_wheel_speed_commanded``, ``peak_wheel_speed_applied``,
-        ``lyapunov_final``, ``lyapunov_max``, ``lyapunov_rise_fraction``, ``diverged``
-        (1.0/0.0: non-finite, or the error grew, see the module notes) and ``converged``
-        (1.0/0.0: finite, and every group's final value below its threshold).
+        ``lyapunov_final``, ``lyapunov_max``, ``lyapunov_rise_fraction`` (floats),
+        ``diverged`` (bool: non-finite, or the error grew, see the module notes) and
+        ``converged`` (bool: finite, and every group's final value below its threshold).
     """
-    out: dict[str, float] = {}
+    out: dict[str, float | bool] = {}
     nonfinite = bool(acc[I_NONFINITE] > 0)
     converged = not nonfinite
     diverged = nonfinite
@@ -191,9 +278,9 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> dict[str, float]:
     out["lyapunov_final"] = float(acc[I_VFINAL])
     out["lyapunov_max"] = float(acc[I_VMAX])
     out["lyapunov_rise_fraction"] = float(acc[I_VRISE] / max(steps - 1.0, 1.0))
-    out["diverged"] = float(diverged)
-    out["converged"] = float(converged and not diverged)
-    return out
+    out["diverged"] = bool(diverged)
+    out["converged"] = bool(converged and not diverged)
+    return Metrics(**out)
 
 
 def metric_names() -> list[str]:
@@ -203,4 +290,4 @@ def metric_names() -> list[str]:
     -------
     list of str
     """
-    return list(finalize(empty_accumulators(1)[0], 0.02, 1.0))
+    return list(_NAMES)

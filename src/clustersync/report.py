@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import THRESHOLDS
+from .metrics import THRESHOLDS, Metrics
 from .scenario import MIN_STEPS, Scenario, load_scenario, with_duration
 from .stability import certify_gains
 
@@ -118,7 +118,7 @@ PHYSICS_COLS = ("tracking_final", "tracking_iae", "shape_iae", "converged")
 
 
 def physics_results(cs: list[Case], progress: bool | None = None
-                    ) -> tuple[dict[int, dict[str, float]], float]:
+                    ) -> tuple[dict[int, Metrics], float]:
     """Re-run the S1–S6 mode-A synchronized cases on the MuJoCo plant.
 
     Parameters
@@ -128,7 +128,7 @@ def physics_results(cs: list[Case], progress: bool | None = None
 
     Returns
     -------
-    dict of int to dict, float
+    dict of int to Metrics, float
         Physics metrics by case index, and the wall time (s) the physics runs took
         (after a 10-step warm-up run that compiles the loop).
     """
@@ -137,7 +137,7 @@ def physics_results(cs: list[Case], progress: bool | None = None
     from .physics import simulate_physics
 
     idx = [_find(cs, name, "A") for name in PHYSICS]
-    out: dict[int, dict[str, float]] = {}
+    out: dict[int, Metrics] = {}
     warm = replace(cs[idx[0]].spec, plant="mujoco")
     simulate_physics(with_duration(warm, MIN_STEPS * warm.controller.dt), record=False,
                      progress=False)  # compile
@@ -330,7 +330,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
                  and c.mode in ("A", "B")]
     worst = {g: max(m[f"{g}_final"] for _, m in conv_rows)
              for g in ("tracking", "sync", "centroid", "orientation", "shape", "heading")}
-    n_conv = sum(m["converged"] > 0 for _, m in conv_rows)
+    n_conv = sum(m.converged for _, m in conv_rows)
     doc.h(2, "The paper's claims, one by one")
     doc.h(3, "Tracking, synchronization, cluster and orientation errors converge")
     doc.p(f"On the persistently turning trajectories S1–S4, {n_conv} of {len(conv_rows)} runs "
@@ -454,7 +454,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
             f"{'yes' if km['converged'] else 'no'} / {'yes' if pm['converged'] else 'no'}")
     rel = max(abs(PH[i]["tracking_iae"] - M[i]["tracking_iae"]) / M[i]["tracking_iae"]
               for i in PH)
-    same = sum(bool(PH[i]["converged"]) == bool(M[i]["converged"]) for i in PH)
+    same = sum(PH[i].converged == M[i].converged for i in PH)
     ph0 = cs[next(iter(PH))].spec.physics
     doc.p(f"The mode-A synchronized runs of S1–S6 again, on rigid-body TurtleBot3 models in "
           f"MuJoCo ({len(PH)} runs, {ph_sim:g} s simulated in {ph_wall:.1f} s of wall time, "

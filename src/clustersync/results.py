@@ -39,8 +39,9 @@ class SimulationResult:
         Motion-capture poses the controller used.
     diagnostics : Diagnostics or None
         Every controller signal, arrays of shape (B, T, ...).
-    metrics : tuple of dict
-        One dict of :func:`clustersync.metrics.finalize` per run.
+    metrics : tuple of Metrics
+        One :class:`clustersync.metrics.Metrics` (:func:`clustersync.metrics.finalize`) per
+        run.
     """
 
     scenarios: tuple[Scenario, ...]
@@ -49,7 +50,7 @@ class SimulationResult:
     poses: np.ndarray | None
     measured: np.ndarray | None
     diagnostics: Diagnostics | None
-    metrics: tuple[dict[str, float], ...]
+    metrics: tuple[M.Metrics, ...]
 
     @property
     def n_runs(self) -> int:
@@ -85,8 +86,7 @@ class SimulationResult:
         def pick(a):
             return None if a is None else a[sl]
 
-        diag = None if self.diagnostics is None else Diagnostics(
-            *(a[sl] for a in self.diagnostics))
+        diag = None if self.diagnostics is None else self.diagnostics.map(lambda a: a[sl])
         return replace(self, scenarios=self.scenarios[sl], seeds=self.seeds[sl],
                        poses=pick(self.poses), measured=pick(self.measured), diagnostics=diag,
                        metrics=self.metrics[sl])
@@ -100,7 +100,7 @@ class SimulationResult:
         """
         import pandas as pd
 
-        df = pd.DataFrame(list(self.metrics))
+        df = pd.DataFrame([m.as_dict() for m in self.metrics])
         df.insert(0, "seed", self.seeds)
         df.insert(0, "scenario", [s.name for s in self.scenarios])
         return df
@@ -151,5 +151,5 @@ def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m) -> Simulati
     t = np.arange(T) * batch.dt
     if not record:
         return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
-    diag = Diagnostics(*(a.reshape(B, T, *a.shape[1:]) for a in D))
+    diag = D.map(lambda a: a.reshape(B, T, *a.shape[1:]))
     return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets)

@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from .metrics import Metrics
 from .scenario import Scenario, ScenarioError, load_scenario, scenario_to_dict
 
 _TOP_KEYS = ("name", "base", "seeds", "chunk_size", "overrides", "grid", "random", "summary")
@@ -445,7 +446,7 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     groups: dict[tuple, list[int]] = {}
     for j, s in enumerate(scen):
         groups.setdefault((s.robots.count, s.controller.rate_hz, s.duration), []).append(j)
-    metrics: list[dict | None] = [None] * len(scen)
+    metrics: list[Metrics | None] = [None] * len(scen)
     for idx in groups.values():
         res = simulate([scen[j] for j in idx], record=False, progress=False, parallel=False)
         for j, m in zip(idx, res.metrics, strict=True):
@@ -455,7 +456,7 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     for i, f in enumerate(spec.fields):
         vals = [spec.points[r // spec.seeds][i] for r in runs]
         cols[f] = [json.dumps(v) for v in vals] if f in spec.json_fields else vals
-    for k in metrics[0]:
+    for k in metrics[0]:  # converged / diverged: a bool column
         cols[k] = [m[k] for m in metrics]
     return cols
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import os
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ..errors import ClusterSyncError
@@ -39,13 +39,13 @@ def _table(rows: Sequence[Sequence[object]], header: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def metrics_summary(metrics: dict[str, float]) -> str:
+def metrics_summary(metrics: Mapping[str, float | bool]) -> str:
     """Text table of one run's metrics: a row per error group, then the extras.
 
     Parameters
     ----------
-    metrics : dict of str to float
-        From :func:`clustersync.metrics.finalize`.
+    metrics : Metrics or mapping of str to float
+        From :func:`clustersync.metrics.finalize` (any mapping with its names will do).
 
     Returns
     -------

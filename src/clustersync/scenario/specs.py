@@ -14,6 +14,7 @@ import numpy as np
 
 from ..angles import wrap_angle
 from ..controllers import MODES, ControllerConfig
+from ..defaults import DEFAULTS as _D
 from ..errors import ChiralityError, SingularFormationError
 from ..gains import CLUSTER_GAIN_MAX, K_MAX, N_POSITION_VARS, SYNC_ENTRY_MAX, Gains
 from ..kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
@@ -361,22 +362,22 @@ class ControllerSpec(_Spec):
         count by :class:`Scenario`).
     """
 
-    mode: str = _field("A", partial(_choice, options=tuple(MODES)))
-    k: float = _num(1.0, _GAIN)
-    mu: float = _num(1.0, _SYNC_ENTRY)
-    mu_bar: float = _num(-0.3, _SYNC_ENTRY)
-    beta_g: float = _num(1.0, _SYNC_ENTRY)
-    beta_bar: float = _num(-0.3, _SYNC_ENTRY)
-    k_q: float | tuple[float, ...] = _field(1.5, partial(_number_or_numbers, rng=_GAIN))
-    K: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_CLUSTER_GAIN))
-    rate_hz: float = _num(50.0, _RATE)
-    saturation: str = _field("curvature", partial(_choice, options=tuple(SATURATION_MODES)))
-    ref_speed_fraction: float = _num(0.9, _Range(0.0, 1.0, lo_open=True))
-    omega_filter_tau: float = _num(0.2, _Range(0.0, 10.0))
-    v_min: float = _num(0.005, _Range(0.0, 0.1, lo_open=True))
-    reference_leash: float = _num(0.3, _Range(0.0, 10.0))
-    signed_beta: bool = _flag(True)
-    L: float = _num(2.0, _Range(1.0, 3.0, lo_open=True))
+    mode: str = _field(_D["mode"], partial(_choice, options=tuple(MODES)))
+    k: float = _num(_D["k"], _GAIN)
+    mu: float = _num(_D["mu"], _SYNC_ENTRY)
+    mu_bar: float = _num(_D["mu_bar"], _SYNC_ENTRY)
+    beta_g: float = _num(_D["beta_g"], _SYNC_ENTRY)
+    beta_bar: float = _num(_D["beta_bar"], _SYNC_ENTRY)
+    k_q: float | tuple[float, ...] = _field(_D["k_q"], partial(_number_or_numbers, rng=_GAIN))
+    K: float | tuple[float, ...] = _field(_D["K"], partial(_number_or_numbers, rng=_CLUSTER_GAIN))
+    rate_hz: float = _num(_D["rate_hz"], _RATE)
+    saturation: str = _field(_D["saturation"], partial(_choice, options=tuple(SATURATION_MODES)))
+    ref_speed_fraction: float = _num(_D["ref_speed_fraction"], _Range(0.0, 1.0, lo_open=True))
+    omega_filter_tau: float = _num(_D["omega_filter_tau"], _Range(0.0, 10.0))
+    v_min: float = _num(_D["v_min"], _Range(0.0, 0.1, lo_open=True))
+    reference_leash: float = _num(_D["reference_leash"], _Range(0.0, 10.0))
+    signed_beta: bool = _flag(_D["signed_beta"])
+    L: float = _num(_D["L"], _Range(1.0, 3.0, lo_open=True))
 
     @property
     def dt(self) -> float:
