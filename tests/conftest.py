@@ -1,12 +1,24 @@
-"""Shared test fixtures and hypothesis strategies."""
+"""Shared test helpers, fixtures and hypothesis strategies.
+
+Helpers are plain functions, imported by test files with ``from conftest import ...``;
+the fixtures are found by pytest. Session fixtures: :func:`_warm_numba_cache` (autouse: the
+numba compile happens once, before the first test), :func:`reproduce_quick` (the quick
+reproduction report, shared by tests/test_cli.py and tests/test_outputs.py) and
+:func:`s6_kicked` (a 20 s S6 run with its kick at 10 s).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import io
+import json
 import math
+import xml.etree.ElementTree as ET
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
@@ -36,6 +48,96 @@ def pair_cluster(draw) -> np.ndarray:
                      draw(st.floats(0.05, 2.0))])
 
 
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SVG_TAG = "{http://www.w3.org/2000/svg}svg"
+# the shipped scenario files and their names, sorted
+SCENARIOS_DIR = resources.files("clustersync").joinpath("scenarios")
+SHIPPED = sorted(Path(p.name).stem for p in SCENARIOS_DIR.iterdir() if p.name.endswith(".toml"))
+DT = 0.02  # s: the shipped scenarios run at 50 Hz
+# `clustersync run` of the default scenario shortened to 20 s; its kick (t = 60 s) is moved
+# inside the run
+SHORT_DEFAULT = ["--set", "duration=20", "--set", "disturbances.0.time=10"]
+
+
+# ---------------------------------------------------------------------------------------
+# scenarios and results
+
+
+def sc(name: str, **overrides):
+    """A shipped scenario with dotted-path overrides given as keyword arguments
+    (``controller__mode="B"`` for ``controller.mode``), applied in the order given."""
+    from clustersync.scenario import load_scenario, with_overrides
+
+    s = load_scenario(name)
+    if overrides:
+        s = with_overrides(s, {k.replace("__", "."): v for k, v in overrides.items()})
+    return s
+
+
+def step_index(t: float, dt: float = DT) -> int:
+    """The control step at time ``t`` (s)."""
+    return round(t / dt)
+
+
+def pose_residual(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference of two pose arrays (..., 3), headings compared modulo 2π."""
+    from clustersync.angles import wrap_angle
+
+    d = np.abs(a[..., :2] - b[..., :2]).max(initial=0.0)
+    return max(d, np.abs(wrap_angle(a[..., 2] - b[..., 2])).max(initial=0.0))
+
+
+def metrics_equal(a: dict, b: dict) -> bool:
+    """Same metric names, every value identical (NaN equal to NaN)."""
+    return a.keys() == b.keys() and all(
+        np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+
+
+def results_equal(a, b) -> bool:
+    """Every recorded array and metric of two results identical (bit for bit)."""
+    return (np.array_equal(a.t, b.t) and np.array_equal(a.poses, b.poses)
+            and np.array_equal(a.measured, b.measured)
+            and all(np.array_equal(x, y) for x, y in zip(a.diagnostics, b.diagnostics,
+                                                          strict=True))
+            and len(a.metrics) == len(b.metrics)
+            and all(metrics_equal(x, y) for x, y in zip(a.metrics, b.metrics, strict=True)))
+
+
+# ---------------------------------------------------------------------------------------
+# files
+
+
+def assert_png(path: Path, min_bytes: int = 10_000, min_side: int = 101) -> None:
+    """A valid PNG of more than ``min_bytes`` bytes, at least ``min_side`` pixels a side."""
+    from PIL import Image
+
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC, path
+    assert len(data) > min_bytes, (path, len(data))
+    with Image.open(path) as im:
+        im.verify()
+    with Image.open(path) as im:
+        assert im.format == "PNG", path
+        assert min(im.size) >= min_side, (path, im.size)
+
+
+def assert_svg(path: Path) -> None:
+    """An XML file whose root is an SVG element."""
+    assert ET.parse(path).getroot().tag == SVG_TAG, path
+
+
+def strict_json(path: Path) -> dict:
+    """Parse JSON refusing NaN / Infinity (not JSON, although Python writes them)."""
+    def refuse(token):
+        raise AssertionError(f"{path.name}: non-standard JSON constant {token}")
+
+    return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
+
+
+# ---------------------------------------------------------------------------------------
+# random data
+
+
 def rng(seed: int = 0) -> np.random.Generator:
     return np.random.default_rng(seed)
 
@@ -51,6 +153,10 @@ def random_poses(n: int, size: int, seed: int = 0, min_dist: float = 0.1) -> np.
         if min(d) > min_dist and far:
             out.append(P)
     return np.array(out)
+
+
+# ---------------------------------------------------------------------------------------
+# the command line
 
 
 def cli(*args: str) -> tuple[int, str, str]:
@@ -79,3 +185,73 @@ def assert_clean_error(rc: int, err: str, *words: str) -> str:
     for w in words:
         assert w in lines[0], (w, lines[0])
     return lines[0]
+
+
+# ---------------------------------------------------------------------------------------
+# session fixtures: one compile warm-up, one quick reproduction report, one kicked S6 run
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _warm_numba_cache():
+    """Compile the simulation kernels once, before the first test, if the cache is cold.
+
+    No test's timing (or ``--durations`` line) then includes the ~50 s compile. Silent and
+    milliseconds when the cache is warm. Tests of cold compiles are unaffected: they use a
+    fresh ``NUMBA_CACHE_DIR`` (subprocesses) or a monkeypatched ``numba.config.CACHE_DIR``.
+    """
+    from clustersync.sim import warm_up
+
+    warm_up(progress=False)
+
+
+@pytest.fixture(scope="session")
+def reproduce_quick(tmp_path_factory) -> dict:
+    """``clustersync reproduce --quick`` run once for the session (in-process, ~60 s).
+
+    Keys: ``rc``, ``stdout``, ``stderr`` (the command's), ``out`` (its ``--out``; ``--docs``
+    is ``out / "docs"``), ``paths`` (what :func:`clustersync.report.reproduce` returned,
+    ``None`` if it was not reached), ``md`` (report.md) and ``csv`` (results.csv as a
+    DataFrame), both ``None`` when not written.
+    """
+    import pandas as pd
+
+    from clustersync import report
+
+    out = tmp_path_factory.mktemp("reproduce")
+    returned = []
+    real = report.reproduce
+
+    def spy(*args, **kwargs):
+        paths = real(*args, **kwargs)
+        returned.append(paths)
+        return paths
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(report, "reproduce", spy)
+        rc, stdout, stderr = cli("reproduce", "--quick", "--no-progress", "--out", out,
+                                 "--docs", out / "docs")
+    md, csv = out / "report.md", out / "results.csv"
+    return {"rc": rc, "out": out, "stdout": stdout, "stderr": stderr,
+            "paths": returned[0] if returned else None,
+            "md": md.read_text(encoding="utf-8") if md.is_file() else None,
+            "csv": pd.read_csv(csv) if csv.is_file() else None}
+
+
+@pytest.fixture(scope="session")
+def s6_kicked():
+    """S6 cut to 20 s with its kick (robot 2, dx = 0.15, dy = 0.10) moved to t = 10 s:
+    three robots, recorded. Shared read-only: do not modify the result."""
+    from clustersync.sim import simulate
+
+    return simulate(sc("s6", duration=20, disturbances__0__time=10.0))
+
+
+@pytest.fixture
+def no_ffmpeg(monkeypatch):
+    """imageio-ffmpeg finds no ffmpeg binary (the GIF fallback of videos)."""
+    import imageio_ffmpeg
+
+    def missing():
+        raise RuntimeError("no ffmpeg here")
+
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", missing)

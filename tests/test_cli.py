@@ -3,20 +3,18 @@
 Commands are run in-process through :func:`clustersync.cli.main` (fast), except two calls of
 the installed console script at the end, which prove the entry point works. Runs are kept
 short (20 s of simulated time, 40 s for ``reproduce --quick``); a command whose output
-several tests read runs once per module.
+several tests read runs once per module (``reproduce --quick`` once per session: the
+``reproduce_quick`` fixture of tests/conftest.py, shared with tests/test_outputs.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
 from dataclasses import replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -36,37 +34,18 @@ from clustersync.scenario import (
     with_overrides,
 )
 
-from conftest import assert_clean_error, cli
+from conftest import (
+    SHIPPED,
+    SHORT_DEFAULT,
+    assert_clean_error,
+    assert_png,
+    assert_svg,
+    cli,
+    strict_json,
+)
 
 DATA = Path(__file__).parent / "data"
 BROKEN = sorted((DATA / "broken").glob("*.toml"))
-SHIPPED = sorted(Path(p.name).stem for p in
-                 resources.files("clustersync").joinpath("scenarios").iterdir()
-                 if p.name.endswith(".toml"))
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-SVG_TAG = "{http://www.w3.org/2000/svg}svg"
-# the default scenario shortened to 20 s; its kick (t = 60 s) is moved inside the run
-SHORT_DEFAULT = ["--set", "duration=20", "--set", "disturbances.0.time=10"]
-
-
-def assert_png(path: Path, min_bytes: int = 10_000) -> None:
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC, path
-    assert len(data) > min_bytes, (path, len(data))
-    with Image.open(path) as im:
-        im.verify()
-
-
-def assert_svg(path: Path) -> None:
-    assert ET.parse(path).getroot().tag == SVG_TAG, path
-
-
-def strict_json(path: Path) -> dict:
-    """Parse JSON refusing NaN / Infinity (not JSON, although Python writes them)."""
-    def refuse(token):
-        raise AssertionError(f"{path.name}: non-standard JSON constant {token}")
-
-    return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
 
 
 def table_rows(stdout: str, first_words) -> dict[str, list[str]]:
@@ -321,15 +300,9 @@ def test_run_video_is_a_playable_mp4(tmp_path):
     assert not list(out.glob("*.png"))
 
 
-def test_video_falls_back_to_a_gif_without_ffmpeg(tmp_path, monkeypatch):
+def test_video_falls_back_to_a_gif_without_ffmpeg(tmp_path, no_ffmpeg):
     """`[outputs] video = true` in the file writes the animation without --video; with no
     ffmpeg it is an animated GIF."""
-    import imageio_ffmpeg
-
-    def no_ffmpeg():
-        raise RuntimeError("no ffmpeg here")
-
-    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", no_ffmpeg)
     path = tmp_path / "video.toml"
     path.write_text('name = "gif"\nduration = 20.0\n[outputs]\nfigures = false\nvideo = true\n',
                     encoding="utf-8")
@@ -483,22 +456,15 @@ def test_gains_map_bad_grid_is_a_clean_error(tmp_path):
 # reproduce
 
 
-@pytest.fixture(scope="module")
-def reproduce_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    rc, stdout, stderr = cli("reproduce", "--quick", "--out", out, "--docs", out / "docs",
-                             "--no-progress")
-    return {"rc": rc, "out": out, "stdout": stdout, "stderr": stderr}
-
-
-def test_reproduce_quick_writes_the_report(reproduce_run):
-    assert reproduce_run["rc"] == 0, reproduce_run["stderr"]
-    out = reproduce_run["out"]
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
+def test_reproduce_quick_writes_the_report(reproduce_quick):
+    assert reproduce_quick["rc"] == 0, reproduce_quick["stderr"]
+    out = reproduce_quick["out"]
     files = [out / "report.md", out / "report.html", out / "results.csv",
              out / "docs" / "results.md"]
     for f in files:
         assert f.is_file(), f
-        assert f"wrote {f}" in reproduce_run["stdout"]
+        assert f"wrote {f}" in reproduce_quick["stdout"]
     md = (out / "report.md").read_text(encoding="utf-8")
     assert (out / "docs" / "results.md").read_text(encoding="utf-8") == md
     assert md.startswith("# clustersync: reproducing")
@@ -513,8 +479,9 @@ def test_reproduce_quick_writes_the_report(reproduce_run):
             "converged"} <= set(results.columns)
 
 
-def test_reproduce_figures_referenced_by_the_markdown_exist(reproduce_run):
-    out = reproduce_run["out"]
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
+def test_reproduce_figures_referenced_by_the_markdown_exist(reproduce_quick):
+    out = reproduce_quick["out"]
     md = (out / "report.md").read_text(encoding="utf-8")
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert len(refs) >= 5
@@ -662,6 +629,7 @@ def _console_script() -> str:
     return str(exe)
 
 
+@pytest.mark.slow  # a fresh interpreter (seconds; 120 s when numba recompiles)
 def test_console_script_scenarios():
     proc = subprocess.run([_console_script(), "scenarios"], capture_output=True, text=True,
                           timeout=120, check=False)
@@ -670,6 +638,7 @@ def test_console_script_scenarios():
         assert re.search(rf"^{re.escape(name)}\s", proc.stdout, re.M), name
 
 
+@pytest.mark.slow  # a fresh interpreter (seconds; 120 s when numba recompiles)
 def test_console_script_broken_file_exits_2_without_traceback():
     path = DATA / "broken" / "missing_robot.toml"
     proc = subprocess.run([_console_script(), "run", str(path)], capture_output=True,

@@ -24,15 +24,17 @@ from clustersync.render import animate
 from clustersync.scenario import load_scenario, with_overrides
 from clustersync.sim import simulate
 
+from conftest import sc, step_index
+
 KICK_TIME = 10.0
 
 
 @pytest.fixture(scope="module")
-def kicked():
+def kicked(s6_kicked):
     """S6 cut to 20 s with its kick (robot 2, dx = 0.15, dy = 0.10) moved to t = 10 s."""
-    s = with_overrides(load_scenario("s6"),
-                       {"duration": 20, "disturbances.0.time": KICK_TIME})
-    return simulate(s)
+    (kick,) = s6_kicked.scenarios[0].disturbances
+    assert kick.time == KICK_TIME
+    return s6_kicked
 
 
 def _kick_spec(res):
@@ -49,7 +51,7 @@ def test_kick_displacement_is_where_the_robot_jumped(kicked):
     kick = _kick_spec(kicked)
     ((t, i, before, after),) = kick_displacements(kicked)
     assert t == KICK_TIME and i == kick.robot - 1
-    k = round(KICK_TIME / kicked.dt)
+    k = step_index(KICK_TIME, kicked.dt)
     np.testing.assert_array_equal(after, kicked.poses[0, k, i, :2])
     np.testing.assert_allclose(after - before, (kick.dx, kick.dy), atol=1e-12)
     # independent of the engine's timing rule: the recorded path jumps by (dx, dy) there
@@ -73,7 +75,7 @@ def test_paths_plot_marks_the_kick_with_an_arrow(kicked):
 
 
 def test_paths_plot_without_kicks_has_no_kick_mark():
-    res = simulate(with_overrides(load_scenario("s1"), {"duration": 5}))
+    res = simulate(sc("s1", duration=5))
     assert kick_displacements(res) == []
     ax = plot_paths(res).axes[0]
     assert not [a for a in ax.texts if a.get_text().startswith("kick")]
@@ -187,14 +189,9 @@ def test_animate_shows_frame_progress_only_when_asked(kicked, tmp_path, capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_animate_falls_back_to_gif(kicked, tmp_path, monkeypatch, capsys):
-    import imageio_ffmpeg
+def test_animate_falls_back_to_gif(kicked, tmp_path, no_ffmpeg, capsys):
     from PIL import Image
 
-    def no_ffmpeg():
-        raise RuntimeError("no ffmpeg")
-
-    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", no_ffmpeg)
     path = animate(kicked, tmp_path / "a", fps=5, progress=False)
     assert path.suffix == ".gif"
     with Image.open(path) as im:

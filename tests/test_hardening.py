@@ -21,10 +21,7 @@ from clustersync.robots import BURGER, saturate
 from clustersync.scenario import ScenarioError, load_scenario, scenario_from_dict, with_overrides
 from clustersync.stability import certify_gains, straight_time
 
-from conftest import assert_clean_error, cli
-
-SHORT = ["--set", "duration=20", "--set", "disturbances.0.time=10"]
-
+from conftest import SHORT_DEFAULT, assert_clean_error, cli
 
 # ---------------------------------------------------------------------------------------
 # uncaught exceptions → one error line, exit 2
@@ -86,13 +83,13 @@ def test_a_recording_larger_than_memory_is_refused_before_it_runs(tmp_path):
 def test_out_naming_a_file_is_refused_before_simulating(tmp_path):
     f = tmp_path / "taken"
     f.write_text("x")
-    for argv in (["run", *SHORT], ["compare", "s1", "--set", "controller.mu_bar=0,-0.3"],
+    for argv in (["run", *SHORT_DEFAULT], ["compare", "s1", "--set", "controller.mu_bar=0,-0.3"],
                  ["gains", "--map"], ["reproduce", "--quick"]):
         rc, out, err = cli(*argv, "--no-progress", "--out", f)
         assert_clean_error(rc, err, "--out", "not a directory")
         assert out == "", argv  # nothing ran, nothing printed
     long = tmp_path / ("x" * 300)
-    rc, out, err = cli("run", *SHORT, "--out", long)
+    rc, out, err = cli("run", *SHORT_DEFAULT, "--out", long)
     assert_clean_error(rc, err, "--out", "File name too long")
     assert out == ""
 

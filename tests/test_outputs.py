@@ -1,7 +1,9 @@
 """Outputs of a simulation: the time-series table, the metrics table, figures, run
 directories and the reproduction report.
 
-Simulations are short (20 s) and run once per module; the report is the ``quick`` one.
+Simulations are short (20 s) and run once per module; the report is the ``quick`` one, run
+once per session (the ``reproduce_quick`` fixture of tests/conftest.py, shared with
+tests/test_cli.py).
 """
 
 from __future__ import annotations
@@ -9,15 +11,12 @@ from __future__ import annotations
 import json
 import math
 import re
-import xml.etree.ElementTree as ET
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from matplotlib.figure import Figure
-from PIL import Image
 
 from clustersync.errors import RangeError
 from clustersync.io import write_run
@@ -30,41 +29,24 @@ from clustersync.plotting import (
     save_figures,
 )
 from clustersync.render import animate
-from clustersync.report import cases, reproduce
-from clustersync.scenario import load_scenario, with_overrides
+from clustersync.report import cases
+from clustersync.scenario import load_scenario
 from clustersync.sim import simulate
 from clustersync.stability import certify_gains
 from clustersync.trajectories import check_feasibility
 
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-SVG_TAG = "{http://www.w3.org/2000/svg}svg"
+from conftest import assert_png, assert_svg, sc
 
 
 def short(name: str, **overrides) -> object:
     """A shipped scenario cut to 20 s (``a__b`` keyword = dotted path ``a.b``)."""
-    over = {"duration": 20, **{k.replace("__", "."): v for k, v in overrides.items()}}
-    return with_overrides(load_scenario(name), over)
-
-
-def assert_png(path: Path, min_bytes: int = 10_000) -> None:
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC, path
-    assert len(data) > min_bytes, (path, len(data))
-    with Image.open(path) as im:
-        im.verify()
-    with Image.open(path) as im:
-        assert im.format == "PNG"
-        assert min(im.size) > 100
-
-
-def assert_svg(path: Path) -> None:
-    assert ET.parse(path).getroot().tag == SVG_TAG, path
+    return sc(name, **{"duration": 20, **overrides})
 
 
 @pytest.fixture(scope="module")
-def tri():
+def tri(s6_kicked):
     """S6 with its kick moved to t = 10 s: three robots, recorded."""
-    return simulate(short("s6", disturbances__0__time=10))
+    return s6_kicked
 
 
 @pytest.fixture(scope="module")
@@ -179,6 +161,7 @@ def test_metrics_table_one_row_per_run(batch, tri):
 # figures
 
 
+@pytest.mark.slow  # ~5 s: every figure, twice
 @pytest.mark.parametrize("which", ["tri", "pair"])
 def test_every_figure_saves_as_png_and_svg(which, request, tmp_path):
     res = request.getfixturevalue(which)
@@ -343,12 +326,10 @@ def test_write_run_round_trips_degree_headings(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report")
-    paths = reproduce(out, docs=out / "docs", quick=True, progress=False)
-    md = (out / "report.md").read_text(encoding="utf-8")
-    return {"out": out, "paths": paths, "md": md,
-            "csv": pd.read_csv(out / "results.csv")}
+def report(reproduce_quick):
+    """The quick report (``clustersync reproduce --quick``, run once per session)."""
+    assert reproduce_quick["rc"] == 0, reproduce_quick["stderr"]
+    return reproduce_quick
 
 
 CLAIM_SECTIONS = (
@@ -378,6 +359,7 @@ def md_tables(md: str) -> list[tuple[list[str], list[list[str]]]]:
     return out
 
 
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
 def test_report_returns_what_it_wrote(report):
     out = report["out"]
     assert report["paths"] == [out / "report.md", out / "report.html", out / "results.csv",
@@ -386,6 +368,7 @@ def test_report_returns_what_it_wrote(report):
         assert p.is_file()
 
 
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
 def test_report_mentions_every_claim_section(report):
     md = report["md"]
     positions = [md.find(h + "\n") for h in CLAIM_SECTIONS]
@@ -396,6 +379,7 @@ def test_report_mentions_every_claim_section(report):
     assert f"{len(cases(quick=True))} closed-loop runs of 40 s" in md
 
 
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
 def test_report_has_no_placeholder_numbers(report):
     md = report["md"]
     assert not re.search(r"\b(nan|inf)\b", md, re.I)
@@ -413,6 +397,7 @@ def test_report_has_no_placeholder_numbers(report):
     assert not re.search(r"(?<![\w)])–(?![\w(])", prose), "a NaN printed as '–' in the text"
 
 
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
 def test_report_numbers_come_from_the_runs(report):
     md, csv = report["md"], report["csv"]
     # "All runs" table: one row per case, the csv's numbers
@@ -437,6 +422,7 @@ def test_report_numbers_come_from_the_runs(report):
     assert "The certificate says FAIL" in md
 
 
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
 def test_report_figures_exist_in_out_and_docs(report):
     out, md = report["out"], report["md"]
     refs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)

@@ -39,33 +39,18 @@ from clustersync.robots import BURGER, WAFFLE_PI, RobotParams, unicycle_step
 from clustersync.scenario import (
     PhysicsSpec,
     ScenarioError,
-    load_scenario,
     scenario_from_dict,
     with_overrides,
 )
 from clustersync.sim import simulate
 
+from conftest import results_equal, sc, step_index
+
 POS = [0, 1, 2, 6, 7, 8]  # position part of a 9-vector e_c
-
-
-def sc(name: str, **overrides):
-    s = load_scenario(name)
-    if overrides:
-        s = with_overrides(s, {k.replace("__", "."): v for k, v in overrides.items()})
-    return s
 
 
 def phys(name: str, **overrides):
     return sc(name, plant="mujoco", **overrides)
-
-
-def same(a, b) -> bool:
-    """Every recorded array and metric identical."""
-    return (np.array_equal(a.poses, b.poses) and np.array_equal(a.measured, b.measured)
-            and all(np.array_equal(x, y) for x, y in zip(a.diagnostics, b.diagnostics,
-                                                          strict=True))
-            and all(np.array_equal(list(x.values()), list(y.values()), equal_nan=True)
-                    for x, y in zip(a.metrics, b.metrics, strict=True)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -135,6 +120,7 @@ def converge_runs():
     return {n: (ph.run(i), kin.metrics[i]) for i, n in enumerate(names)}
 
 
+@pytest.mark.slow  # ~20 s: four 150 s MuJoCo runs
 @pytest.mark.parametrize("name", ["s1", "s2", "s3", "s4"])
 def test_s1_to_s4_converge_under_physics(converge_runs, name):
     r, kin = converge_runs[name]
@@ -154,11 +140,12 @@ def test_s1_to_s4_converge_under_physics(converge_runs, name):
                        f"{kin['tracking_iae']:.3f}"
 
 
+@pytest.mark.slow  # ~10 s: a 150 s MuJoCo run
 def test_the_kick_scenario_recovers_under_physics():
     r = simulate(phys("s6"))
     kin = simulate(sc("s6"), record=False).metrics[0]
     m = r.metrics[0]
-    k = round(60.0 / r.dt)
+    k = step_index(60.0, r.dt)
     tr = np.sqrt((r.diagnostics.e[0] ** 2).sum(axis=(-1, -2)))
     assert tr[k - 1] < 0.02 and tr[k] > 0.15  # settled, then kicked by 0.18 m
     assert m["converged"] == 1.0 and m["diverged"] == 0.0
@@ -166,12 +153,13 @@ def test_the_kick_scenario_recovers_under_physics():
     assert m["tracking_settling_time"] < 180.0  # recovered within 120 s of the kick
 
 
+@pytest.mark.slow  # ~5 s: an 80 s MuJoCo run
 def test_a_blocked_robot_is_held_still():
     s = phys("blocked", duration=80.0)
     b = s.disturbances[0]
     r = simulate(s)
     i = b.robot - 1
-    k0, k1 = round(b.start / r.dt) + 1, round(b.end / r.dt)
+    k0, k1 = step_index(b.start, r.dt) + 1, step_index(b.end, r.dt)
     held = r.poses[0, k0:k1, i]
     assert np.ptp(held, axis=0).max() < 1e-6  # held still, by hand
     assert np.ptp(r.poses[0, k0:k1, (i + 1) % 3, :2], axis=0).max() > 0.1  # the others move
@@ -183,7 +171,7 @@ def test_slip_with_factor_one_changes_nothing():
     slip = with_overrides(base, {"disturbances": [
         {"type": "slip", "robot": 1, "start": 1.0, "end": 3.0, "wheel": "left",
          "factor": 1.0}]})
-    assert same(simulate(base), simulate(slip))
+    assert results_equal(simulate(base), simulate(slip))
     half = with_overrides(slip, {"disturbances.0.factor": 0.5})
     assert not np.array_equal(simulate(half).poses, simulate(base).poses)
 
@@ -194,7 +182,7 @@ def test_additive_velocity_and_motor_lag_act_on_the_bodies():
         {"type": "velocity", "robot": 1, "start": 1.0, "end": 3.0, "vx": 0.05, "vy": 0.0,
          "omega": 0.0}]}))
     ref = simulate(base)
-    k = round(1.0 / ref.dt)
+    k = step_index(1.0, ref.dt)
     np.testing.assert_array_equal(drift.poses[0, :k + 1], ref.poses[0, :k + 1])
     dx = drift.poses[0, -1, 0, 0] - ref.poses[0, -1, 0, 0]
     assert 0.02 < dx < 0.1  # pushed along +x, the controller pulling back
@@ -244,6 +232,7 @@ def test_capture_between_control_instants_samples_the_physics_steps():
 # results on both plants, reproducibility
 
 
+@pytest.mark.slow  # ~6 s
 def test_both_plants_write_comparable_result_directories(tmp_path):
     kin_s = sc("s1", duration=20.0)
     ph_s = dataclasses.replace(kin_s, plant="mujoco")
@@ -268,7 +257,7 @@ def test_both_plants_write_comparable_result_directories(tmp_path):
 def test_physics_runs_are_seeded_and_reproducible():
     s = phys("noisy-mocap", duration=8.0)
     one, two = simulate(s), simulate(s)
-    assert same(one, two)
+    assert results_equal(one, two)
     other = simulate(s, seeds=[s.seed + 1])
     assert not np.array_equal(one.measured, other.measured)
     assert not np.array_equal(one.poses, other.poses)  # the noise reaches the plant
@@ -277,9 +266,9 @@ def test_physics_runs_are_seeded_and_reproducible():
 def test_a_mixed_batch_runs_each_scenario_on_its_own_plant():
     k, p = sc("s1", duration=3.0), phys("s1", duration=3.0)
     mixed = simulate([p, k, p])
-    assert same(mixed.run(1), simulate(k))
-    assert same(mixed.run(0), simulate_physics(p))
-    assert same(mixed.run(2), mixed.run(0))
+    assert results_equal(mixed.run(1), simulate(k))
+    assert results_equal(mixed.run(0), simulate_physics(p))
+    assert results_equal(mixed.run(2), mixed.run(0))
     assert [s.plant for s in mixed.scenarios] == ["mujoco", "kinematic", "mujoco"]
     metrics_only = simulate([p, k], record=False)
     assert metrics_only.poses is None

@@ -6,8 +6,6 @@ import dataclasses
 import inspect
 import math
 import tomllib
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,14 +37,14 @@ from clustersync.scenario import (
 )
 from clustersync.trajectories import paper_trajectory, robot_references
 
-SHIPPED_DIR = resources.files("clustersync").joinpath("scenarios")
-SHIPPED = sorted(Path(p.name).stem for p in SHIPPED_DIR.iterdir() if p.name.endswith(".toml"))
+from conftest import SCENARIOS_DIR, SHIPPED
+
 EXPECTED = ["blocked", "far-start", "noisy-mocap", "pair", "paper",
             "s1", "s2", "s3", "s4", "s5", "s6"]
 
 
 def shipped_text(name: str) -> str:
-    return SHIPPED_DIR.joinpath(f"{name}.toml").read_text(encoding="utf-8")
+    return SCENARIOS_DIR.joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
 # ---------------------------------------------------------------------------------------
@@ -69,7 +67,7 @@ def test_every_shipped_scenario_loads_and_is_documented(name):
     assert text.lstrip().startswith("#"), f"{name}.toml has no leading comment"
     # perturbation scenarios run longer so modes A and B both recover in the run
     assert s.duration == (240.0 if name in ("s6", "blocked") else 150.0)
-    assert load_scenario(SHIPPED_DIR.joinpath(f"{name}.toml")) == s  # by path too
+    assert load_scenario(SCENARIOS_DIR.joinpath(f"{name}.toml")) == s  # by path too
     s.trajectory_object()
     assert s.initial_poses().shape == (s.robots.count, 3)
     s.controller.config(s.robots.count, s.robot())

@@ -8,8 +8,6 @@ kill the command between two chunks). Every Dask scheduler, worker and dashboard
 
 from __future__ import annotations
 
-import contextlib
-import io
 import itertools
 import json
 import math
@@ -19,16 +17,13 @@ import subprocess
 import sys
 import time
 import tomllib
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from PIL import Image
 
 import clustersync.sim
-from clustersync.cli import main
 from clustersync.metrics import metric_names
 from clustersync.scenario import (
     DEFAULT_INITIAL_OFFSET,
@@ -45,40 +40,17 @@ from clustersync.sweep import (
     run_sweep,
 )
 
+from conftest import assert_clean_error, assert_png, assert_svg, cli
+
 SWEEPS = Path(__file__).parent / "data" / "sweeps"
 EXECUTORS = SWEEPS / "executors.toml"
 RESUME = SWEEPS / "resume.toml"
 DURATIONS = SWEEPS / "durations.toml"
 CLI = Path(sys.executable).with_name("clustersync")
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-SVG_TAG = "{http://www.w3.org/2000/svg}svg"
 FIGURE_FILES = {f"{k}.{e}" for k in ("heatmap", "convergence", "distributions")
                 for e in ("png", "svg")}
 # a tiny valid sweep: prepended to the one-off variants below
 TINY = 'name = "tiny"\nbase = "s1"\n[overrides]\nduration = 3.0\n'
-
-
-def cli(*args: object) -> tuple[int, str, str]:
-    """``clustersync ARGS`` in-process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main([str(a) for a in args])
-        except SystemExit as exc:  # argparse's own exits
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
-
-
-def assert_clean_error(rc: int, err: str, *words: str) -> str:
-    """Exit code 2 and exactly one stderr line ``error: ...`` containing ``words``."""
-    assert rc == 2, err
-    assert "Traceback" not in err
-    lines = err.splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: "), err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-    return lines[0]
 
 
 def write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
@@ -96,19 +68,6 @@ def assert_same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
     assert list(a.columns) == list(b.columns)
     assert list(a.dtypes) == list(b.dtypes)
     assert a.equals(b), a.compare(b)
-
-
-def assert_png(path: Path) -> None:
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC, path
-    with Image.open(path) as im:
-        im.verify()
-    with Image.open(path) as im:
-        assert min(im.size) >= 200, (path, im.size)
-
-
-def assert_svg(path: Path) -> None:
-    assert ET.parse(path).getroot().tag == SVG_TAG, path
 
 
 def loopback(address: str) -> bool:
@@ -152,6 +111,7 @@ def test_rerun_of_a_finished_sweep_skips_every_chunk(reference, tmp_path):
     assert_same_rows(rows(again.table), table)
 
 
+@pytest.mark.slow  # > 5 s: a pool of 2 processes
 def test_local_processes_match_in_process(reference, tmp_path, monkeypatch):
     import concurrent.futures
 
@@ -489,14 +449,14 @@ def test_figures_without_a_second_field_and_by_default(tmp_path):
     res = run_sweep(one, tmp_path / "one", workers=1, progress=False)
     assert set(res.figures) == {"distributions.png", "distributions.svg"}
     assert not (tmp_path / "one" / "heatmap.png").exists()
-    assert_png(tmp_path / "one" / "distributions.png")
+    assert_png(tmp_path / "one" / "distributions.png", min_bytes=0, min_side=200)
     assert_svg(tmp_path / "one" / "distributions.svg")
     # two fields without a [summary]: a heatmap of the first two fields anyway
     two = load_sweep(write(tmp_path, TINY + '[grid]\n"controller.k" = [0.8, 1.2]\n'
                            '"controller.mu_bar" = [-0.3, 0.0]\n', "two.toml"))
     res = run_sweep(two, tmp_path / "two", workers=1, progress=False)
     assert set(res.figures) == FIGURE_FILES
-    assert_png(tmp_path / "two" / "heatmap.png")
+    assert_png(tmp_path / "two" / "heatmap.png", min_bytes=0, min_side=200)
     # figures=False writes none
     res = run_sweep(two, tmp_path / "none", workers=1, progress=False, figures=False)
     assert res.figures == {} and not list((tmp_path / "none").glob("*.png"))
