@@ -8,6 +8,7 @@ results, honest flags and commands within the robot's limits. ``benchmarks/fuzz.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 
 import pytest
@@ -19,6 +20,7 @@ import scenario_fuzz as F
 from clustersync.scenario import ScenarioError, scenario_from_dict
 
 
+@pytest.mark.slow  # 2-3 s: 400 generated scenarios, each checked against the contract
 @settings(max_examples=400, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), p_bad=st.sampled_from([0.0, 0.02, 0.2]))
 def test_generated_scenarios_keep_the_contract(seed, p_bad):
@@ -53,10 +55,7 @@ def test_the_contract_checker_catches_a_lie(monkeypatch):
     real = M.finalize
 
     def lying(acc, dt, duration):
-        out = real(acc, dt, duration)
-        out["converged"] = 1.0
-        out["diverged"] = 0.0
-        return out
+        return dataclasses.replace(real(acc, dt, duration), converged=True, diverged=False)
 
     monkeypatch.setattr(M, "finalize", lying)  # results calls M.finalize at run time
     s = scenario_from_dict({"duration": 2.0})  # 2 s: far from converged
