@@ -47,20 +47,6 @@ _UNDERLINED_LOOKALIKE = re.compile(r"(Parameters?|Params|Arguments|Args|Returns?
 # _defects(). This list must only ever SHRINK: fix the docstring, then delete its entry
 # (the test fails on an entry that is no longer a defect). Never add to it.
 KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
-    # engine became public in the move; its docstrings come with the stage kernels
-    "clustersync.engine.EngineState": (
-        "documents fields [], the class has ['poses', 'wheels', 'measured', 'next_capture', "
-        "'ctrl', 'ctrl_next', 'cmd', 'cmd_ring', 'history', 'cd', 'acc']",
-    ),
-    "clustersync.engine.account_step": (
-        "no Parameters section (signature: b, d, t, dt, st, D, P, sig, ws, acc)",
-    ),
-    "clustersync.engine.advance_parallel": ("no docstring",),
-    "clustersync.engine.advance_serial": ("no docstring",),
-    "clustersync.engine.run_steps": (
-        "no Parameters section (signature: b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, "
-        "sensing, dists, delay, key, st, D, record, rec_poses, rec_measured, sig, ws)",
-    ),
     "clustersync.angles.wrap": (
         "no Parameters section (signature: a)",
         "no Returns (or Yields) section",
@@ -108,14 +94,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.controllers.state_size": (
         "no Parameters section (signature: n)",
         "no Returns (or Yields) section",
-    ),
-    "clustersync.controllers.step_kernel": (
-        ("Parameters: malformed entry '(value, first, second derivative); P : ControllerParams; "
-         "state, new_state : (B, 5n);' (expected 'name : type')"),
-        ("Parameters: malformed entry 'single step, b + B·k when recording step k); ws : "
-         "Workspace.' (expected 'name : type')"),
-        ("Parameters lists ['b', 'poses', 'cmd'], signature has ['b', 'poses', 'cd', 'P', "
-         "'state', 'new_state', 'cmd', 'D', 'd', 'ws']"),
     ),
     "clustersync.gains.Gains.cluster_gains": (
         "no Parameters section (signature: n)",
@@ -803,15 +781,8 @@ def _signatures(modname: str):
 
 
 # Public callables that take **kwargs to forward them, each with a call that must reject a
-# misspelled option. Known gap (src): simulate_mixed drops its **kinematic_options unread
-# when every scenario of the batch is plant = "mujoco", so there a typo is ignored.
-def _simulate_mixed_s1(**kw):
-    from clustersync.physics import simulate_mixed
-
-    return simulate_mixed([clustersync.load_scenario("s1")], **kw)
-
-
-FORWARDS_KEYWORDS = {"clustersync.physics.driver.simulate_mixed": _simulate_mixed_s1}
+# misspelled option (none today: the plant registry of clustersync.sim replaced the one).
+FORWARDS_KEYWORDS: dict = {}
 
 
 def test_no_public_callable_swallows_unknown_keywords():
@@ -821,11 +792,6 @@ def test_no_public_callable_swallows_unknown_keywords():
                          if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())})
     assert swallowing == sorted(FORWARDS_KEYWORDS), f"take **kwargs: {swallowing}"
 
-
-@pytest.mark.parametrize("qual", sorted(FORWARDS_KEYWORDS))
-def test_forwarded_keywords_are_still_checked(qual):
-    with pytest.raises(TypeError, match="unexpected keyword argument 'paralel'"):
-        FORWARDS_KEYWORDS[qual](paralel=True)
 
 
 @pytest.mark.parametrize("modname", MODULES)

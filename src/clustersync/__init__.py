@@ -30,9 +30,9 @@ message names the argument, the expected shape or range, and the value received.
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
+from ._version import __version__ as __version__
 from .angles import angle_difference, wrap_angle
 from .controllers import (
     ControllerConfig,
@@ -101,11 +101,6 @@ from .trajectories import (
     straight_line,
     time_varying_shape,
 )
-
-try:
-    __version__ = version("clustersync")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
 
 # clustersync.hardware (the bag reader, the bridge) costs ~0.4 s to import: loaded on use.
 _LAZY = {"read_bag": "clustersync.hardware.bag"}

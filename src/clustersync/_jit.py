@@ -81,7 +81,7 @@ def kernel(fn=None, **options):
 
 
 # ---------------------------------------------------------------------------------------
-# the first-run compile notice (issue 9): a cold cache costs ~45 s of silence otherwise
+# the first-run compile notice: a cold cache costs ~45 s of silence otherwise
 
 KERNELS: list[Dispatcher] = []  # every dispatcher made by :func:`kernel`, in import order
 _KERNEL_IDS: set[int] = set()  # their ids: tells our compiles from numba's internal ones
@@ -168,13 +168,13 @@ def _reachable(roots: Iterable[object]) -> list[Dispatcher]:
     return found
 
 
-def cold_kernels(roots: Iterable[object] | None = None, parallel: bool = False) -> list[str]:
+def cold_kernels(roots: Iterable[object], parallel: bool = False) -> list[str]:
     """Kernels a simulation would compile now: no usable on-disk cache entry.
 
     Parameters
     ----------
-    roots : iterable, optional
-        Entry points (package functions or kernels); default :func:`clustersync.sim.simulate`.
+    roots : iterable
+        Entry points (package functions or kernels), e.g. :func:`clustersync.sim.simulate`.
     parallel : bool
         Count the ``parallel=True`` kernels (batches of ≥ 64 runs use them).
 
@@ -183,10 +183,6 @@ def cold_kernels(roots: Iterable[object] | None = None, parallel: bool = False) 
     list of str
         ``"module.function"`` of each cold kernel; empty when the cache is warm.
     """
-    if roots is None:
-        from .sim import simulate
-
-        roots = [simulate]
     return [_name(d) for d in _reachable(roots)
             if (parallel or not d.targetoptions.get("parallel")) and not is_cached(d)]
 

@@ -69,17 +69,6 @@ def as_cluster(value: Any, name: str = "c", n: int | None = None) -> np.ndarray:
     return arr
 
 
-def as_shape(value: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """Validate an array whose trailing axes must equal ``shape`` (leading axes: batch)."""
-    arr = as_float_array(value, name)
-    k = len(shape)
-    if arr.ndim < k or tuple(arr.shape[arr.ndim - k :]) != tuple(shape):
-        want = "(..., " + ", ".join(str(s) for s in shape) + ")" if k else "(...)"
-        raise ShapeError(f"{name}: expected shape {want}, got shape {arr.shape}")
-    require_finite(arr, name)
-    return arr
-
-
 def positive(value: Any, name: str, *, allow_zero: bool = False) -> float:
     """Validate a finite scalar ``> 0`` (or ``>= 0``) and return it as float."""
     try:

@@ -20,14 +20,13 @@ from . import engine as E
 from . import metrics as M
 from .controllers import (
     Diagnostics,
-    controller_init,
+    _init_flat,
     empty_diagnostics,
     stack_params,
     state_size,
 )
-from .errors import ChiralityError, RangeError
+from .errors import RangeError
 from .gains import N_POSITION_VARS
-from .kinematics import cluster_forward
 from .scenario import BlockSpec, KickSpec, Scenario, SlipSpec, VelocitySpec
 
 LAG_SUBSTEP = 0.002  # s: plant substep when a motor lag is simulated
@@ -209,14 +208,31 @@ def _disturbance_rows(s: Scenario) -> list[list[float]]:
     return rows
 
 
-def _check_chirality(s: Scenario, poses: np.ndarray) -> None:
-    if s.controller.signed_beta or poses.shape[0] != 3:
-        return
-    if cluster_forward(poses)[8] < 0:
-        raise ChiralityError(
-            f"{s.name}: the robots start in clockwise order 1→2→3 but controller.signed_beta "
-            "= false (the paper's unsigned β) only handles counter-clockwise formations; "
-            "renumber the robots or set signed_beta = true")
+def history_length(scenarios: Sequence[Scenario], dt: float, n_sub: np.ndarray) -> int:
+    """Plant substeps the engine keeps so that capture can sample the pose in the past.
+
+    The sensing model reads the pose up to latency + one capture period + two control
+    periods back; every plant (kinematic or MuJoCo) sizes its history with this.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The batch (their latencies and capture rates).
+    dt : float
+        Control period (s).
+    n_sub : ndarray of int64, shape (B,)
+        Plant substeps per control step of each run.
+
+    Returns
+    -------
+    int
+        Length of the substep history ring.
+    """
+    nmax = int(np.max(n_sub))
+    max_latency = max(s.sensing.latency for s in scenarios)
+    max_capture = max(1.0 / (s.sensing.capture_rate_hz or s.controller.rate_hz)
+                      for s in scenarios)
+    return math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
 
 
 def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = None
@@ -238,8 +254,8 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     ------
     RangeError
         Empty batch, mismatched robot count / rate / duration, or wrong number of seeds.
-    ChiralityError
-        A clockwise start with ``controller.signed_beta = false``.
+        (A clockwise start with ``controller.signed_beta = false`` never gets here: the
+        :class:`~clustersync.scenario.Scenario` refuses it when it is built.)
     """
     scen = tuple(scenarios)
     if not scen:
@@ -294,12 +310,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                 "applies commands at control instants")
     delay = np.array([round(x) for x in steps], dtype=np.int64)
     poses = np.stack([s.initial_poses() for s in scen])
-    for s, p in zip(scen, poses, strict=True):
-        _check_chirality(s, p)
-    max_latency = max(s.sensing.latency for s in scen)
-    max_capture = float(sensing[:, E.S_CAPTURE_PERIOD].max())
-    nmax = int(n_sub.max())
-    history = math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
+    history = history_length(scen, dt, n_sub)
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, stack_params(configs),
                          plant, sensing, dists, delay,
                          np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
@@ -321,11 +332,10 @@ def new_state(batch: CompiledBatch, record_rows: int) -> tuple[E.EngineState, Di
     """
     B, n = len(batch.scenarios), batch.n
     m = N_POSITION_VARS[n]
-    cfg0 = batch.scenarios[0].controller.config(n, batch.scenarios[0].robot())
     st = E.EngineState(
         poses=batch.initial_poses.copy(), wheels=np.zeros((B, n, 2)),
         measured=batch.initial_poses.copy(), next_capture=np.zeros(B, dtype=np.int64),
-        ctrl=controller_init(batch.initial_poses, cfg0), ctrl_next=np.zeros((B, state_size(n))),
+        ctrl=_init_flat(batch.initial_poses, n), ctrl_next=np.zeros((B, state_size(n))),
         cmd=np.zeros((B, n, 2)), cmd_ring=np.zeros((B, batch.ring_len, n, 2)),
         history=np.zeros((B, batch.history_len, n, E.H_COLS)), cd=np.zeros((B, 3, m)),
         acc=M.empty_accumulators(B))

@@ -377,17 +377,32 @@ def _resolved_rate(cd0, cd1, c, K, ws):
 
 @kernel(inline="always")
 def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
-    """One control step of run ``b`` (compiled kernel behind :func:`controller_step`).
+    """One control step of run ``b``: references and the synchronized inner law (kernel).
+
+    The commands it leaves in ``cmd`` are raw; :func:`saturate_step` (the next stage)
+    brings them within the robot's limits.
 
     Parameters
     ----------
     b : int
         Run index into ``poses``, ``cd``, ``state``, ``new_state``, ``cmd`` and ``P``
         (row 0 of ``P`` when it holds one configuration).
-    poses : (B, n, 3) measured poses; cd : (B, 3, m) desired position-cluster jets
-    (value, first, second derivative); P : ControllerParams; state, new_state : (B, 5n);
-    cmd : (B, n, 2) output (v, ω); D : Diagnostics; d : row of ``D`` to write (b for a
-    single step, b + B·k when recording step k); ws : Workspace.
+    poses : ndarray, shape (B, n, 3)
+        Measured poses (m, m, rad).
+    cd : ndarray, shape (B, 3, m)
+        Desired position-cluster jets (value, first, second derivative).
+    P : ControllerParams
+        Controller configuration(s).
+    state, new_state : ndarray, shape (B, 5n)
+        Controller state in, and out.
+    cmd : ndarray, shape (B, n, 2)
+        Raw commands out (v m/s, ω rad/s).
+    D : Diagnostics
+        Row ``d`` receives the step's signals.
+    d : int
+        Row of ``D`` to write (b for a single step, b + B·k when recording step k).
+    ws : Workspace
+        Scratch arrays (:func:`make_workspace`).
     """
     n = poses.shape[1]
     m = 2 * n
@@ -399,13 +414,13 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     # reference velocities and positions
     for i in range(n):
         D.ref_clamped[d, i] = False
-    if mode == 1:
+    if mode == MODE_B:
         ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], ws.pos, ws.vel, ws.acc)
     else:
         for i in range(n):
             ws.pos[i, 0] = state[b, 2 * i]
             ws.pos[i, 1] = state[b, 2 * i + 1]
-        if mode == 2:
+        if mode == MODE_C:
             fk_position_kernel(ws.pos, ws.cv)  # virtual cluster c_v = FK(r_v)
             _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], ws)
         else:
@@ -426,7 +441,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         wf = state[b, 3 * n + i]
         if sp >= P.v_min[p]:
             qd = math.atan2(vy, vx)
-            if mode == 1:
+            if mode == MODE_B:
                 wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / (sp * sp)
             else:
                 raw = wrap(qd - qprev) / P.dt if valid else 0.0
@@ -445,10 +460,11 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         for k in range(2):
             D.r_d[d, i, k] = ws.pos[i, k]
             D.rdot_d[d, i, k] = ws.vel[i, k]
-            D.e[d, i, k] = 0.0 if mode == 3 else ws.pos[i, k] - poses[b, i, k]
-            new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == 1 else ws.vel[i, k] * P.dt)
+            D.e[d, i, k] = 0.0 if mode == MODE_CLASSIC else ws.pos[i, k] - poses[b, i, k]
+            new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == MODE_B else
+                                                      ws.vel[i, k] * P.dt)
         leash = P.leash[p]
-        if leash > 0 and mode != 1:  # anti-windup: keep the reference near its robot
+        if leash > 0 and mode != MODE_B:  # anti-windup: keep the reference near its robot
             dx = new_state[b, 2 * i] - poses[b, i, 0]
             dy = new_state[b, 2 * i + 1] - poses[b, i, 1]
             dist = math.hypot(dx, dy)
@@ -470,14 +486,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         w = D.omega_d[d, i] + P.k_q[p, i] * D.e_q[d, i]
         D.v_raw[d, i] = v
         D.omega_raw[d, i] = w
-        v, w, sat = saturate_kernel(v, w, P.v_max[p], P.omega_max[p], P.wheel_max[p],
-                                    P.wheel_radius[p], P.wheel_separation[p], P.saturation[p])
-        D.v[d, i] = v
-        D.omega[d, i] = w
-        D.saturated[d, i] = sat
-        D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, P.wheel_radius[p],
-                                                               P.wheel_separation[p])
-        cmd[b, i, 0] = v
+        cmd[b, i, 0] = v  # the raw command: saturate_step (or a safety filter) comes next
         cmd[b, i, 1] = w
     # full cluster vectors for the log: c, c_d (φ_id = q_id + θ_cd), e_c
     th, thd = ws.cpos[2], cd[b, 0, 2]
@@ -495,11 +504,47 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         D.e_c[d, n + j] = ws.ecp[j]
 
 
+@kernel(inline="always")
+def saturate_step(b, P, cmd, D, d):
+    """Bring run ``b``'s commands within the robot's limits (stage kernel after the control step).
+
+    The control step (:func:`step_kernel`) leaves the raw commands in ``cmd``; this stage
+    saturates them in place (``P.saturation``: curvature, clip or none) and logs what was
+    sent. A safety filter, acting on the same (v, ω) currency, would sit between the two.
+
+    Parameters
+    ----------
+    b : int
+        Run index into ``cmd`` (and into ``P`` when it holds one row per run).
+    P : ControllerParams
+        Limits, wheel geometry and saturation mode.
+    cmd : ndarray, shape (B, n, 2)
+        Commands (v m/s, ω rad/s): raw in, saturated out.
+    D : Diagnostics
+        Receives v, omega, wheels (ω_R, ω_L rad/s) and the saturated flags at row ``d``.
+    d : int
+        Row of ``D`` to write.
+    """
+    p = b if P.k.shape[0] > 1 else 0
+    for i in range(cmd.shape[1]):
+        v, w, sat = saturate_kernel(cmd[b, i, 0], cmd[b, i, 1], P.v_max[p], P.omega_max[p],
+                                    P.wheel_max[p], P.wheel_radius[p], P.wheel_separation[p],
+                                    P.saturation[p])
+        D.v[d, i] = v
+        D.omega[d, i] = w
+        D.saturated[d, i] = sat
+        D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, P.wheel_radius[p],
+                                                               P.wheel_separation[p])
+        cmd[b, i, 0] = v
+        cmd[b, i, 1] = w
+
+
 @kernel
 def _step_batch(poses, cd, P, state, new_state, cmd, D):
     ws = make_workspace(poses.shape[1])
     for b in range(poses.shape[0]):
         step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws)
+        saturate_step(b, P, cmd, D, b)
 
 
 @kernel

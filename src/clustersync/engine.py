@@ -1,10 +1,39 @@
-"""The compiled closed loop (internal): sensing → controller → actuation → plant, per run.
+"""The closed loop, once: the stage kernels every driver calls, and the kinematic loop.
 
-One function, :func:`advance`, steps every run of a batch from control step ``k0`` to
-``k1``; all loop state lives in explicit arrays (:class:`EngineState`) so long runs can be
-advanced in chunks (progress bars, checkpoints). It is compiled twice from the same Python
-source: serially, and with ``parallel=True`` where ``prange`` spreads runs over cores. Runs
-never interact, so a batch of B runs equals B single runs bit for bit.
+One control step of one run is a sequence of stages, each a compiled kernel here:
+
+1. **disturbances** — :func:`apply_kicks` (a kick acts at the first step at or after its
+   time, :func:`kick_due`); held, slipping or drifting robots act inside the plant
+   (:func:`disturbance_effects`);
+2. **capture** — :func:`capture`: the motion-capture samples available after the latency,
+   with noise and dropouts, at the capture rate;
+3. **control step** — :func:`control_step`: the desired trajectory's jets and the
+   controller (:func:`clustersync.controllers.step_kernel`), leaving *raw* commands (v, ω)
+   in ``st.cmd``;
+4. **saturation** — :func:`clustersync.controllers.saturate_step`, on the same (v, ω)
+   currency (a safety filter would go between 3 and 4);
+5. **accounting** — :func:`account_step`: the metric signals from the true poses and the
+   metric accumulation (:func:`clustersync.metrics.update`);
+6. **plant step** — :func:`plant_step`: the command delay (:func:`delayed_command`), the
+   wheel mapping and limit (:func:`wheel_targets`), the motor lag (:func:`motor_lag_decay`)
+   and the exact unicycle arc.
+
+:func:`sense_and_control` runs stages 2–5 (the part every plant shares);
+:func:`run_steps` adds 1 and 6 for the kinematic plant. The MuJoCo driver
+(:mod:`clustersync.physics`) calls :func:`sense_and_control`, :func:`kick_due`,
+:func:`delayed_command`, :func:`wheel_targets` and :func:`motor_lag_decay` around its own
+physics; the virtual robots and the bag replay call :func:`kick_due` and
+:func:`account_step`. A kick, a motor lag or a command delay therefore means one thing in
+every driver.
+
+:func:`advance_serial` / :func:`advance_parallel` step every run of a batch from control
+step ``k0`` to ``k1``; all loop state lives in explicit arrays (:class:`EngineState`) so long
+runs can be advanced in chunks (progress bars, checkpoints). They are compiled from the same
+Python source: serially, and with ``parallel=True`` where ``prange`` spreads runs over cores.
+Runs never interact, so a batch of B runs equals B single runs bit for bit.
+
+Layer: engine, above the core math and the scenario package (it imports the core only);
+the batch lowering (:mod:`clustersync.batch`) builds its tables.
 
 Random numbers come from a counter-based generator (splitmix64 of the run's key and the
 sample's index), so a run's noise depends only on its seed, never on the batch it is in,
@@ -23,9 +52,9 @@ from numba import prange
 from . import metrics as M
 from ._jit import kernel
 from .angles import wrap
-from .controllers import make_workspace, step_kernel
+from .controllers import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
 from .kinematics import fk_position_kernel
-from .robots import unicycle_arc
+from .robots import unicycle_arc, wheel_from_body
 from .trajectories import eval_trajectory_kernel
 
 # disturbance table columns: type, robot (0-based), t0, t1, a, b, c
@@ -37,26 +66,53 @@ PLANT_COLS = 5
 # sensing parameter columns
 S_POS_NOISE, S_HEAD_NOISE, S_LATENCY, S_CAPTURE_PERIOD, S_DROPOUT = range(5)
 SENSING_COLS = 5
-# history record columns: x, y, q, v, w, vx, vy, wa, t_start
+# history record columns: pose at the substep's start, its body velocity, the additive
+# world-frame velocity, and the substep's start time
+H_X, H_Y, H_Q, H_V, H_W, H_VX, H_VY, H_WA, H_T = range(9)
 H_COLS = 9
 
 _EPS_T = 1e-9  # s: tolerance when comparing sample instants
 
 
 class EngineState(NamedTuple):
-    """Every array the loop carries between steps (see :func:`new_state`)."""
+    """Every array the loop carries between steps (kernel storage; see
+    :func:`clustersync.batch.new_state`).
 
-    poses: np.ndarray  # (B, n, 3) true plant poses
-    wheels: np.ndarray  # (B, n, 2) actual wheel speeds (motor lag state)
-    measured: np.ndarray  # (B, n, 3) last motion-capture sample per robot
-    next_capture: np.ndarray  # (B,) int64 index of the next capture sample
-    ctrl: np.ndarray  # (B, S) controller state
-    ctrl_next: np.ndarray  # (B, S) scratch for the controller's new state
-    cmd: np.ndarray  # (B, n, 2) commands of the current step
-    cmd_ring: np.ndarray  # (B, D + 1, n, 2) commands waiting out the command delay
-    history: np.ndarray  # (B, H, n, H_COLS) plant substeps, for sampling between steps
-    cd: np.ndarray  # (B, 3, m) desired jets of the current step
-    acc: np.ndarray  # (B, metrics.SIZE) metric accumulators
+    Attributes
+    ----------
+    poses : ndarray, shape (B, n, 3)
+        True plant poses (m, m, rad).
+    wheels : ndarray, shape (B, n, 2)
+        Actual wheel speeds (rad/s): the motor-lag state.
+    measured : ndarray, shape (B, n, 3)
+        Last motion-capture sample per robot.
+    next_capture : ndarray of int64, shape (B,)
+        Index of the next capture sample.
+    ctrl, ctrl_next : ndarray, shape (B, 5n)
+        Controller state and the scratch for its next value.
+    cmd : ndarray, shape (B, n, 2)
+        Commands (v m/s, ω rad/s) of the current step.
+    cmd_ring : ndarray, shape (B, D + 1, n, 2)
+        Commands waiting out the command delay of D steps.
+    history : ndarray, shape (B, H, n, H_COLS)
+        Plant substeps, for sampling the pose between control instants.
+    cd : ndarray, shape (B, 3, m)
+        Desired position-cluster jets (value, first and second derivative) of the step.
+    acc : ndarray, shape (B, metrics.SIZE)
+        Metric accumulators.
+    """
+
+    poses: np.ndarray
+    wheels: np.ndarray
+    measured: np.ndarray
+    next_capture: np.ndarray
+    ctrl: np.ndarray
+    ctrl_next: np.ndarray
+    cmd: np.ndarray
+    cmd_ring: np.ndarray
+    history: np.ndarray
+    cd: np.ndarray
+    acc: np.ndarray
 
 
 @kernel(inline="always")
@@ -87,6 +143,97 @@ def _active(dist, t):
 
 
 @kernel(inline="always")
+def kick_due(dist, t, dt):
+    """Whether disturbance row ``dist`` is a kick that acts at the control step at ``t``.
+
+    A kick acts once, at the first control step at or after its time.
+
+    Parameters
+    ----------
+    dist : ndarray, shape (DIST_COLS,)
+        One row of the disturbance table (type, robot, t0, t1, a, b, c).
+    t : float
+        Time of the control step (s).
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    bool
+    """
+    return int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt
+
+
+@kernel(inline="always")
+def apply_kicks(poses, b, t, dt, dists):
+    """Displace the robots of run ``b`` kicked at the control step at ``t`` (stage 1).
+
+    Parameters
+    ----------
+    poses : ndarray, shape (B, n, 3)
+        True poses (m, m, rad), changed in place.
+    b : int
+        Run index.
+    t, dt : float
+        Time of the control step and control period (s).
+    dists : ndarray, shape (R, DIST_COLS)
+        The run's disturbance table.
+    """
+    for r in range(dists.shape[0]):
+        dist = dists[r]
+        if kick_due(dist, t, dt):
+            i = int(dist[1])
+            poses[b, i, 0] += dist[4]
+            poses[b, i, 1] += dist[5]
+            poses[b, i, 2] = wrap(poses[b, i, 2] + dist[6])
+
+
+@kernel(inline="always")
+def disturbance_effects(dists, i, t):
+    """What the active disturbances do to robot ``i`` at time ``t`` (inside the plant).
+
+    Parameters
+    ----------
+    dists : ndarray, shape (R, DIST_COLS)
+        The run's disturbance table.
+    i : int
+        Robot index (0-based).
+    t : float
+        Time (s).
+
+    Returns
+    -------
+    tuple
+        (blocked: bool, right wheel factor, left wheel factor, vx m/s, vy m/s, ω rad/s):
+        whether the robot is held, the slip factors on its wheel speeds and the additive
+        world-frame velocity.
+    """
+    blocked = False
+    fr = 1.0
+    fl = 1.0
+    vx = 0.0
+    vy = 0.0
+    wa = 0.0
+    for r in range(dists.shape[0]):
+        dist = dists[r]
+        if int(dist[1]) != i or not _active(dist, t):
+            continue
+        kind = int(dist[0])
+        if kind == DIST_BLOCK:
+            blocked = True
+        elif kind == DIST_SLIP:
+            if dist[4] < 0.5:
+                fr *= dist[5]
+            else:
+                fl *= dist[5]
+        elif kind == DIST_VELOCITY:
+            vx += dist[4]
+            vy += dist[5]
+            wa += dist[6]
+    return blocked, fr, fl, vx, vy, wa
+
+
+@kernel(inline="always")
 def _pose_at(st, b, i, tau, h, sub_now):
     """True pose of robot i at time tau ≤ now, exact from the substep history."""
     s = math.floor(tau / h + _EPS_T)
@@ -97,14 +244,33 @@ def _pose_at(st, b, i, tau, h, sub_now):
         s = max(0, sub_now - H)  # before the start (or the buffer): the oldest known pose
         tau = s * h
     rec = st.history[b, s % H, i]
-    dtau = tau - rec[8]
-    x, y, q = unicycle_arc(rec[0], rec[1], rec[2], rec[3], rec[4], dtau)
-    return x + rec[5] * dtau, y + rec[6] * dtau, wrap(q + rec[7] * dtau)
+    dtau = tau - rec[H_T]
+    x, y, q = unicycle_arc(rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W], dtau)
+    return x + rec[H_VX] * dtau, y + rec[H_VY] * dtau, wrap(q + rec[H_WA] * dtau)
 
 
 @kernel(inline="always")
-def _capture(st, b, k, dt, h, n_sub, sensing, key):
-    """Process every capture sample available at control step k (after the latency)."""
+def capture(st, b, k, dt, h, n_sub, sensing, key):
+    """Process every motion-capture sample available at control step ``k`` (stage 2).
+
+    Samples are taken every capture period from the exact substep history, arrive after
+    the latency, carry Gaussian noise and may be dropped (the last one is then held).
+
+    Parameters
+    ----------
+    st : EngineState
+        Reads ``poses``, ``history``; writes ``measured`` and ``next_capture``.
+    b, k : int
+        Run and control step.
+    dt, h : float
+        Control period and plant substep (s).
+    n_sub : int
+        Plant substeps per control step.
+    sensing : ndarray, shape (SENSING_COLS,)
+        Noise (m, rad), latency (s), capture period (s) and dropout probability.
+    key : uint64
+        The run's random key.
+    """
     n = st.poses.shape[1]
     Tc = sensing[S_CAPTURE_PERIOD]
     t_avail = k * dt - sensing[S_LATENCY]
@@ -129,14 +295,42 @@ def _capture(st, b, k, dt, h, n_sub, sensing, key):
 
 
 @kernel(inline="always")
-def _signals(b, d, st, D, P, out, ws):
+def control_step(b, t, coeffs, P, st, D, d, ws):
+    """The desired trajectory at ``t`` and one controller step on the measured poses (stage 3).
+
+    Parameters
+    ----------
+    b : int
+        Run index.
+    t : float
+        Time of the control step (s).
+    coeffs : ndarray, shape (m, W)
+        The run's desired-trajectory coefficients.
+    P : ControllerParams
+        Controller configuration(s).
+    st : EngineState
+        Reads ``measured``; writes ``cd``, ``ctrl`` (advanced) and the raw ``cmd``.
+    D : Diagnostics
+        Row ``d`` receives the step's signals.
+    d : int
+        Row of ``D``.
+    ws : Workspace
+        Controller scratch arrays.
+    """
+    eval_trajectory_kernel(coeffs, t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
+    step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
+    st.ctrl[b, :] = st.ctrl_next[b, :]
+
+
+@kernel(inline="always")
+def _signals(b, d, poses, D, P, out, ws):
     """Metric signals of run b from the true poses and the step's references (uses the
     controller workspace's cv and u as scratch: the step is done with them)."""
-    n = st.poses.shape[1]
+    n = poses.shape[1]
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     cpos = ws.cv
-    fk_position_kernel(st.poses[b], cpos)
+    fk_position_kernel(poses[b], cpos)
     ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]
@@ -145,25 +339,20 @@ def _signals(b, d, st, D, P, out, ws):
     ec[2] = wrap(ec[2])
     if n == 3:
         ec[5] = wrap(ec[5])
+    classic = P.mode[p] == MODE_CLASSIC  # no reference positions, only velocities
     tr = 0.0
     hd = 0.0
     sy = 0.0
     for i in range(n):
-        ex = D.r_d[d, i, 0] - st.poses[b, i, 0]
-        ey = D.r_d[d, i, 1] - st.poses[b, i, 1]
-        if P.mode[p] == 3:  # classic: no reference positions, only velocities
-            ex = 0.0
-            ey = 0.0
+        ex = 0.0 if classic else D.r_d[d, i, 0] - poses[b, i, 0]
+        ey = 0.0 if classic else D.r_d[d, i, 1] - poses[b, i, 1]
         tr += ex * ex + ey * ey
-        hd = max(hd, abs(wrap(D.q_d[d, i] - st.poses[b, i, 2])))
+        hd = max(hd, abs(wrap(D.q_d[d, i] - poses[b, i, 2])))
         dx = 0.0
         dy = 0.0
         for j in range(n):
-            ejx = D.r_d[d, j, 0] - st.poses[b, j, 0]
-            ejy = D.r_d[d, j, 1] - st.poses[b, j, 1]
-            if P.mode[p] == 3:
-                ejx = 0.0
-                ejy = 0.0
+            ejx = 0.0 if classic else D.r_d[d, j, 0] - poses[b, j, 0]
+            ejy = 0.0 if classic else D.r_d[d, j, 1] - poses[b, j, 1]
             dx += P.S_G[p, i, j] * ejx
             dy += P.S_G[p, i, j] * ejy
         sy += (dx * dx + dy * dy) / (n * n)
@@ -180,74 +369,207 @@ def _signals(b, d, st, D, P, out, ws):
 
 
 @kernel(inline="always")
-def account_step(b, d, t, dt, st, D, P, sig, ws, acc):
-    """The step's metric signals (true poses of run b, diagnostics row d) added to the
-    accumulator row ``acc`` — shared by the kinematic engine, the physics plant and the bag
-    replay, so every plant is measured the same way."""
-    V = _signals(b, d, st, D, P, sig, ws)
+def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
+    """The step's metric signals, added to the run's accumulator (stage 5).
+
+    The one measurement of a step, shared by the kinematic engine, the physics driver and
+    the bag replay, so every plant is measured the same way.
+
+    Parameters
+    ----------
+    b : int
+        Run index into ``poses`` (and into ``P`` when it holds one row per run).
+    d : int
+        Row of ``D`` holding the step's diagnostics.
+    t, dt : float
+        Time of the step and control period (s).
+    poses : ndarray, shape (B, n, 3)
+        True poses (m, m, rad).
+    D : Diagnostics
+        The step's references, commands and flags.
+    P : ControllerParams
+        Mode and S_G.
+    sig : ndarray, shape (6,)
+        Scratch for the group signals.
+    ws : Workspace
+        Controller scratch arrays.
+    acc : ndarray, shape (metrics.SIZE,)
+        The run's accumulator.
+    """
+    V = _signals(b, d, poses, D, P, sig, ws)
     sat = False
     wpk = 0.0
-    for i in range(st.poses.shape[1]):
+    for i in range(poses.shape[1]):
         sat = sat or D.saturated[d, i]
         wpk = max(wpk, abs(D.wheels[d, i, 0]), abs(D.wheels[d, i, 1]))
     M.update(acc, t, dt, sig, sat, wpk, V)
 
 
 @kernel(inline="always")
-def _plant(st, b, k, dt, n_sub, plant, dists, delay):
-    """Integrate run b's plant over [t_k, t_k + dt) with the delayed command."""
-    n = st.poses.shape[1]
-    h = dt / n_sub
+def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
+                      rec_poses, rec_measured, sig, ws):
+    """Stages 2–5 of control step ``k`` of run ``b``: what every plant shares.
+
+    Parameters
+    ----------
+    b, k, n_steps : int
+        Run, control step and the run's number of steps.
+    dt : float
+        Control period (s).
+    n_sub : int
+        Plant substeps per control step.
+    coeffs : ndarray, shape (m, W)
+        The run's desired-trajectory coefficients.
+    P : ControllerParams
+        Controller configuration(s).
+    sensing : ndarray, shape (SENSING_COLS,)
+        The run's sensing parameters.
+    key : uint64
+        The run's random key.
+    st : EngineState
+        Loop state.
+    D : Diagnostics
+        Diagnostics buffer: row b·n_steps + k when recording, else b.
+    record : bool
+        Keep every step (poses, measured poses, diagnostics).
+    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
+        Recorded true and measured poses (written when ``record``).
+    sig : ndarray, shape (6,)
+        Scratch for the metric signals.
+    ws : Workspace
+        Controller scratch arrays.
+
+    Returns
+    -------
+    int
+        The diagnostics row written.
+    """
+    t = k * dt
+    capture(st, b, k, dt, dt / n_sub, n_sub, sensing, key)
+    d = b * n_steps + k if record else b
+    control_step(b, t, coeffs, P, st, D, d, ws)
+    saturate_step(b, P, st.cmd, D, d)
+    account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b])
+    if record:
+        rec_poses[b, k] = st.poses[b]
+        rec_measured[b, k] = st.measured[b]
+    return d
+
+
+@kernel(inline="always")
+def delayed_command(st, b, k, delay):
+    """Queue run ``b``'s command of step ``k`` and return the slot of the one to apply.
+
+    Parameters
+    ----------
+    st : EngineState
+        Reads ``cmd``; writes ``cmd_ring``.
+    b, k : int
+        Run and control step.
+    delay : int
+        Command delay in control steps.
+
+    Returns
+    -------
+    int
+        Index into ``st.cmd_ring[b]`` of the command that acts now, or −1 while the first
+        command is still on its way (the robots then stand still).
+    """
     R = st.cmd_ring.shape[1]
     slot = k % R
-    for i in range(n):
+    for i in range(st.cmd.shape[1]):
         st.cmd_ring[b, slot, i, 0] = st.cmd[b, i, 0]
         st.cmd_ring[b, slot, i, 1] = st.cmd[b, i, 1]
-    applied = (k - delay) % R
-    have_cmd = k - delay >= 0
+    return (k - delay) % R if k - delay >= 0 else -1
+
+
+@kernel(inline="always")
+def wheel_targets(v, w, plant):
+    """Wheel-speed targets of a command, within the plant's limit when it has one.
+
+    Parameters
+    ----------
+    v, w : float
+        Command (m/s, rad/s).
+    plant : ndarray, shape (PLANT_COLS,)
+        Wheel limit (rad/s), wheel radius and separation (m), limits flag, motor lag (s).
+
+    Returns
+    -------
+    tuple of float
+        (ω_R, ω_L) in rad/s.
+    """
+    wr, wl = wheel_from_body(v, w, plant[P_RW], plant[P_B])
+    if plant[P_LIMITS] > 0:
+        wmax = plant[P_WHEEL_MAX]
+        wr = min(max(wr, -wmax), wmax)
+        wl = min(max(wl, -wmax), wmax)
+    return wr, wl
+
+
+@kernel(inline="always")
+def motor_lag_decay(h, lag):
+    """Per-substep decay of the first-order motor lag: exp(−h/lag), 0 without a lag.
+
+    Parameters
+    ----------
+    h : float
+        Substep (s).
+    lag : float
+        Lag time constant (s), 0 for none.
+
+    Returns
+    -------
+    float
+    """
+    return math.exp(-h / lag) if lag > 0 else 0.0
+
+
+@kernel(inline="always")
+def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
+    """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 6).
+
+    Parameters
+    ----------
+    st : EngineState
+        Reads ``cmd``; writes ``cmd_ring``, ``wheels``, ``history``, ``poses`` and the
+        applied wheel-speed peak in ``acc``.
+    b, k : int
+        Run and control step.
+    dt : float
+        Control period (s).
+    n_sub : int
+        Plant substeps per control step.
+    plant : ndarray, shape (PLANT_COLS,)
+        The run's plant parameters.
+    dists : ndarray, shape (R, DIST_COLS)
+        The run's disturbance table.
+    delay : int
+        Command delay in control steps.
+    """
+    n = st.poses.shape[1]
+    h = dt / n_sub
+    applied = delayed_command(st, b, k, delay)
     rw, wb = plant[P_RW], plant[P_B]
-    lag = plant[P_LAG]
-    decay = math.exp(-h / lag) if lag > 0 else 0.0
+    decay = motor_lag_decay(h, plant[P_LAG])
     H = st.history.shape[1]
     applied_peak = 0.0
     for s in range(n_sub):
         sub = k * n_sub + s
         t = sub * h
         for i in range(n):
-            v_cmd = st.cmd_ring[b, applied, i, 0] if have_cmd else 0.0
-            w_cmd = st.cmd_ring[b, applied, i, 1] if have_cmd else 0.0
-            wr = (v_cmd + 0.5 * wb * w_cmd) / rw
-            wl = (v_cmd - 0.5 * wb * w_cmd) / rw
-            if plant[P_LIMITS] > 0:
-                wmax = plant[P_WHEEL_MAX]
-                wr = min(max(wr, -wmax), wmax)
-                wl = min(max(wl, -wmax), wmax)
+            v_cmd = st.cmd_ring[b, applied, i, 0] if applied >= 0 else 0.0
+            w_cmd = st.cmd_ring[b, applied, i, 1] if applied >= 0 else 0.0
+            wr, wl = wheel_targets(v_cmd, w_cmd, plant)
             # the motor target after the plant's limit (slip changes ground speed, not it)
             applied_peak = max(applied_peak, abs(wr), abs(wl))
             wr = wr + (st.wheels[b, i, 0] - wr) * decay
             wl = wl + (st.wheels[b, i, 1] - wl) * decay
             st.wheels[b, i, 0] = wr
             st.wheels[b, i, 1] = wl
-            vx = 0.0
-            vy = 0.0
-            wa = 0.0
-            blocked = False
-            for r in range(dists.shape[0]):
-                dist = dists[r]
-                if int(dist[1]) != i or not _active(dist, t):
-                    continue
-                kind = int(dist[0])
-                if kind == DIST_BLOCK:
-                    blocked = True
-                elif kind == DIST_SLIP:
-                    if dist[4] < 0.5:
-                        wr *= dist[5]
-                    else:
-                        wl *= dist[5]
-                elif kind == DIST_VELOCITY:
-                    vx += dist[4]
-                    vy += dist[5]
-                    wa += dist[6]
+            blocked, fr, fl, vx, vy, wa = disturbance_effects(dists, i, t)
+            wr *= fr
+            wl *= fl
             v = 0.5 * rw * (wr + wl)
             w = rw * (wr - wl) / wb
             if blocked:  # held by hand: the wheels stand still too
@@ -256,8 +578,8 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
                 st.wheels[b, i, 1] = 0.0
             rec = st.history[b, sub % H, i]
             x, y, q = st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
-            rec[0], rec[1], rec[2], rec[3], rec[4] = x, y, q, v, w
-            rec[5], rec[6], rec[7], rec[8] = vx, vy, wa, t
+            rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W] = x, y, q, v, w
+            rec[H_VX], rec[H_VY], rec[H_WA], rec[H_T] = vx, vy, wa, t
             x, y, q = unicycle_arc(x, y, q, v, w, h)
             st.poses[b, i, 0] = x + vx * h
             st.poses[b, i, 1] = y + vy * h
@@ -267,33 +589,86 @@ def _plant(st, b, k, dt, n_sub, plant, dists, delay):
 
 @kernel
 def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
-               st, D, record, rec_poses, rec_measured, sig, ws):
-    """Advance run b from step k0 to k1 (the whole closed loop of one run)."""
-    h = dt / n_sub
+              st, D, record, rec_poses, rec_measured, sig, ws):
+    """Advance run ``b`` of the kinematic plant from control step ``k0`` to ``k1``.
+
+    Each step is stages 1–6 (module notes): kicks, :func:`sense_and_control`, and
+    :func:`plant_step` (except after the last step).
+
+    Parameters
+    ----------
+    b, k0, k1, n_steps : int
+        Run, first step, end step (exclusive) and the run's number of steps.
+    dt : float
+        Control period (s).
+    n_sub : int
+        Plant substeps per control step.
+    coeffs : ndarray, shape (m, W)
+        The run's desired-trajectory coefficients.
+    P : ControllerParams
+        Controller configuration(s).
+    plant : ndarray, shape (PLANT_COLS,)
+        The run's plant parameters.
+    sensing : ndarray, shape (SENSING_COLS,)
+        The run's sensing parameters.
+    dists : ndarray, shape (R, DIST_COLS)
+        The run's disturbance table.
+    delay : int
+        Command delay in control steps.
+    key : uint64
+        The run's random key.
+    st : EngineState
+        Loop state.
+    D : Diagnostics
+        Diagnostics buffer.
+    record : bool
+        Keep every step.
+    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
+        Recorded true and measured poses.
+    sig : ndarray, shape (6,)
+        Scratch for the metric signals.
+    ws : Workspace
+        Controller scratch arrays.
+    """
     for k in range(k0, k1):
-        t = k * dt
-        for r in range(dists.shape[0]):  # kicks act at the first step at or after t0
-            dist = dists[r]
-            if int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt:
-                i = int(dist[1])
-                st.poses[b, i, 0] += dist[4]
-                st.poses[b, i, 1] += dist[5]
-                st.poses[b, i, 2] = wrap(st.poses[b, i, 2] + dist[6])
-        _capture(st, b, k, dt, h, n_sub, sensing, key)
-        eval_trajectory_kernel(coeffs, t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
-        d = b * n_steps + k if record else b
-        step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
-        st.ctrl[b, :] = st.ctrl_next[b, :]
-        account_step(b, d, t, dt, st, D, P, sig, ws, st.acc[b])
-        if record:
-            rec_poses[b, k] = st.poses[b]
-            rec_measured[b, k] = st.measured[b]
+        apply_kicks(st.poses, b, k * dt, dt, dists)
+        sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
+                          rec_poses, rec_measured, sig, ws)
         if k < n_steps - 1:
-            _plant(st, b, k, dt, n_sub, plant, dists, delay)
+            plant_step(st, b, k, dt, n_sub, plant, dists, delay)
 
 
 def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
                 st, D, record, rec_poses, rec_measured):
+    """Advance every run of a batch from control step ``k0`` to ``k1`` (:func:`run_steps`).
+
+    Parameters
+    ----------
+    k0, k1, n_steps : int
+        First step, end step (exclusive) and the runs' number of steps.
+    dt : float
+        Control period (s).
+    n_sub : ndarray of int64, shape (B,)
+        Plant substeps per control step of each run.
+    coeffs : ndarray, shape (B, m, W)
+        Desired-trajectory coefficients.
+    P : ControllerParams
+        Controller configurations.
+    plant, sensing, dists : ndarray
+        Per-run plant, sensing and disturbance tables, shapes (B, ...).
+    delay : ndarray of int64, shape (B,)
+        Command delay of each run (control steps).
+    keys : ndarray of uint64, shape (B,)
+        Random keys.
+    st : EngineState
+        Loop state.
+    D : Diagnostics
+        Diagnostics buffer.
+    record : bool
+        Keep every step.
+    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
+        Recorded true and measured poses.
+    """
     # the prange body only calls compiled helpers: parfor transforms nothing inside them
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral

@@ -14,80 +14,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .kinematics import CLUSTER_NAMES
+from .results import check_run, timeseries_frame
 
 if TYPE_CHECKING:  # pragma: no cover
-    import pandas as pd
 
     from .results import SimulationResult
-
-
-def _robot_cols(prefix: str, arr: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Columns ``{prefix}{name}_{i}`` from an array of shape (T, n[, k])."""
-    out = {}
-    n = arr.shape[1]
-    for i in range(n):
-        if arr.ndim == 2:
-            out[f"{prefix}_{i + 1}"] = arr[:, i]
-        else:
-            for k, nm in enumerate(names):
-                out[f"{prefix}{nm}_{i + 1}"] = arr[:, i, k]
-    return out
-
-
-def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
-    """Wide table of one run's time series (see :meth:`SimulationResult.to_dataframe`).
-
-    Parameters
-    ----------
-    result : SimulationResult
-        A result recorded with ``record=True``.
-    run : int
-        Run index.
-
-    Returns
-    -------
-    pandas.DataFrame
-    """
-    import pandas as pd
-
-    from .errors import RangeError
-
-    if result.poses is None or result.diagnostics is None:
-        raise RangeError("result: time series were not recorded (simulate(record=False))")
-    check_run(result, run)
-    D = result.diagnostics
-    names = CLUSTER_NAMES[result.n_robots]
-    cols: dict[str, np.ndarray] = {"t": result.t}
-    xyq = ("x", "y", "q")
-    cols |= _robot_cols("", result.poses[run], xyq)
-    cols |= _robot_cols("", result.measured[run], tuple(f"{a}_meas" for a in xyq))
-    for field in ("c", "c_d", "e_c"):
-        arr = getattr(D, field)[run]
-        cols |= {f"{field}_{nm}": arr[:, j] for j, nm in enumerate(names)}
-    cols |= _robot_cols("", D.r_d[run], ("x_d", "y_d"))
-    cols |= _robot_cols("", D.rdot_d[run], ("xdot_d", "ydot_d"))
-    cols |= _robot_cols("", D.e[run], ("e_x", "e_y"))
-    cols |= _robot_cols("", D.delta[run], ("delta_x", "delta_y"))
-    cols |= _robot_cols("", D.wheels[run], ("wheel_right", "wheel_left"))
-    for field in ("q_d", "omega_d", "e_q", "v_raw", "omega_raw", "v", "omega", "saturated",
-                  "ref_clamped"):
-        cols |= _robot_cols(field, getattr(D, field)[run], ())
-    return pd.DataFrame(cols)
-
-
-def check_run(result: SimulationResult, run: int) -> None:
-    """Raise :class:`RangeError` naming ``run`` unless 0 ≤ run < B.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    run : int
-    """
-    from .errors import RangeError
-
-    if not isinstance(run, (int, np.integer)) or not 0 <= run < result.n_runs:
-        raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run!r}")
 
 
 def git_commit(path: Path | None = None) -> str | None:
@@ -126,7 +57,7 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
         "metrics": {...}}``; non-finite metrics (e.g. an unsettled settling time) are None,
         ``converged`` and ``diverged`` are booleans (JSON true / false).
     """
-    from . import __version__
+    from ._version import __version__
 
     mets = {k: (v if isinstance(v, bool) or np.isfinite(v) else None)
             for k, v in result.metrics[run].as_dict().items()}

@@ -50,8 +50,6 @@ CLUSTER_NAMES = {
     3: ("x_c", "y_c", "theta_c", "phi_1", "phi_2", "phi_3", "p", "q", "beta_c"),
     2: ("x_c", "y_c", "theta_c", "phi_1", "phi_2", "d"),
 }
-#: Indices (inside the position part) of the angular variables, which are wrapped.
-ANGLE_POSITION_INDEX = {3: (2, 5), 2: (2,)}
 
 _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 

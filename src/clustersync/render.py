@@ -75,8 +75,8 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     """
     from PIL import Image, ImageDraw
 
-    from .io import check_run
     from .kinematics import cluster_inverse
+    from .results import check_run
 
     check_run(result, run)
     if result.poses is None or result.diagnostics is None:

@@ -112,8 +112,8 @@ class CaseResults:
         return self.where[i]
 
 
-# --- physics column (issue 6): S1–S6 on the MuJoCo plant --------------------------------
-PHYSICS = MATRIX  # the scenarios re-run under physics (mode A, synchronized)
+#: The scenarios re-run on the MuJoCo plant (mode A, synchronized), and the metrics shown.
+PHYSICS = MATRIX
 PHYSICS_COLS = ("tracking_final", "tracking_iae", "shape_iae", "converged")
 
 
@@ -439,7 +439,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
                  ("png",))
     doc.fig("figures/s3_A_paths.png", "S3 lemniscate with p ≠ q, mode A")
 
-    # ---------------- physics column (issue 6)
+    # S1–S6 on the MuJoCo plant
     PH, ph_wall = physics_results(cs, progress)
     doc.h(3, "Under physics (MuJoCo)")
     ph_sim = sum(cs[i].spec.duration for i in PH)
@@ -480,7 +480,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
     table.insert(1, "mode", [c.mode for c in cs])
     table.insert(2, "coupling", [c.coupling for c in cs])
     table.insert(1, "case", [c.scenario for c in cs])
-    for k in PHYSICS_COLS:  # physics column (issue 6): NaN where not run under MuJoCo
+    for k in PHYSICS_COLS:  # NaN where not run under MuJoCo
         table[f"mujoco_{k}"] = [PH[i][k] if i in PH else math.nan for i in range(len(cs))]
     table.to_csv(out / "results.csv", index=False)
 

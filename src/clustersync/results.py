@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,7 +19,11 @@ from .controllers import (
     Diagnostics,
 )
 from .errors import RangeError
+from .kinematics import CLUSTER_NAMES
 from .scenario import Scenario
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -121,8 +126,6 @@ class SimulationResult:
             ``e_q_i``, ``delta_x_i``, ``v_i``, ``omega_i``, ``wheel_right_i``,
             ``saturated_i`` …); robots numbered from 1.
         """
-        from .io import timeseries_frame
-
         return timeseries_frame(self, run)
 
     def plot(self, run: int = 0, kinds: Sequence[str] | None = None):
@@ -153,3 +156,99 @@ def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m) -> Simulati
         return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
     diag = D.map(lambda a: a.reshape(B, T, *a.shape[1:]))
     return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets)
+
+
+def merge_results(parts: Sequence[SimulationResult],
+                  order: Sequence[tuple[int, int]]) -> SimulationResult:
+    """One result from the results of several drivers (a batch split by plant).
+
+    Parameters
+    ----------
+    parts : sequence of SimulationResult
+        The parts, with equal time axes.
+    order : sequence of (int, int)
+        For run i of the merged result: (part, run within that part).
+
+    Returns
+    -------
+    SimulationResult
+        Recorded only if every part is.
+    """
+    def pick(get):
+        return np.concatenate([get(parts[p])[j:j + 1] for p, j in order], axis=0)
+
+    rec = all(p.poses is not None for p in parts)
+    diag = None
+    if rec:
+        fields = [pick(lambda r, f=f: getattr(r.diagnostics, f))
+                  for f in type(parts[0].diagnostics)._fields]
+        diag = type(parts[0].diagnostics)(*fields)
+    return SimulationResult(
+        tuple(parts[p].scenarios[j] for p, j in order),
+        np.array([parts[p].seeds[j] for p, j in order], dtype=np.int64), parts[0].t,
+        pick(lambda r: r.poses) if rec else None, pick(lambda r: r.measured) if rec else None,
+        diag, tuple(parts[p].metrics[j] for p, j in order))
+
+
+def check_run(result: SimulationResult, run: int) -> None:
+    """Raise :class:`RangeError` naming ``run`` unless 0 ≤ run < B.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+    """
+    if not isinstance(run, (int, np.integer)) or not 0 <= run < result.n_runs:
+        raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run!r}")
+
+
+def _robot_cols(prefix: str, arr: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Columns ``{prefix}{name}_{i}`` from an array of shape (T, n[, k])."""
+    out = {}
+    n = arr.shape[1]
+    for i in range(n):
+        if arr.ndim == 2:
+            out[f"{prefix}_{i + 1}"] = arr[:, i]
+        else:
+            for k, nm in enumerate(names):
+                out[f"{prefix}{nm}_{i + 1}"] = arr[:, i, k]
+    return out
+
+
+def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
+    """Wide table of one run's time series (see :meth:`SimulationResult.to_dataframe`).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A result recorded with ``record=True``.
+    run : int
+        Run index.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    import pandas as pd
+
+    if result.poses is None or result.diagnostics is None:
+        raise RangeError("result: time series were not recorded (simulate(record=False))")
+    check_run(result, run)
+    D = result.diagnostics
+    names = CLUSTER_NAMES[result.n_robots]
+    cols: dict[str, np.ndarray] = {"t": result.t}
+    xyq = ("x", "y", "q")
+    cols |= _robot_cols("", result.poses[run], xyq)
+    cols |= _robot_cols("", result.measured[run], tuple(f"{a}_meas" for a in xyq))
+    for field in ("c", "c_d", "e_c"):
+        arr = getattr(D, field)[run]
+        cols |= {f"{field}_{nm}": arr[:, j] for j, nm in enumerate(names)}
+    cols |= _robot_cols("", D.r_d[run], ("x_d", "y_d"))
+    cols |= _robot_cols("", D.rdot_d[run], ("xdot_d", "ydot_d"))
+    cols |= _robot_cols("", D.e[run], ("e_x", "e_y"))
+    cols |= _robot_cols("", D.delta[run], ("delta_x", "delta_y"))
+    cols |= _robot_cols("", D.wheels[run], ("wheel_right", "wheel_left"))
+    for field in ("q_d", "omega_d", "e_q", "v_raw", "omega_raw", "v", "omega", "saturated",
+                  "ref_clamped"):
+        cols |= _robot_cols(field, getattr(D, field)[run], ())
+    return pd.DataFrame(cols)

@@ -17,7 +17,8 @@ engine here, ``plant = "mujoco"`` to :mod:`clustersync.physics`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import importlib
+from collections.abc import Callable, Sequence
 from typing import TextIO
 
 import numpy as np
@@ -27,7 +28,8 @@ from .batch import check_memory, compile_batch, new_state
 from .controllers import (
     make_workspace,
 )
-from .results import SimulationResult, _result
+from .errors import RangeError
+from .results import SimulationResult, _result, merge_results
 from .scenario import Scenario
 
 
@@ -63,6 +65,39 @@ def simulate_stepwise(scenarios: Scenario | Sequence[Scenario],
     return _result(batch, st, D, True, rec_p, rec_m)
 
 
+#: The plants :func:`simulate` drives: scenario ``plant`` name → driver, a function or a
+#: ``"module:function"`` path imported on first use (so this module imports no driver).
+#: A driver takes (scenarios, seeds, *, record, progress) and returns a SimulationResult.
+PLANTS: dict[str, Callable[..., SimulationResult] | str] = {
+    "mujoco": "clustersync.physics:simulate_physics",
+}
+
+
+def register_plant(name: str, driver: Callable[..., SimulationResult] | str) -> None:
+    """Register (or replace) the driver of scenarios with ``plant = name``.
+
+    Parameters
+    ----------
+    name : str
+        The scenario's ``plant`` value.
+    driver : callable or str
+        ``driver(scenarios, seeds, *, record, progress)``, or its ``"module:function"``.
+    """
+    PLANTS[str(name)] = driver
+
+
+def _driver(name: str) -> Callable[..., SimulationResult]:
+    target = PLANTS.get(name)
+    if target is None:
+        raise RangeError(f"plant: no driver for {name!r}; known: kinematic, "
+                         f"{', '.join(sorted(PLANTS))}")
+    if isinstance(target, str):
+        module, _, func = target.partition(":")
+        target = getattr(importlib.import_module(module), func)
+        PLANTS[name] = target
+    return target
+
+
 def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | None = None, *,
              record: bool = True, progress: bool | None = None, parallel: bool | None = None,
              chunk_steps: int = 1500) -> SimulationResult:
@@ -71,8 +106,10 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
     Parameters
     ----------
     scenarios : Scenario or sequence of Scenario
-        One per run (same robot count, control rate and duration). Those with
-        ``plant = "mujoco"`` run on the physics plant (:mod:`clustersync.physics`).
+        One per run (same robot count, control rate and duration). Each runs on its
+        ``plant``: ``"kinematic"`` here (:func:`simulate_kinematic`), others through
+        :data:`PLANTS` (``"mujoco"``: :func:`clustersync.physics.simulate_physics`); a batch
+        of several plants is split and merged back in order.
     seeds : sequence of int, optional
         One per run; default each scenario's ``seed``. Same seed ⇒ identical results.
     record : bool
@@ -80,9 +117,9 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
     progress : bool, optional
         Show a progress bar; default when the run is long (B·T > 200,000 steps).
     parallel : bool, optional
-        Spread runs over the CPU cores; default when B ≥ 64.
+        Kinematic runs: spread runs over the CPU cores; default when B ≥ 64.
     chunk_steps : int
-        Control steps per compiled call (granularity of the progress bar).
+        Kinematic runs: control steps per compiled call (granularity of the progress bar).
 
     Returns
     -------
@@ -90,19 +127,54 @@ def simulate(scenarios: Scenario | Sequence[Scenario], seeds: Sequence[int] | No
 
     Raises
     ------
-    RangeError, ChiralityError
-        See :func:`compile_batch`; also a recording that would not fit in memory
-        (:func:`check_memory`).
+    RangeError
+        See :func:`clustersync.batch.compile_batch`; also a recording that would not fit
+        in memory (:func:`clustersync.batch.check_memory`), or a plant without a driver.
     """
     scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
     check_memory(scen, record=record)
-    # --- plant dispatch (issue 6): plant = "mujoco" runs go to clustersync.physics ---
-    if any(s.plant == "mujoco" for s in scen):
-        from .physics import simulate_mixed
+    plants = {s.plant for s in scen}
+    if plants == {"kinematic"}:
+        return simulate_kinematic(scen, seeds, record=record, progress=progress,
+                                  parallel=parallel, chunk_steps=chunk_steps)
+    batch = compile_batch(scen, seeds)  # validates the whole batch, resolves the seeds
+    sd = [int(x) for x in batch.seeds]
+    parts, where = [], {}
+    for plant in sorted(plants):
+        idx = [i for i, s in enumerate(batch.scenarios) if s.plant == plant]
+        group, group_seeds = [batch.scenarios[i] for i in idx], [sd[i] for i in idx]
+        if plant == "kinematic":
+            part = simulate_kinematic(group, group_seeds, record=record, progress=progress,
+                                      parallel=parallel, chunk_steps=chunk_steps)
+        else:
+            part = _driver(plant)(group, group_seeds, record=record, progress=progress)
+        parts.append(part)
+        where |= {i: (len(parts) - 1, j) for j, i in enumerate(idx)}
+    if len(parts) == 1:
+        return parts[0]
+    return merge_results(parts, [where[i] for i in range(len(scen))])
 
-        return simulate_mixed(scen, seeds, record=record, progress=progress,
-                              parallel=parallel, chunk_steps=chunk_steps)
-    # --- end plant dispatch ---
+
+def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = None, *,
+                       record: bool = True, progress: bool | None = None,
+                       parallel: bool | None = None, chunk_steps: int = 1500
+                       ) -> SimulationResult:
+    """The kinematic plant's driver: the compiled engine over a batch.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Runs with ``plant = "kinematic"``.
+    seeds : sequence of int, optional
+        One per run.
+    record, progress, parallel, chunk_steps
+        As for :func:`simulate`.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    scen = list(scenarios)
     batch = compile_batch(scen, seeds)
     B, T = len(batch.scenarios), batch.n_steps
     st, D = new_state(batch, B * T if record else B)
@@ -161,9 +233,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
 
     roots: list[object] = [simulate, default_scenario, load_scenario]
     if scenario is not None and scenario.plant == "mujoco":
-        from .physics import simulate_mixed
-
-        roots.append(simulate_mixed)
+        roots.append(_driver("mujoco"))
     cold = cold_kernels(roots, parallel=parallel)
     if not cold:
         return []

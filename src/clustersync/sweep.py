@@ -58,7 +58,6 @@ from .metrics import Metrics
 from .scenario import Scenario, ScenarioError, load_scenario, scenario_to_dict
 
 _TOP_KEYS = ("name", "base", "seeds", "chunk_size", "overrides", "grid", "random", "summary")
-_FIXED = ("robots.count", "controller.rate_hz", "duration")  # shared by a batch; grouped
 
 
 class SweepError(ScenarioError):
@@ -346,7 +345,7 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     if not isinstance(dists, list) or not dists or any(d not in names for d in dists):
         raise _err("summary.distributions", f"expected metric names from {names[:4]}…, got "
                    f"{dists!r}", source)
-    from . import __version__
+    from ._version import __version__
 
     canon = json.dumps({"base": scenario_to_dict(base), "fields": fields,
                         "points": [list(p) for p in points], "seeds": seeds,

@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     -------
     argparse.ArgumentParser
     """
-    from .. import __version__
+    from .._version import __version__
 
     p = argparse.ArgumentParser(
         prog="clustersync",

@@ -90,7 +90,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..controllers import Diagnostics, controller_init, controller_step
+from ..controllers import ControllerState, Diagnostics, controller_init, controller_step
 from ..errors import ClusterSyncError
 from ..gains import N_POSITION_VARS
 from ..kinematics import check_operational_limits, cluster_forward, formation_conditioning
@@ -310,7 +310,6 @@ class ControlCore:
         self.scenario = scenario
         self.n = n = scenario.robots.count
         self.config = scenario.controller_config()
-        self.params = self.config.params()
         self.robot = scenario.robot()
         self.trajectory = scenario.trajectory_object()
         self.ros = scenario.ros
@@ -329,7 +328,7 @@ class ControlCore:
         self.suspect: dict[int, dict] = {}
         self.hold_ns = round(JUMP_HOLD_S * _NS)
         self.estop = False
-        self.state: np.ndarray | None = None
+        self.state: ControllerState | None = None
         self._active: set[str] = set()
         self._zero = np.zeros((n, 2))
         self._coeffs = np.ascontiguousarray(self.trajectory.coefficients())
@@ -536,8 +535,7 @@ class ControlCore:
         if self.state is None or not np.all(np.isfinite(self.poses)):
             return
         try:
-            res = controller_step(self.poses, self._jets, self.state, self.config,
-                                  self.params)
+            res = controller_step(self.poses, self._jets, self.state, self.config)
             saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
             formation_conditioning(self.poses)
         except ClusterSyncError:  # a singular formation: step() will stop the team
@@ -549,7 +547,7 @@ class ControlCore:
         P = self.scenario.initial_poses()
         state = controller_init(P, self.config)
         eval_trajectory_kernel(self._coeffs, 0.0, self._jets[0], self._jets[1], self._jets[2])
-        res = controller_step(P, self._jets, state, self.config, self.params)
+        res = controller_step(P, self._jets, state, self.config)
         saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
         formation_conditioning(P)
 
@@ -627,7 +625,7 @@ class ControlCore:
             jets = self._jets
             eval_trajectory_kernel(self._coeffs, k * self.period_ns / _NS, jets[0], jets[1],
                                    jets[2])
-            res = controller_step(self.poses, jets, self.state, self.config, self.params)
+            res = controller_step(self.poses, jets, self.state, self.config)
             raw = res.commands
             v, w, _ = saturate(raw[:, 0], raw[:, 1], self.robot, self.sat_mode)
             # res.commands are already saturated by the controller (changed is then always
@@ -636,7 +634,7 @@ class ControlCore:
                        | np.asarray(res.diagnostics.saturated, dtype=bool))
             self.counters.saturated_commands += int(np.count_nonzero(changed))
             bad = not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))
-                       and np.all(np.isfinite(res.state)))
+                       and res.state.is_finite())
             self._set("command", bad, wall_ns, "command: non-finite controller output: "
                       "stopping all robots", events)
             if not bad:

@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import engine as E
 from ..errors import ClusterSyncError
-from ..scenario import KickSpec, Scenario
+from ..scenario import Scenario
 from . import messages as msg
 from .bridge import bridge_topics
 from .dds import COMMAND_QOS, SENSOR_QOS, dds_topic, open_participant, resolve_domain_id
@@ -141,7 +141,6 @@ class VirtualRobots:
             raise ClusterSyncError(f"command_timeout: expected seconds > 0, got "
                                    f"{command_timeout!r}")
         self.command_timeout_ns = round(command_timeout * _NS)
-        self.kicks = [[d, False] for d in scenario.disturbances if isinstance(d, KickSpec)]
         # the simulator's tables, stepped at the capture rate (one sample per step)
         rate = scenario.sensing.capture_rate_hz or scenario.controller.rate_hz
         if rate > 1000:
@@ -290,17 +289,11 @@ class VirtualRobots:
         b = self._batch
         st = self._st
         t = k * self.dt
-        tc = self.control_time(k)
-        for kick in self.kicks:
-            d = kick[0]
-            if not kick[1] and tc is not None and tc >= d.time - 1e-9:
-                kick[1] = True
-                i = d.robot - 1
-                st.poses[0, i, 0] += d.dx
-                st.poses[0, i, 1] += d.dy
-                st.poses[0, i, 2] = math.remainder(st.poses[0, i, 2] + d.dtheta, 2 * math.pi)
+        # the engine's kick stage on the table shifted to the control clock (times are inf
+        # until the first command arrives), so a kick lands as in a simulation
+        E.apply_kicks(st.poses, 0, t, b.dt, b.dists[0])
         st.measured[0] = np.nan  # rows still NaN after the capture were dropped
-        E._capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
+        E.capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
         self._publish(t, wall_ns)
 
     def advance(self, k: int) -> None:
@@ -308,7 +301,7 @@ class VirtualRobots:
         b = self._batch
         st = self._st
         st.cmd[0] = self.commands
-        E._plant(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0])
+        E.plant_step(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0])
         self.steps += 1
 
     def run(self, duration: float | None = None) -> dict[str, object]:

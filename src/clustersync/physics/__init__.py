@@ -1,12 +1,14 @@
 """The MuJoCo plant: TurtleBot3 rigid-body models under the same controller and sensing.
 
-A scenario with ``plant = "mujoco"`` runs here instead of on exact unicycles (issue 6).
-Everything but the plant is the kinematic simulator's own code: the motion-capture model
-(:func:`clustersync.engine._capture`: noise, latency, capture rate, dropouts), the desired
-trajectory, the controller step (:func:`clustersync.controllers.step_kernel`) and the
-metrics (:func:`clustersync.engine._signals`, :func:`clustersync.metrics.update`), so a
-physics run is a :class:`~clustersync.results.SimulationResult` like a kinematic one and writes
-the same result directory.
+A scenario with ``plant = "mujoco"`` runs here instead of on exact unicycles
+(:data:`clustersync.sim.PLANTS` names this driver). Everything but the plant is the engine's
+stage kernels: kicks (:func:`clustersync.engine.kick_due`), motion capture, the control
+step, saturation and accounting (:func:`clustersync.engine.sense_and_control`), the command
+delay, wheel targets, motor lag and blocks/slips/drifts
+(:func:`~clustersync.engine.delayed_command`, :func:`~clustersync.engine.wheel_targets`,
+:func:`~clustersync.engine.motor_lag_decay`, :func:`~clustersync.engine.disturbance_effects`),
+so a physics run is a :class:`~clustersync.results.SimulationResult` like a kinematic one and
+writes the same result directory.
 
 The model (:func:`build_mjcf`), one world for all robots of a run
     Per robot a free-floating chassis (a box of the robot's ``size``, with its mass minus
@@ -56,7 +58,7 @@ import platform
 if platform.system() == "Linux":  # headless rendering; respect an explicit choice
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .driver import real_time_factor, simulate_mixed, simulate_physics
+from .driver import real_time_factor, simulate_physics
 from .model import build_mjcf, check_model
 from .world import OpenLoopResult, PhysicsWorld, open_loop
 
@@ -67,6 +69,5 @@ __all__ = [
     "check_model",
     "open_loop",
     "real_time_factor",
-    "simulate_mixed",
     "simulate_physics",
 ]

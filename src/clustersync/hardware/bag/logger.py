@@ -85,7 +85,7 @@ class BagLogger:
     def __init__(self, path: str | Path, scenario, *, flush_period: float | None = 1.0,
                  ground_truth: bool = False, start_ns: int | None = None,
                  fsync: bool = False):
-        from ... import __version__
+        from ..._version import __version__
         from ...scenario import dump_scenario
 
         if flush_period is not None and not (isinstance(flush_period, (int, float))
@@ -374,7 +374,7 @@ def export_bag(result: SimulationResult, path: str | Path, run: int = 0, *,
         raise RangeError("result: time series were not recorded (simulate(record=False)); "
                          "a bag export needs record=True")
     check_run(result, run)
-    D = Diagnostics(*(np.asarray(a[run]) for a in result.diagnostics))
+    D = result.diagnostics.map(lambda a: np.asarray(a[run]))
     meas, true = result.measured[run], result.poses[run]
     n = result.n_robots
     with BagLogger(path, result.scenarios[run], flush_period=None, ground_truth=True,
@@ -384,7 +384,7 @@ def export_bag(result: SimulationResult, path: str | Path, run: int = 0, *,
             for i in range(n):
                 log.pose(t_ns, i, *meas[k, i])
                 log.ground_truth(t_ns, i, *true[k, i])
-            log.internals(t_ns, Diagnostics(*(a[k] for a in D)))
+            log.internals(t_ns, D.map(lambda a, k=k: a[k]))
             for i in range(n):
                 log.command(t_ns, i, D.v[k, i], D.omega[k, i])
     return Path(path)

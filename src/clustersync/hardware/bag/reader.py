@@ -201,7 +201,7 @@ def read_bag(path: str | Path) -> BagResult:
     true = align({tp: poses[tp] for tp in truth_topics}, 3) if has_truth else measured
     commands = align(cmds, 2)
     t = (tn - tn[0]) * 1e-9
-    mets = replay_metrics(scen, t, true, Diagnostics(*(a[0] for a in diag)))
+    mets = replay_metrics(scen, t, true, diag.map(lambda a: a[0]))
     ev = tuple(((e - int(tn[0])) * 1e-9, s) for e, s in events)
     return BagResult(scenarios=(scen,), seeds=np.array([scen.seed], dtype=np.int64), t=t,
                      poses=true[None], measured=measured[None], diagnostics=diag,
