@@ -227,6 +227,7 @@ def assert_metrics_equal(a: dict, b: dict, tol=1e-9):
             (k, x, y)
 
 
+@pytest.mark.slow
 def test_read_bag_rebuilds_the_result(sim, exported):
     r = B.read_bag(exported)
     assert r.scenarios == sim.scenarios and list(r.seeds) == list(sim.seeds)
@@ -243,6 +244,7 @@ def test_read_bag_rebuilds_the_result(sim, exported):
     assert r.events == ()
 
 
+@pytest.mark.slow
 def test_read_bag_metrics_use_ground_truth_under_noise(tmp_path):
     """With noisy, late, dropped motion capture the metrics still equal the simulator's:
     they come from /<ns>/ground_truth, and measured holds what the controller saw."""
@@ -264,6 +266,7 @@ def cli(*args) -> tuple[int, str, str]:
     return rc, out.getvalue(), err.getvalue()
 
 
+@pytest.mark.slow
 def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, exported,
                                                                       tmp_path):
     out = tmp_path / "analysis"
@@ -479,6 +482,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_a_bag_readable_to_within_one_second(tmp_path):
     bag = tmp_path / "killed"
     script = tmp_path / "child.py"

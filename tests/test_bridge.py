@@ -345,6 +345,7 @@ def test_loopback_configuration_is_loopback_only():
     assert "reliable" in repr(ESTOP_QOS)
 
 
+@pytest.mark.slow
 def test_cli_help():
     for cmd in ("bridge", "virtual-robots"):
         r = subprocess.run(_cli(cmd, "--help"), capture_output=True, text=True, timeout=60)
@@ -552,6 +553,7 @@ def _final_errors(c, c_d, e) -> dict[str, float]:
                                    + cs.wrap_angle(ec[8]) ** 2))}
 
 
+@pytest.mark.slow
 def test_end_to_end_matches_simulation(loopback, warm):
     """Bridge + virtual robots (both in this process, separate participants) on S1 over DDS
     on loopback, in lockstep on a stepped virtual clock, against the pure simulation.
@@ -711,6 +713,7 @@ def _pose_gap(obs, i, after: float) -> tuple[float, float]:
     raise AssertionError(f"no gap in robot {i + 1}'s poses")
 
 
+@pytest.mark.slow
 def test_watchdog_zero_within_two_periods_and_resumes(fault_run):
     obs, tl, s = fault_run
     T_s = 1.0 / s.controller.rate_hz
@@ -729,6 +732,7 @@ def test_watchdog_zero_within_two_periods_and_resumes(fault_run):
     assert tl["stats"]["watchdog_stops"] == 1
 
 
+@pytest.mark.slow
 def test_nan_and_teleport_rejected_and_counted(fault_run):
     obs, tl, s = fault_run
     st = tl["stats"]
@@ -757,6 +761,7 @@ def test_nan_and_teleport_rejected_and_counted(fault_run):
     assert st["jump_stops"] == 1
 
 
+@pytest.mark.slow
 def test_estop_stops_until_released(fault_run):
     obs, tl, s = fault_run
     T_s = 1.0 / s.controller.rate_hz
@@ -769,6 +774,7 @@ def test_estop_stops_until_released(fault_run):
     assert tl["stats"]["estop_stops"] == 1
 
 
+@pytest.mark.slow
 def test_sigterm_sends_zero_commands(fault_run):
     obs, tl, _ = fault_run
     assert tl["returncode"] == 0, tl["stderr"]
@@ -780,6 +786,7 @@ def test_sigterm_sends_zero_commands(fault_run):
         assert c[-1][1:] == (0.0, 0.0)
 
 
+@pytest.mark.slow
 def test_bridge_run_writes_a_bag(fault_run):
     """The CLI logs the run to a rosbag2 (the bag module's BagLogger): commands, poses and
     the safety events are in it."""
@@ -796,6 +803,7 @@ def test_bridge_run_writes_a_bag(fault_run):
     assert len(result.t) > 400  # steps the controller ran (not the stopped ones)
 
 
+@pytest.mark.slow
 def test_loopback_only_sockets(fault_run):
     """The bridge's sockets are bound to 127.0.0.1 (transmit) or the wildcard (Cyclone
     binds its unicast receive sockets to INADDR_ANY whatever the configuration, and
@@ -814,6 +822,7 @@ def test_loopback_only_sockets(fault_run):
         assert after_loopback == after_other  # none from 127.0.0.1
 
 
+@pytest.mark.slow
 def test_startup_refuses_missing_robot(loopback, warm):
     domain = _domain()
     sets = _sets(ros__domain_id=domain)
@@ -829,6 +838,7 @@ def test_startup_refuses_missing_robot(loopback, warm):
     assert "seen: robot1, robot2" in r.stderr
 
 
+@pytest.mark.slow
 def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
     domain = _domain()
     P = cs.load_scenario("s1").initial_poses()[[0, 2, 1]]  # robots 2 and 3 swapped
@@ -847,6 +857,7 @@ def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
     assert "signed_beta = false" in r.stderr
 
 
+@pytest.mark.slow
 def test_dry_run_publishes_nothing_and_reads_odometry(loopback, warm, tmp_path):
     domain = _domain()
     s = cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain,
@@ -892,6 +903,7 @@ def fastdds_peer(tmp_path_factory) -> Path:
     return exe
 
 
+@pytest.mark.slow
 def test_fastdds_peer_interoperates(loopback, warm, fastdds_peer):
     """A Fast DDS robot 1 (C++, types from IDL by fastddsgen) and two virtual robots: the
     bridge must accept the peer's PoseStamped and the peer must receive sane Twists."""

@@ -246,6 +246,7 @@ def test_cyclic_relabel_keeps_the_turning_sense_but_is_refused():
     core.check_start()  # the right labels start
 
 
+@pytest.mark.slow
 def test_bridge_refuses_cyclic_relabel_over_dds_and_writes_stats(loopback, tmp_path):
     """Virtual robots with their namespaces rotated (robot1's pose on robot2's topic …):
     the bridge refuses with exit 2, names the robots, sends nothing but zeros, and
@@ -347,7 +348,7 @@ def test_jump_then_back_resumes_after_the_hold_and_operator_confirms_a_new_pose(
     assert core.step(k + 3 * hold, t, t).stopped == ()
 
 
-@pytest.mark.slow  # 6-8 s (the marker is not registered in pyproject)
+@pytest.mark.slow  # 6-8 s
 def test_team_is_never_driven_on_a_jumped_pose_over_dds(loopback):
     """Virtual robots whose robot 3 pose jumps 0.3 m and stays there (a persistent
     motion-capture offset), with ros.max_jump = 0.05 m: the old gate accepted it after
@@ -380,6 +381,7 @@ def test_team_is_never_driven_on_a_jumped_pose_over_dds(loopback):
 # 3. loopback receive sockets
 
 
+@pytest.mark.slow
 def test_loopback_receive_sockets_drop_other_senders(loopback):
     """Cyclone binds two receive sockets to 0.0.0.0 whatever the configuration; in
     loopback mode both drop datagrams whose source is not 127.0.0.1 (kernel socket
@@ -418,7 +420,7 @@ def test_loopback_receive_sockets_drop_other_senders(loopback):
 # 4. command timeout
 
 
-@pytest.mark.slow  # 6-8 s (the marker is not registered in pyproject)
+@pytest.mark.slow  # 6-8 s
 def test_virtual_robots_stop_within_the_timeout_after_sigkill_of_the_bridge(loopback):
     from clustersync.hardware.virtual import COMMAND_TIMEOUT_S
 
@@ -486,7 +488,7 @@ def test_saturated_commands_are_counted():
 # 6. disturbances on the bridge's control clock
 
 
-@pytest.mark.slow  # 6-8 s (the marker is not registered in pyproject)
+@pytest.mark.slow  # 6-8 s
 def test_kick_lands_at_its_control_time(loopback, tmp_path):
     domain = _domain()
     scen = tmp_path / "kick.toml"
@@ -551,7 +553,7 @@ def test_absolute_topic_cli_error_line():
 # 8. --dds-config
 
 
-@pytest.mark.slow  # 6-8 s (the marker is not registered in pyproject)
+@pytest.mark.slow  # 6-8 s
 def test_dds_config_needs_interface(tmp_path):
     f = tmp_path / "c.xml"
     f.write_text("<CycloneDDS/>")
@@ -572,6 +574,7 @@ def test_dds_config_needs_interface(tmp_path):
     assert r.returncode == 2 and "expected a <CycloneDDS> document" in r.stderr
 
 
+@pytest.mark.slow
 def test_dds_config_is_used_with_interface(loopback, tmp_path):
     """The user's XML is merged (its tracing output appears) on the loopback interface,
     kept unicast-only by that same file."""

@@ -57,7 +57,7 @@ def simulate(cfg, jets=circle_jets, T=150.0, P=None, record=None):
         if record is not None:
             record.append(r.diagnostics)
         state = r.state
-        P = unicycle_step(P, r.commands[..., 0], r.commands[..., 1], cfg.dt)
+        P = unicycle_step(P, r.commands, cfg.dt)
     return P, r.diagnostics
 
 
@@ -179,6 +179,7 @@ def test_uncoupled_baseline_has_no_cross_coupling():
     np.testing.assert_allclose(d.delta, d.e / 3, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_batch_equals_per_sample():
     cfg = C.ControllerConfig(mode="A")
     g = np.random.default_rng(3)

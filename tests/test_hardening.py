@@ -159,12 +159,12 @@ def test_clip_saturation_flags_only_commands_it_changes():
     wheels = np.abs((np.abs(v) + 0.5 * BURGER.wheel_separation * np.abs(w))
                     / BURGER.wheel_radius)
     inside = wheels < BURGER.wheel_speed_max
-    vo, wo, flag = saturate(v, w, BURGER, "clip")
+    out, flag = saturate(np.stack([v, w], axis=-1), BURGER, "clip")
     assert not flag[inside].any()
-    np.testing.assert_array_equal(vo[inside], v[inside])  # unchanged to the bit
-    np.testing.assert_array_equal(wo[inside], w[inside])
-    vo, wo, flag = saturate(np.array([0.5]), np.array([0.0]), BURGER, "clip")
-    assert flag.all() and vo[0] == BURGER.v_max
+    np.testing.assert_array_equal(out[inside, 0], v[inside])  # unchanged to the bit
+    np.testing.assert_array_equal(out[inside, 1], w[inside])
+    out, flag = saturate([[0.5, 0.0]], BURGER, "clip")
+    assert flag.all() and out[0, 0] == BURGER.v_max
 
 
 def test_s1_under_clip_is_not_saturated_for_the_whole_run():

@@ -67,7 +67,7 @@ def test_open_loop_matches_the_unicycle_integral(robot, v, w):
     T = 10.0
     r = open_loop(robot, v, w, T)
     p0 = r.poses[0]
-    expected = unicycle_step(p0[None], v, w, T)[0]
+    expected = unicycle_step(p0[None], [[v, w]], T)[0]
     heading = r.poses[-1, 2] - p0[2]  # unwrapped
     tol = max(0.02 * abs(w * T), 0.005)  # 2 %; 5 mrad when the command is straight
     assert abs(heading - w * T) < tol, f"heading {heading:.4f} vs {w * T:.4f} rad"

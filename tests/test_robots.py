@@ -44,7 +44,7 @@ def _rk4(pose, v, w, dt, steps):
 @pytest.mark.parametrize("v,w", [(0.2, 0.0), (0.2, 1.5), (-0.1, -2.8), (0.0, 1.0), (0.2, 1e-6)])
 def test_unicycle_step_is_the_exact_arc(v, w):
     pose = [0.3, -0.2, 2.9]
-    out = unicycle_step(np.array([pose]), [v], [w], 0.5)[0]
+    out = unicycle_step(np.array([pose]), [[v, w]], 0.5)[0]
     ref = _rk4(pose, v, w, 0.5, 2000)
     assert np.abs(out[:2] - ref[:2]).max() < 1e-12
     assert abs(math.remainder(out[2] - ref[2], 2 * math.pi)) < 1e-12
@@ -54,8 +54,9 @@ def test_unicycle_step_is_the_exact_arc(v, w):
 def test_unicycle_flow_property(v, w, dt):
     # exact integration composes: two steps of dt equal one step of 2 dt
     p0 = np.array([[0.1, 0.2, -0.3]])
-    two = unicycle_step(unicycle_step(p0, v, w, dt), v, w, dt)
-    one = unicycle_step(p0, v, w, 2 * dt)
+    cmd = [[v, w]]
+    two = unicycle_step(unicycle_step(p0, cmd, dt), cmd, dt)
+    one = unicycle_step(p0, cmd, 2 * dt)
     assert np.abs(two[..., :2] - one[..., :2]).max() < 1e-12
     assert abs(math.remainder(two[0, 2] - one[0, 2], 2 * math.pi)) < 1e-12
 
@@ -64,7 +65,7 @@ def test_unicycle_batch_and_small_turn_rate_continuity():
     poses = np.zeros((4, 3, 3))
     v = np.full((4, 3), 0.2)
     w = np.array([0.0, 1e-5, 1e-4, 2e-4])[:, None] * np.ones(3)
-    out = unicycle_step(poses, v, w, 1.0)
+    out = unicycle_step(poses, np.stack([v, w], axis=-1), 1.0)
     assert out.shape == (4, 3, 3)
     # across the series/closed-form switch at |ωT/2| = 1e-4 the result is smooth
     y = out[:, 0, 1]
@@ -74,7 +75,7 @@ def test_unicycle_batch_and_small_turn_rate_continuity():
 @given(speed, rate)
 def test_wheel_mapping_round_trip(v, w):
     for robot in (BURGER, WAFFLE_PI):
-        vb, wb = body_velocity(wheel_speeds(v, w, robot), robot)
+        vb, wb = body_velocity(wheel_speeds([v, w], robot), robot)
         assert vb == pytest.approx(v, abs=1e-12)
         assert wb == pytest.approx(w, abs=1e-12)
 
@@ -96,14 +97,14 @@ def test_turtlebot3_constants():
 
 def _within_limits(v, w, robot):
     eps = 1e-12
-    wheels = wheel_speeds(v, w, robot)
+    wheels = wheel_speeds(np.stack([v, w], axis=-1), robot)
     return (np.abs(v) <= robot.v_max + eps).all() and (np.abs(w) <= robot.omega_max + eps).all() \
         and (np.abs(wheels) <= robot.wheel_speed_max + eps).all()
 
 
 @given(speed, rate, st.sampled_from([BURGER, WAFFLE_PI]))
 def test_curvature_saturation_keeps_limits_and_curvature(v, w, robot):
-    vs, ws, flag = saturate(v, w, robot, mode="curvature")
+    (vs, ws), flag = saturate([v, w], robot, mode="curvature")
     assert _within_limits(vs, ws, robot)
     # same direction in the (v, ω) plane: zero cross product, non-negative dot product
     assert abs(float(vs) * w - float(ws) * v) < 1e-12
@@ -116,33 +117,36 @@ def test_curvature_saturation_keeps_limits_and_curvature(v, w, robot):
 
 @given(speed, rate, st.sampled_from([BURGER, WAFFLE_PI]))
 def test_clip_saturation_keeps_limits(v, w, robot):
-    vs, ws, flag = saturate(v, w, robot, mode="clip")
+    (vs, ws), flag = saturate([v, w], robot, mode="clip")
     assert _within_limits(vs, ws, robot)
     assert bool(flag) == (vs != v or ws != w)
 
 
 def test_saturation_scales_as_specified():
     # 0.5 m/s straight: scaled to v_max, curvature 0 kept
-    vs, ws, flag = saturate(0.5, 0.0)
+    (vs, ws), flag = saturate([0.5, 0.0])
     assert (float(vs), float(ws), bool(flag)) == (pytest.approx(0.22), 0.0, True)
     # pure rotation limited by the wheel speed, not the box: ω = 2 v_max / b = 2.75 < 2.84
-    vs, ws, _ = saturate(0.0, 10.0)
+    (vs, ws), _ = saturate([0.0, 10.0])
     assert float(ws) == pytest.approx(2 * 0.22 / 0.16)
-    # broadcast and batch
-    vs, ws, flag = saturate(np.full((2, 3), 0.1), np.array([0.0, 5.0, -5.0]))
-    assert vs.shape == (2, 3) and flag.tolist() == [[False, True, True]] * 2
-    vs, ws, _ = saturate([0.3], [0.0], mode="none")
-    assert float(vs[0]) == 0.3
+    # batch: one (..., 2) array of commands in, the same shape out, a flag per command
+    cmd = np.stack(np.broadcast_arrays(np.full((2, 3), 0.1), [0.0, 5.0, -5.0]), axis=-1)
+    out, flag = saturate(cmd)
+    assert out.shape == (2, 3, 2) and flag.tolist() == [[False, True, True]] * 2
+    out, _ = saturate([[0.3, 0.0]], mode="none")
+    assert float(out[0, 0]) == 0.3
 
 
 def test_bad_inputs_are_named():
     with pytest.raises(RangeError, match="mode"):
-        saturate(0.1, 0.1, mode="soft")
+        saturate([0.1, 0.1], mode="soft")
     with pytest.raises(RangeError, match="dt"):
-        unicycle_step(np.zeros((3, 3)), 0.1, 0.1, 0.0)
+        unicycle_step(np.zeros((3, 3)), [0.1, 0.1], 0.0)
     with pytest.raises(ShapeError, match="poses"):
-        unicycle_step(np.zeros((3, 4)), 0.1, 0.1, 0.1)
-    with pytest.raises(RangeError, match="v"):
-        unicycle_step(np.zeros((3, 3)), [np.nan, 0, 0], 0.1, 0.1)
+        unicycle_step(np.zeros((3, 4)), [0.1, 0.1], 0.1)
+    with pytest.raises(RangeError, match="commands"):
+        unicycle_step(np.zeros((3, 3)), [[np.nan, 0], [0, 0], [0, 0]], 0.1)
     with pytest.raises(RangeError, match="broadcast"):
-        unicycle_step(np.zeros((3, 3)), [0.1, 0.2], 0.1, 0.1)
+        unicycle_step(np.zeros((3, 3)), [[0.1, 0.2], [0.1, 0.2]], 0.1)
+    with pytest.raises(RangeError, match=r"\(v m/s, omega rad/s\)"):
+        saturate([0.1, 0.2, 0.3])

@@ -34,6 +34,11 @@ DT = 0.02  # s: the shipped scenarios run at 50 Hz
 WMAX = BURGER.wheel_speed_max
 
 
+
+def command(d, k: int) -> np.ndarray:
+    """The (v, ω) commands, shape (n, 2), that recorded step k of run 0 sent."""
+    return np.stack([d.v[0, k], d.omega[0, k]], axis=-1)
+
 def sc(name: str, **overrides):
     """A shipped scenario with dotted-path overrides given as keyword arguments
     (``controller__mode="B"`` for ``controller.mode``)."""
@@ -423,8 +428,7 @@ def expected_measurement(r, latency: float, capture_period: float) -> np.ndarray
         tau = math.floor(avail / capture_period + 1e-9) * capture_period
         kk = math.floor(tau / DT + 1e-9)
         dtau = tau - kk * DT
-        out[k] = P[kk] if dtau < 1e-12 else unicycle_step(P[kk], d.v[0, kk], d.omega[0, kk],
-                                                          dtau)
+        out[k] = P[kk] if dtau < 1e-12 else unicycle_step(P[kk], command(d, kk), dtau)
     return out
 
 
@@ -517,7 +521,7 @@ def test_command_delay_of_3_steps(actuation_runs):
 
     def residual(lag):
         k = np.arange(lag, len(r.t) - 1)
-        pred = unicycle_step(P[k], d.v[0, k - lag], d.omega[0, k - lag], DT)
+        pred = unicycle_step(P[k], command(d, k - lag), DT)
         return pose_residual(P[k + 1], pred)
 
     assert residual(3) < 1e-12
@@ -609,7 +613,7 @@ def disturbed(disturbed_pair):
 def plant_prediction(r, k):
     """Poses at step k + 1 predicted from step k and its (undelayed) commands."""
     d = r.diagnostics
-    return unicycle_step(r.poses[0, k], d.v[0, k], d.omega[0, k], DT)
+    return unicycle_step(r.poses[0, k], command(d, k), DT)
 
 
 def test_kick_displaces_the_true_pose_exactly(disturbed):
@@ -655,7 +659,7 @@ def test_velocity_disturbance_adds_a_world_frame_drift(disturbed):
     r = disturbed
     k0, k1 = step_index(DRIFT["start"]), step_index(DRIFT["end"])
     k = np.arange(k0, k1)
-    pred = unicycle_step(r.poses[0, k], r.diagnostics.v[0, k], r.diagnostics.omega[0, k], DT)
+    pred = unicycle_step(r.poses[0, k], command(r.diagnostics, k), DT)
     drift = r.poses[0, k + 1] - pred
     drift[..., 2] = wrap_angle(drift[..., 2])
     np.testing.assert_allclose(drift[:, 0],
@@ -674,7 +678,7 @@ def test_late_samples_see_each_disturbance_at_their_own_instant(disturbed_pair):
     P, Z, d = r.poses[0], r.measured[0], r.diagnostics
 
     def half_step(k):  # true pose at t_k − 10 ms from the pose and command of step k − 1
-        return unicycle_step(P[k - 1], d.v[0, k - 1], d.omega[0, k - 1], 0.01)
+        return unicycle_step(P[k - 1], command(d, k - 1), 0.01)
 
     # kick (applied at 10.02 s): the sample from 10.01 s predates it, the next one has it
     k = step_index(10.02)

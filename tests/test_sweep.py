@@ -544,10 +544,14 @@ def test_run_chunk_returns_only_metric_columns_of_the_chunk_length(reference, mo
     for chunk, length in ((0, 5), (3, 1)):  # 16 runs in chunks of 5: the last holds 1
         cols = run_chunk(spec, chunk)
         assert list(cols) == expected
+        flags = {"converged", "diverged"}  # real booleans (issue 10), numbers otherwise
         for name, col in cols.items():
             assert isinstance(col, list) and len(col) == length, name
-            assert all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                       for v in col), name
+            if name in flags:
+                assert all(isinstance(v, bool) for v in col), name
+            else:
+                assert all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                           for v in col), name
         assert cols["run"] == list(chunk_runs(spec, chunk))
     assert calls and all(kw.get("record") is False for _, kw in calls)
     assert all(len(batch) <= spec.chunk_size for batch, _ in calls)

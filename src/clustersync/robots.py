@@ -185,32 +185,34 @@ def _saturate_batch(v, w, v_max, w_max, wheel_max, r_w, b, mode, vo, wo, flag):
 
 
 # ---------------------------------------------------------------------------------------
-# public batched API
+# public batched API: one command currency, (..., n, 2) = (v m/s, ω rad/s) per robot
 
-def _commands(v, omega, batch_shape, names=("v", "omega")):
-    v = as_float_array(v, names[0])
-    w = as_float_array(omega, names[1])
-    require_finite(v, names[0])
-    require_finite(w, names[1])
-    try:
-        v, w = (np.ascontiguousarray(np.broadcast_to(a, batch_shape)) for a in (v, w))
-    except ValueError:
-        raise RangeError(f"{names[0]}, {names[1]}: shapes {v.shape} and {w.shape} do not "
-                         f"broadcast to {batch_shape}") from None
-    return v, w
+def _commands(commands, shape: tuple[int, ...] | None = None, name: str = "commands"
+              ) -> np.ndarray:
+    """Validate commands (..., 2) of (v, ω), broadcast to ``shape + (2,)`` if given."""
+    c = as_float_array(commands, name)
+    if c.ndim < 1 or c.shape[-1] != 2:
+        raise RangeError(f"{name}: expected shape (..., 2) of (v m/s, omega rad/s), got "
+                         f"{c.shape}")
+    require_finite(c, name)
+    if shape is not None:
+        try:
+            c = np.broadcast_to(c, (*shape, 2))
+        except ValueError:
+            raise RangeError(f"{name}: shape {c.shape} does not broadcast to "
+                             f"{(*shape, 2)}") from None
+    return np.ascontiguousarray(c)
 
 
-def unicycle_step(poses: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
+def unicycle_step(poses: np.ndarray, commands: np.ndarray, dt: float) -> np.ndarray:
     """Advance unicycles by ``dt`` with constant (v, ω), exactly (zero-order hold).
 
     Parameters
     ----------
     poses : ndarray, shape (..., n, 3)
         (x, y, q) per robot, any n: m, m, rad (q counter-clockwise from +x).
-    v : ndarray, shape broadcastable to (..., n)
-        Linear speeds (m/s).
-    omega : ndarray, shape broadcastable to (..., n)
-        Turn rates (rad/s).
+    commands : ndarray, shape broadcastable to (..., n, 2)
+        (v m/s, ω rad/s) per robot.
     dt : float
         Step length (s), > 0.
 
@@ -221,19 +223,20 @@ def unicycle_step(poses: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float
     """
     poses = as_poses(poses, any_n=True)
     dt = positive(dt, "dt")
-    v, w = _commands(v, omega, poses.shape[:-1])
+    c = _commands(commands, poses.shape[:-1])
     out = np.empty_like(poses)
-    _unicycle_batch(poses.reshape(-1, 3), v.ravel(), w.ravel(), dt, out.reshape(-1, 3))
+    _unicycle_batch(poses.reshape(-1, 3), np.ascontiguousarray(c[..., 0]).ravel(),
+                    np.ascontiguousarray(c[..., 1]).ravel(), dt, out.reshape(-1, 3))
     return out
 
 
-def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER) -> np.ndarray:
-    """Map body velocities to wheel speeds: ω_{R,L} = (v ± ω b/2)/r_w.
+def wheel_speeds(commands: np.ndarray, robot: RobotParams = BURGER) -> np.ndarray:
+    """Map commands to wheel speeds: ω_{R,L} = (v ± ω b/2)/r_w.
 
     Parameters
     ----------
-    v, omega : array_like, broadcastable to a common shape (...)
-        Linear (m/s) and angular (rad/s) speeds.
+    commands : array_like, shape (..., 2)
+        (v m/s, ω rad/s).
     robot : RobotParams
         Supplies r_w and b.
 
@@ -242,14 +245,14 @@ def wheel_speeds(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER) 
     ndarray, shape (..., 2)
         (ω_R, ω_L) in rad/s.
     """
-    v = as_float_array(v, "v")
-    w = as_float_array(omega, "omega")
+    c = _commands(commands)
     r, b = robot.wheel_radius, robot.wheel_separation
+    v, w = c[..., 0], c[..., 1]
     return np.stack([(v + 0.5 * b * w) / r, (v - 0.5 * b * w) / r], axis=-1)
 
 
-def body_velocity(wheels: np.ndarray, robot: RobotParams = BURGER) -> tuple[np.ndarray, np.ndarray]:
-    """Map wheel speeds to body velocities: v = r_w(ω_R + ω_L)/2, ω = r_w(ω_R − ω_L)/b.
+def body_velocity(wheels: np.ndarray, robot: RobotParams = BURGER) -> np.ndarray:
+    """Map wheel speeds to commands: v = r_w(ω_R + ω_L)/2, ω = r_w(ω_R − ω_L)/b.
 
     Parameters
     ----------
@@ -260,24 +263,25 @@ def body_velocity(wheels: np.ndarray, robot: RobotParams = BURGER) -> tuple[np.n
 
     Returns
     -------
-    v, omega : ndarray, shape (...)
-        Linear (m/s) and angular (rad/s) speeds.
+    ndarray, shape (..., 2)
+        (v m/s, ω rad/s).
     """
     wh = as_float_array(wheels, "wheels")
     if wh.ndim < 1 or wh.shape[-1] != 2:
         raise RangeError(f"wheels: expected shape (..., 2) of (right, left), got {wh.shape}")
     r, b = robot.wheel_radius, robot.wheel_separation
-    return 0.5 * r * (wh[..., 0] + wh[..., 1]), r * (wh[..., 0] - wh[..., 1]) / b
+    return np.stack([0.5 * r * (wh[..., 0] + wh[..., 1]), r * (wh[..., 0] - wh[..., 1]) / b],
+                    axis=-1)
 
 
-def saturate(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER,
-             mode: str = "curvature") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def saturate(commands: np.ndarray, robot: RobotParams = BURGER,
+             mode: str = "curvature") -> tuple[np.ndarray, np.ndarray]:
     """Bring commands within the robot's limits.
 
     Parameters
     ----------
-    v, omega : array_like, broadcastable to a common shape (...)
-        Requested linear (m/s) and angular (rad/s) speeds.
+    commands : array_like, shape (..., 2)
+        Requested (v m/s, ω rad/s).
     robot : RobotParams
         Limits v_max, omega_max and wheel_speed_max, and the wheel geometry.
     mode : {"curvature", "clip", "none"}
@@ -288,20 +292,19 @@ def saturate(v: np.ndarray, omega: np.ndarray, robot: RobotParams = BURGER,
 
     Returns
     -------
-    v, omega : ndarray
-        Saturated commands, same shape as the broadcast inputs.
-    saturated : ndarray of bool
+    commands : ndarray, shape (..., 2)
+        Saturated (v, ω).
+    saturated : ndarray of bool, shape (...)
         True where the command was changed.
     """
     if mode not in SATURATION_MODES:
         raise RangeError(f"mode: expected one of {sorted(SATURATION_MODES)}, got {mode!r}")
-    v = as_float_array(v, "v")
-    w = as_float_array(omega, "omega")
-    shape = np.broadcast_shapes(v.shape, w.shape)
-    v, w = _commands(v, w, shape)
-    vo, wo = np.empty(shape), np.empty(shape)
-    flag = np.empty(shape, dtype=np.bool_)
-    _saturate_batch(v.ravel(), w.ravel(), robot.v_max, robot.omega_max, robot.wheel_speed_max,
+    c = _commands(commands)
+    flat = c.reshape(-1, 2)
+    v, w = np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1])
+    vo, wo = np.empty_like(v), np.empty_like(w)
+    flag = np.empty(v.shape, dtype=np.bool_)
+    _saturate_batch(v, w, robot.v_max, robot.omega_max, robot.wheel_speed_max,
                     robot.wheel_radius, robot.wheel_separation, SATURATION_MODES[mode],
-                    vo.reshape(-1), wo.reshape(-1), flag.reshape(-1))
-    return vo, wo, flag
+                    vo, wo, flag)
+    return np.stack([vo, wo], axis=-1).reshape(c.shape), flag.reshape(c.shape[:-1])

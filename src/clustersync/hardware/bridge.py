@@ -536,7 +536,7 @@ class ControlCore:
             return
         try:
             res = controller_step(self.poses, self._jets, self.state, self.config)
-            saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
+            saturate(res.commands, self.robot, self.sat_mode)
             formation_conditioning(self.poses)
         except ClusterSyncError:  # a singular formation: step() will stop the team
             pass
@@ -548,7 +548,7 @@ class ControlCore:
         state = controller_init(P, self.config)
         eval_trajectory_kernel(self._coeffs, 0.0, self._jets[0], self._jets[1], self._jets[2])
         res = controller_step(P, self._jets, state, self.config)
-        saturate(res.commands[:, 0], res.commands[:, 1], self.robot, self.sat_mode)
+        saturate(res.commands, self.robot, self.sat_mode)
         formation_conditioning(P)
 
     # -- one period -----------------------------------------------------------------------
@@ -627,19 +627,18 @@ class ControlCore:
                                    jets[2])
             res = controller_step(self.poses, jets, self.state, self.config)
             raw = res.commands
-            v, w, _ = saturate(raw[:, 0], raw[:, 1], self.robot, self.sat_mode)
+            sent, _ = saturate(raw, self.robot, self.sat_mode)  # always, whatever the mode
             # res.commands are already saturated by the controller (changed is then always
             # False): its own flag says which commands saturation changed
-            changed = ((np.abs(v - raw[:, 0]) > 1e-9) | (np.abs(w - raw[:, 1]) > 1e-9)
+            changed = (np.any(np.abs(sent - raw) > 1e-9, axis=-1)
                        | np.asarray(res.diagnostics.saturated, dtype=bool))
             self.counters.saturated_commands += int(np.count_nonzero(changed))
-            bad = not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))
-                       and res.state.is_finite())
+            bad = not (np.all(np.isfinite(sent)) and res.state.is_finite())
             self._set("command", bad, wall_ns, "command: non-finite controller output: "
                       "stopping all robots", events)
             if not bad:
                 self.state = res.state
-                commands = np.column_stack([v, w])
+                commands = sent
             diag = res.diagnostics
         if self._active:
             self.counters.stopped_periods += 1
