@@ -283,7 +283,9 @@ def check_run(s: specs.Scenario) -> str | None:
     m = r.metrics[0]
     dt = r.dt
     unbounded = s.controller.saturation == "none" and not s.actuation.limits
-    if unbounded and not np.all(np.isfinite(r.poses)):
+    blew_up = not np.all(np.isfinite(r.poses)) or not all(
+        math.isfinite(v) for k, v in m.items() if not k.endswith("_settling_time"))
+    if unbounded and blew_up:
         # neither the controller nor the plant limits anything: an unstable loop grows to
         # inf, and the only honest report is that it diverged
         if m["diverged"] != 1.0 or m["converged"] != 0.0:

@@ -498,7 +498,7 @@ def test_core_commands_always_within_limits(saturation):
         v, w = out.commands[:, 0], out.commands[:, 1]
         assert np.all(np.abs(v) <= rob.v_max + 1e-12)
         assert np.all(np.abs(w) <= rob.omega_max + 1e-12)
-        wheels = cs.wheel_speeds(v, w, rob)
+        wheels = cs.wheel_speeds(out.commands, rob)
         assert np.all(np.abs(wheels) <= rob.wheel_speed_max + 1e-9)
 
 

@@ -79,10 +79,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         ("documents fields [], the class has ['cpos', 'cv', 'ecp', 'u', 'jinv', 'pos', 'vel', "
          "'acc']"),
     ),
-    "clustersync.controllers.diagnostics_names": (
-        "no Parameters section (signature: n)",
-        "no Returns (or Yields) section",
-    ),
     "clustersync.controllers.empty_diagnostics": (
         "no Parameters section (signature: batch, n)",
         "no Returns (or Yields) section",

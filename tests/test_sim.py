@@ -29,52 +29,19 @@ from clustersync.scenario import (
 from clustersync.sim import simulate
 from clustersync.stability import certify_gains
 
-POS = [0, 1, 2, 6, 7, 8]  # position part (x_c, y_c, θ_c, p, q, β_c) of a 9-vector c / e_c
-DT = 0.02  # s: the shipped scenarios run at 50 Hz
-WMAX = BURGER.wheel_speed_max
+from conftest import DT, metrics_equal, pose_residual, results_equal, sc, step_index
 
+POS = [0, 1, 2, 6, 7, 8]  # position part (x_c, y_c, θ_c, p, q, β_c) of a 9-vector c / e_c
+WMAX = BURGER.wheel_speed_max
 
 
 def command(d, k: int) -> np.ndarray:
     """The (v, ω) commands, shape (n, 2), that recorded step k of run 0 sent."""
     return np.stack([d.v[0, k], d.omega[0, k]], axis=-1)
 
-def sc(name: str, **overrides):
-    """A shipped scenario with dotted-path overrides given as keyword arguments
-    (``controller__mode="B"`` for ``controller.mode``)."""
-    s = load_scenario(name)
-    if overrides:
-        s = with_overrides(s, {k.replace("__", "."): v for k, v in overrides.items()})
-    return s
-
-
-def step_index(t: float, dt: float = DT) -> int:
-    return round(t / dt)
-
 
 def final_window(res, seconds: float = 1.0) -> np.ndarray:
     return res.t >= res.t[-1] - seconds - 1e-9
-
-
-def metrics_equal(a: dict, b: dict) -> bool:
-    return a.keys() == b.keys() and all(
-        np.array_equal(a[k], b[k], equal_nan=True) for k in a)
-
-
-def results_equal(a, b) -> bool:
-    """Every recorded array and metric identical (bit for bit)."""
-    return (np.array_equal(a.t, b.t) and np.array_equal(a.poses, b.poses)
-            and np.array_equal(a.measured, b.measured)
-            and all(np.array_equal(x, y) for x, y in zip(a.diagnostics, b.diagnostics,
-                                                          strict=True))
-            and len(a.metrics) == len(b.metrics)
-            and all(metrics_equal(x, y) for x, y in zip(a.metrics, b.metrics, strict=True)))
-
-
-def pose_residual(a: np.ndarray, b: np.ndarray) -> float:
-    """Largest difference of two pose arrays (..., 3), headings compared modulo 2π."""
-    d = np.abs(a[..., :2] - b[..., :2]).max(initial=0.0)
-    return max(d, np.abs(wrap_angle(a[..., 2] - b[..., 2])).max(initial=0.0))
 
 
 def sinc(u):

@@ -46,7 +46,6 @@ from .defaults import DEFAULTS
 from .errors import RangeError, ShapeError
 from .gains import N_POSITION_VARS, Gains, check_robot_count
 from .kinematics import (
-    CLUSTER_NAMES,
     fk_position_kernel,
     ik_jet_kernel,
     jinv_position_kernel,
@@ -841,8 +840,3 @@ def _step_flat(poses, desired, state: np.ndarray, prm: ControllerParams
     _step_batch(Pf, cdf, prm, sf, new_state, cmd, D)
     D = D.map(lambda a: a.reshape(*batch, *a.shape[1:]))
     return cmd.reshape(*batch, n, 2), new_state.reshape(*batch, -1), D
-
-
-def diagnostics_names(n: int = 3) -> dict[str, tuple[str, ...]]:
-    """Column names of the cluster-vector diagnostics (c, c_d, e_c) for ``n`` robots."""
-    return {"c": CLUSTER_NAMES[check_robot_count(n)]}

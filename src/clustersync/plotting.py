@@ -27,11 +27,9 @@ FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_error
 
 
 def _check(result: SimulationResult, run: int) -> None:
-    if result.diagnostics is None or result.poses is None:
-        raise RangeError("result: time series were not recorded (simulate(record=False)); "
-                         "figures need record=True")
-    if not 0 <= run < result.n_runs:
-        raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run}")
+    from .results import check_run
+
+    check_run(result, run, needs="figures")
 
 
 def _figure(rows: int = 1, cols: int = 1, size=(7.0, 4.2), sharex: bool = True):

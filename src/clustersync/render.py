@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
-from .errors import ClusterSyncError, RangeError
+from .errors import ClusterSyncError
 from .kinematics import cluster_inverse
 from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
 from .plotting import ROBOT_COLORS, _check
@@ -78,9 +78,7 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     from .kinematics import cluster_inverse
     from .results import check_run
 
-    check_run(result, run)
-    if result.poses is None or result.diagnostics is None:
-        raise RangeError("result: time series were not recorded (simulate(record=False))")
+    check_run(result, run, needs="videos")
     s = result.scenarios[run]
     robot = s.robot()
     P = result.poses[run]

@@ -190,14 +190,28 @@ def merge_results(parts: Sequence[SimulationResult],
         diag, tuple(parts[p].metrics[j] for p, j in order))
 
 
-def check_run(result: SimulationResult, run: int) -> None:
-    """Raise :class:`RangeError` naming ``run`` unless 0 ≤ run < B.
+def check_run(result: SimulationResult, run: int, needs: str | None = None) -> None:
+    """The one check of a run index, and of a recording where one is needed.
 
     Parameters
     ----------
     result : SimulationResult
+        The result.
     run : int
+        Run index, 0 ≤ run < B.
+    needs : str, optional
+        What needs the time series (e.g. ``"figures"``): then a result simulated with
+        ``record=False`` is refused, naming it.
+
+    Raises
+    ------
+    RangeError
+        A bad index, or no time series when ``needs`` is given.
     """
+    if needs is not None and (result.poses is None or result.diagnostics is None
+                              or result.measured is None):
+        raise RangeError(f"result: time series were not recorded (simulate(record=False)); "
+                         f"{needs} need record=True")
     if not isinstance(run, (int, np.integer)) or not 0 <= run < result.n_runs:
         raise RangeError(f"run: expected an index in [0, {result.n_runs}), got {run!r}")
 
@@ -231,9 +245,7 @@ def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
     """
     import pandas as pd
 
-    if result.poses is None or result.diagnostics is None:
-        raise RangeError("result: time series were not recorded (simulate(record=False))")
-    check_run(result, run)
+    check_run(result, run, needs="time-series tables")
     D = result.diagnostics
     names = CLUSTER_NAMES[result.n_robots]
     cols: dict[str, np.ndarray] = {"t": result.t}

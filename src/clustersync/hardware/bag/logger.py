@@ -370,10 +370,7 @@ def export_bag(result: SimulationResult, path: str | Path, run: int = 0, *,
     """
     from ...results import check_run
 
-    if result.poses is None or result.diagnostics is None or result.measured is None:
-        raise RangeError("result: time series were not recorded (simulate(record=False)); "
-                         "a bag export needs record=True")
-    check_run(result, run)
+    check_run(result, run, needs="bag exports")
     D = result.diagnostics.map(lambda a: np.asarray(a[run]))
     meas, true = result.measured[run], result.poses[run]
     n = result.n_robots
