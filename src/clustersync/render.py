@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
+from .angles import yaw_to_quaternion
 from .errors import ClusterSyncError
 from .kinematics import cluster_inverse
 from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
@@ -94,7 +95,7 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
                 a = world.qadr[i]
                 x, y, q = P[k, i]
                 d.qpos[a:a + 3] = (x, y, z)
-                d.qpos[a + 3:a + 7] = (math.cos(q / 2), 0.0, 0.0, math.sin(q / 2))
+                d.qpos[a + 3:a + 7] = yaw_to_quaternion(q)  # MuJoCo order (w, x, y, z)
                 d.mocap_pos[world.mocap[i]] = (desired[k, i, 0], desired[k, i, 1], 0.001)
             mujoco.mj_forward(m, d)
             renderer.update_scene(d, camera=cam)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from .._validate import positive
+from ..angles import yaw_to_quaternion
 from ..errors import RangeError
 from ..robots import RobotParams
 from ..scenario import (
@@ -85,7 +86,9 @@ def check_model(robot: RobotParams, physics: PhysicsSpec, dt: float | None = Non
 
 
 def _quat_yaw(q: float) -> str:
-    return f"{math.cos(q / 2):.12g} 0 0 {math.sin(q / 2):.12g}"
+    """MJCF ``quat`` attribute (w x y z) of a heading ``q`` (rad)."""
+    w, x, y, z = yaw_to_quaternion(q)
+    return f"{w:.12g} {x:g} {y:g} {z:.12g}"
 
 
 def build_mjcf(robot: RobotParams, poses: np.ndarray, physics: PhysicsSpec | None = None, *,

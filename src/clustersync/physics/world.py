@@ -3,25 +3,19 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from .._validate import positive
+from ..angles import quaternion_to_yaw, yaw_to_quaternion
 from ..errors import ClusterSyncError
 from ..robots import RobotParams
 from ..scenario import (
     PhysicsSpec,
 )
 from .model import build_mjcf
-
-
-def _yaw(quat: np.ndarray) -> np.ndarray:
-    """Yaw (rad) of quaternions (..., 4) = (w, x, y, z)."""
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class PhysicsWorld:
@@ -91,7 +85,8 @@ class PhysicsWorld:
         out = np.empty((*q.shape[:-1], self.n, 3))
         out[..., 0] = q[..., self._ix]
         out[..., 1] = q[..., self._iy]
-        out[..., 2] = _yaw(q[..., self._iq])
+        quat = q[..., self._iq]  # MuJoCo order (w, x, y, z)
+        out[..., 2] = quaternion_to_yaw(quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3])
         return out
 
     def wheel_speeds(self) -> np.ndarray:
@@ -112,7 +107,7 @@ class PhysicsWorld:
         d.qpos[a] += dx
         d.qpos[a + 1] += dy
         if dq:
-            rot = np.array([math.cos(dq / 2), 0.0, 0.0, math.sin(dq / 2)])
+            rot = np.array(yaw_to_quaternion(dq))  # MuJoCo order (w, x, y, z)
             out = np.empty(4)
             mujoco.mju_mulQuat(out, rot, d.qpos[a + 3:a + 7].copy())
             d.qpos[a + 3:a + 7] = out
