@@ -2,7 +2,7 @@
 
     python benchmarks/profile_step.py
 
-Each stage of ``clustersync.engine.run_steps`` is called N times from a compiled loop on
+Each stage kernel of ``clustersync.engine.run_steps`` is called N times from a compiled loop on
 the state of an S1 run (3 robots, ideal sensing), and the full loop is timed with the same
 scenario; the stages add up to the loop. numba cannot attribute samples inside JIT code to
 source lines, so this stage-by-stage timing stands in for a profiler. Medians of 5.
@@ -20,7 +20,7 @@ import clustersync as cs
 from clustersync import batch, sim
 from clustersync import engine as E
 from clustersync import metrics as M
-from clustersync.controllers import make_workspace, step_kernel
+from clustersync.controllers import make_workspace, saturate_step, step_kernel
 from clustersync.trajectories import eval_trajectory_kernel
 
 
@@ -38,24 +38,30 @@ def _controller(st, P, D, n):
 
 
 @njit
+def _saturation(st, P, D, n):
+    for _ in range(n):
+        saturate_step(0, P, st.cmd, D, 0)
+
+
+@njit
 def _metrics(st, P, D, n):
     ws = make_workspace(st.poses.shape[1])
     sig = np.empty(6)
     for k in range(n):
-        V = E._signals(0, 0, st, D, P, sig, ws)
+        V = E._signals(0, 0, st.poses, D, P, sig, ws)
         M.update(st.acc[0], k * 0.02, 0.02, sig, False, 1.0, V)
 
 
 @njit
 def _plant(st, plant, dists, n):
     for k in range(n):
-        E._plant(st, 0, k, 0.02, 1, plant, dists, 0)
+        E.plant_step(st, 0, k, 0.02, 1, plant, dists, 0)
 
 
 @njit
 def _capture(st, sensing, key, n):
     for k in range(n):
-        E._capture(st, 0, k, 0.02, 0.02, 1, sensing, key)
+        E.capture(st, 0, k, 0.02, 0.02, 1, sensing, key)
 
 
 def median_ns(fn, n: int) -> float:
@@ -78,8 +84,9 @@ def main() -> None:
                      np.zeros((1, 1, 3, 3)))
     n = 200_000
     stages = {
-        "controller step (FK, J⁻¹, references, sync law, saturation, diagnostics)":
+        "controller step (FK, J⁻¹, references, sync law, diagnostics)":
             lambda k: _controller(st, b.params, D, k),
+        "saturation stage": lambda k: _saturation(st, b.params, D, k),
         "metric signals + accumulators (FK of the true poses)":
             lambda k: _metrics(st, b.params, D, k),
         "plant (3 exact arcs, wheel limits, disturbances)":

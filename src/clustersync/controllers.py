@@ -525,15 +525,16 @@ def saturate_step(b, P, cmd, D, d):
         Row of ``D`` to write.
     """
     p = b if P.k.shape[0] > 1 else 0
+    # the limits once, in locals: the stores below could alias P's arrays for the compiler
+    v_max, w_max, wheel_max = P.v_max[p], P.omega_max[p], P.wheel_max[p]
+    r_w, sep, mode = P.wheel_radius[p], P.wheel_separation[p], P.saturation[p]
     for i in range(cmd.shape[1]):
-        v, w, sat = saturate_kernel(cmd[b, i, 0], cmd[b, i, 1], P.v_max[p], P.omega_max[p],
-                                    P.wheel_max[p], P.wheel_radius[p], P.wheel_separation[p],
-                                    P.saturation[p])
+        v, w, sat = saturate_kernel(cmd[b, i, 0], cmd[b, i, 1], v_max, w_max, wheel_max, r_w,
+                                    sep, mode)
         D.v[d, i] = v
         D.omega[d, i] = w
         D.saturated[d, i] = sat
-        D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, P.wheel_radius[p],
-                                                               P.wheel_separation[p])
+        D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, r_w, sep)
         cmd[b, i, 0] = v
         cmd[b, i, 1] = w
 

@@ -484,26 +484,43 @@ def delayed_command(st, b, k, delay):
 
 
 @kernel(inline="always")
-def wheel_targets(v, w, plant):
-    """Wheel-speed targets of a command, within the plant's limit when it has one.
+def wheel_limit(plant):
+    """The plant's wheel-speed limit (rad/s): inf when ``actuation.limits`` is off.
+
+    Parameters
+    ----------
+    plant : ndarray, shape (PLANT_COLS,)
+        Wheel limit (rad/s), wheel radius and separation (m), limits flag, motor lag (s).
+
+    Returns
+    -------
+    float
+    """
+    return plant[P_WHEEL_MAX] if plant[P_LIMITS] > 0 else math.inf
+
+
+@kernel(inline="always")
+def wheel_targets(v, w, r_w, b, wheel_max):
+    """Wheel-speed targets of a command, within the plant's wheel limit.
 
     Parameters
     ----------
     v, w : float
         Command (m/s, rad/s).
-    plant : ndarray, shape (PLANT_COLS,)
-        Wheel limit (rad/s), wheel radius and separation (m), limits flag, motor lag (s).
+    r_w, b : float
+        Wheel radius and separation (m).
+    wheel_max : float
+        Wheel-speed limit (rad/s), inf for none (:func:`wheel_limit`).
 
     Returns
     -------
     tuple of float
         (ω_R, ω_L) in rad/s.
     """
-    wr, wl = wheel_from_body(v, w, plant[P_RW], plant[P_B])
-    if plant[P_LIMITS] > 0:
-        wmax = plant[P_WHEEL_MAX]
-        wr = min(max(wr, -wmax), wmax)
-        wl = min(max(wl, -wmax), wmax)
+    wr, wl = wheel_from_body(v, w, r_w, b)
+    if wheel_max < math.inf:
+        wr = min(max(wr, -wheel_max), wheel_max)
+        wl = min(max(wl, -wheel_max), wheel_max)
     return wr, wl
 
 
@@ -550,7 +567,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
     n = st.poses.shape[1]
     h = dt / n_sub
     applied = delayed_command(st, b, k, delay)
-    rw, wb = plant[P_RW], plant[P_B]
+    rw, wb, wmax = plant[P_RW], plant[P_B], wheel_limit(plant)
     decay = motor_lag_decay(h, plant[P_LAG])
     H = st.history.shape[1]
     applied_peak = 0.0
@@ -560,7 +577,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
         for i in range(n):
             v_cmd = st.cmd_ring[b, applied, i, 0] if applied >= 0 else 0.0
             w_cmd = st.cmd_ring[b, applied, i, 1] if applied >= 0 else 0.0
-            wr, wl = wheel_targets(v_cmd, w_cmd, plant)
+            wr, wl = wheel_targets(v_cmd, w_cmd, rw, wb, wmax)
             # the motor target after the plant's limit (slip changes ground speed, not it)
             applied_peak = max(applied_peak, abs(wr), abs(wl))
             wr = wr + (st.wheels[b, i, 0] - wr) * decay

@@ -62,6 +62,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
     world = PhysicsWorld(robot, batch.initial_poses[b], s.physics, limits=s.actuation.limits)
     h = world.h
     plant, dists = batch.plant[b], batch.dists[b]
+    r_w, sep, wmax = plant[E.P_RW], plant[E.P_B], E.wheel_limit(plant)
     lag = plant[E.P_LAG]
     decay = E.motor_lag_decay(h, lag)
     ramp = s.physics.command_ramp
@@ -91,7 +92,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
             break
         slot = E.delayed_command(st, b, k, delay)
         cmd = st.cmd_ring[b, slot] if slot >= 0 else np.zeros((n, 2))
-        target = np.array([E.wheel_targets(v, w, plant) for v, w in cmd])
+        target = np.array([E.wheel_targets(v, w, r_w, sep, wmax) for v, w in cmd])
         # the motor target after the plant's limit, as the kinematic plant counts it
         note_applied_wheels(st.acc[b], float(np.abs(target).max()))
         start = ctrl.copy()
