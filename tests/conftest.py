@@ -13,6 +13,10 @@ import contextlib
 import io
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from importlib import resources
 from pathlib import Path
@@ -255,3 +259,90 @@ def no_ffmpeg(monkeypatch):
         raise RuntimeError("no ffmpeg here")
 
     monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", missing)
+
+
+# ---------------------------------------------------------------------------------------
+# DDS tests (test_bridge, test_bridge_safety)
+
+# one block of domain ids per test session (pid-based, so concurrent sessions rarely meet);
+# one counter, so two test modules never share a domain
+_DOMAIN_BASE = 5 + (os.getpid() % 12) * 10
+_next_domain = [0]
+
+
+def dds_domain() -> int:
+    """A DDS domain id no other test of this session uses."""
+    d = _DOMAIN_BASE + _next_domain[0]
+    _next_domain[0] += 1
+    assert d <= 199, "domain ids 200+ are left to tests that pick their own"
+    return d
+
+
+@pytest.fixture(scope="module")
+def loopback():
+    """Loopback-only DDS for this process and its subprocesses (before any participant)."""
+    from clustersync.hardware.dds import loopback_config
+
+    xml = loopback_config()
+    old = os.environ.get("CYCLONEDDS_URI")
+    os.environ["CYCLONEDDS_URI"] = xml
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    env["CYCLONEDDS_URI"] = xml
+    env["PYTHONUNBUFFERED"] = "1"
+    yield env
+    if old is None:
+        os.environ.pop("CYCLONEDDS_URI", None)
+    else:
+        os.environ["CYCLONEDDS_URI"] = old
+
+
+def cli_argv(*args: str) -> list[str]:
+    """The argv of ``clustersync ARGS`` in a subprocess (this interpreter)."""
+    return [sys.executable, "-m", "clustersync.cli", *args]
+
+
+def stop_process(p: subprocess.Popen, timeout: float = 15.0) -> tuple[str, str]:
+    """SIGTERM a subprocess (kill it after ``timeout`` s); its (stdout, stderr)."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+    try:
+        return p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        return p.communicate()
+
+
+class Recorder:
+    """A logger (the duck-typed interface the bag writer implements) that keeps everything."""
+
+    def __init__(self) -> None:
+        self.poses, self.commands, self.diags, self.events = [], [], [], []
+        self.closed = False
+
+    def pose(self, t_ns, i, x, y, yaw):
+        self.poses.append((t_ns, i, x, y, yaw))
+
+    def command(self, t_ns, i, v, w):
+        self.commands.append((t_ns, i, v, w))
+
+    def internals(self, t_ns, diag):
+        self.diags.append((t_ns, diag))
+
+    def event(self, t_ns, text):
+        self.events.append((t_ns, text))
+
+    def close(self):
+        self.closed = True
+
+
+def socket_inodes(pid: int) -> set[str]:
+    """Inode numbers of the sockets a process has open (from /proc)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    return inodes

@@ -14,11 +14,9 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import replace
@@ -44,35 +42,12 @@ from clustersync.hardware.dds import (
 )
 from clustersync.scenario import with_duration
 
+from conftest import Recorder, cli_argv, dds_domain, socket_inodes, stop_process
+
 HERE = Path(__file__).resolve().parent
 PEER_SRC = HERE / "fastdds_peer"
+
 NS = 1_000_000_000
-# a block of domain ids per test session (pid-based, so concurrent sessions rarely meet)
-_DOMAIN_BASE = 100 + (os.getpid() % 12) * 10
-_next_domain = [0]
-
-
-def _domain() -> int:
-    d = _DOMAIN_BASE + _next_domain[0]
-    _next_domain[0] += 1
-    assert d <= 232
-    return d
-
-
-@pytest.fixture(scope="module")
-def loopback():
-    """Loopback-only DDS for this process and its subprocesses (before any participant)."""
-    xml = loopback_config()
-    old = os.environ.get("CYCLONEDDS_URI")
-    os.environ["CYCLONEDDS_URI"] = xml
-    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
-    env["CYCLONEDDS_URI"] = xml
-    env["PYTHONUNBUFFERED"] = "1"
-    yield env
-    if old is None:
-        os.environ.pop("CYCLONEDDS_URI", None)
-    else:
-        os.environ["CYCLONEDDS_URI"] = old
 
 
 @pytest.fixture(scope="module")
@@ -83,14 +58,10 @@ def warm(loopback):
 
     s = with_duration(cs.load_scenario("s1"), 5.0)
     ControlCore(s).warm_up()
-    vr = VirtualRobots(s, participant=open_participant(_domain()), echo=None)
+    vr = VirtualRobots(s, participant=open_participant(dds_domain()), echo=None)
     vr.step(0, time.time_ns())
     cs.simulate(s, record=False)
     return True
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "clustersync.cli", *args]
 
 
 def _sets(**over) -> list[str]:
@@ -101,42 +72,9 @@ def _sets(**over) -> list[str]:
 
 
 def _start_virtual(env, scenario: str, sets: list[str], *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(_cli("virtual-robots", scenario, *sets, "--quiet", *extra),
+    return subprocess.Popen(cli_argv("virtual-robots", scenario, *sets, "--quiet", *extra),
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-
-
-def _stop(p: subprocess.Popen, timeout: float = 15.0) -> tuple[str, str]:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        return p.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        return p.communicate()
-
-
-class Recorder:
-    """A logger (the duck-typed interface the bag writer implements) that keeps everything."""
-
-    def __init__(self) -> None:
-        self.poses, self.commands, self.diags, self.events = [], [], [], []
-        self.closed = False
-
-    def pose(self, t_ns, i, x, y, yaw):
-        self.poses.append((t_ns, i, x, y, yaw))
-
-    def command(self, t_ns, i, v, w):
-        self.commands.append((t_ns, i, v, w))
-
-    def internals(self, t_ns, diag):
-        self.diags.append((t_ns, diag))
-
-    def event(self, t_ns, text):
-        self.events.append((t_ns, text))
-
-    def close(self):
-        self.closed = True
 
 
 class Observer:
@@ -195,14 +133,7 @@ class Observer:
 
 def _udp_drops(pid: int) -> dict[int, int]:
     """Port → kernel drop count of the process's UDP sockets bound to 0.0.0.0."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = socket_inodes(pid)
     out = {}
     for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
         f = line.split()
@@ -232,14 +163,7 @@ def _probe_drops(pid: int) -> dict[int, tuple[int, int, int]]:
 
 def _udp_bindings(pid: int) -> list[str]:
     """Local addresses (ip:port) of the UDP sockets of a process (from /proc)."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
+    inodes = socket_inodes(pid)
     out = []
     for table, v6 in (("udp", False), ("udp6", True)):
         path = Path(f"/proc/{pid}/net/{table}")
@@ -348,12 +272,12 @@ def test_loopback_configuration_is_loopback_only():
 @pytest.mark.slow
 def test_cli_help():
     for cmd in ("bridge", "virtual-robots"):
-        r = subprocess.run(_cli(cmd, "--help"), capture_output=True, text=True, timeout=60)
+        r = subprocess.run(cli_argv(cmd, "--help"), capture_output=True, text=True, timeout=60)
         assert r.returncode == 0
         assert "--interface" in r.stdout and "--duration" in r.stdout
-    r = subprocess.run(_cli("bridge", "--help"), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(cli_argv("bridge", "--help"), capture_output=True, text=True, timeout=60)
     assert "--dry-run" in r.stdout
-    r = subprocess.run(_cli("virtual-robots", "--help"), capture_output=True, text=True,
+    r = subprocess.run(cli_argv("virtual-robots", "--help"), capture_output=True, text=True,
                        timeout=60)
     assert "--hold" in r.stdout and "--nan" in r.stdout and "--teleport" in r.stdout
 
@@ -567,7 +491,7 @@ def test_end_to_end_matches_simulation(loopback, warm):
     """
     from clustersync.hardware.virtual import VirtualRobots
 
-    domain = _domain()
+    domain = dds_domain()
     s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain}),
                       E2E_SECONDS)
     now = [0]
@@ -653,14 +577,14 @@ def fault_run(loopback, warm, tmp_path_factory):
     from cyclonedds.pub import DataWriter
     from cyclonedds.topic import Topic
 
-    domain = _domain()
+    domain = dds_domain()
     over = {"ros.domain_id": domain, "ros.twist_stamped": "true"}
     s = cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain,
                                                    "ros.twist_stamped": True})
     work = tmp_path_factory.mktemp("bridge")
     stats, bag = work / "stats.json", work / "bag"
     sets = [a for k, v in over.items() for a in ("--set", f"{k}={v}")]
-    bridge = subprocess.Popen(_cli("bridge", "s1", *sets, "--set", "ros.startup_timeout=60",
+    bridge = subprocess.Popen(cli_argv("bridge", "s1", *sets, "--set", "ros.startup_timeout=60",
                                    "--duration", "60", "--stats", str(stats), "--bag",
                                    str(bag)),
                               env=loopback, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -693,7 +617,7 @@ def fault_run(loopback, warm, tmp_path_factory):
         bridge.send_signal(signal.SIGTERM)
         _, b_err = bridge.communicate(timeout=30)
         time.sleep(0.3)
-        _stop(vr)
+        stop_process(vr)
     except BaseException:
         bridge.kill()
         raise
@@ -824,15 +748,15 @@ def test_loopback_only_sockets(fault_run):
 
 @pytest.mark.slow
 def test_startup_refuses_missing_robot(loopback, warm):
-    domain = _domain()
+    domain = dds_domain()
     sets = _sets(ros__domain_id=domain)
     vr = _start_virtual(loopback, "s1", sets, "--robots", "1,2", "--duration", "30")
     try:
-        r = subprocess.run(_cli("bridge", "s1", *sets, "--set", "ros.startup_timeout=2",
+        r = subprocess.run(cli_argv("bridge", "s1", *sets, "--set", "ros.startup_timeout=2",
                                 "--quiet", "--no-bag"),
                            env=loopback, capture_output=True, text=True, timeout=90)
     finally:
-        _stop(vr)
+        stop_process(vr)
     assert r.returncode == 2, r.stderr
     assert "error: start-up: no geometry_msgs/PoseStamped from robot3 (/robot3/pose)" in r.stderr
     assert "seen: robot1, robot2" in r.stderr
@@ -840,18 +764,18 @@ def test_startup_refuses_missing_robot(loopback, warm):
 
 @pytest.mark.slow
 def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
-    domain = _domain()
+    domain = dds_domain()
     P = cs.load_scenario("s1").initial_poses()[[0, 2, 1]]  # robots 2 and 3 swapped
     poses = json.dumps(P.tolist())
     sets = _sets(ros__domain_id=domain)
     vr = _start_virtual(loopback, "s1", [*sets, "--set", f"robots.initial_poses={poses}"],
                         "--duration", "30")
     try:
-        r = subprocess.run(_cli("bridge", "s1", *sets, "--set", "controller.signed_beta=false",
+        r = subprocess.run(cli_argv("bridge", "s1", *sets, "--set", "controller.signed_beta=false",
                                 "--quiet", "--no-bag"),
                            env=loopback, capture_output=True, text=True, timeout=90)
     finally:
-        _stop(vr)
+        stop_process(vr)
     assert r.returncode == 2, r.stderr
     assert "clockwise order robot1 → robot2 → robot3" in r.stderr
     assert "signed_beta = false" in r.stderr
@@ -859,7 +783,7 @@ def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
 
 @pytest.mark.slow
 def test_dry_run_publishes_nothing_and_reads_odometry(loopback, warm, tmp_path):
-    domain = _domain()
+    domain = dds_domain()
     s = cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain,
                                                    "ros.input": "odometry"})
     sets = _sets(ros__domain_id=domain, ros__input="odometry")
@@ -867,13 +791,13 @@ def test_dry_run_publishes_nothing_and_reads_odometry(loopback, warm, tmp_path):
     obs = Observer(domain, s, poses=False)
     stats = tmp_path / "stats.json"
     try:
-        r = subprocess.run(_cli("bridge", "s1", *sets, "--dry-run", "--duration", "2",
+        r = subprocess.run(cli_argv("bridge", "s1", *sets, "--dry-run", "--duration", "2",
                                 "--stats", str(stats), "--no-bag"),
                            env=loopback, capture_output=True, text=True, timeout=90)
         matched = [len(rd.get_matched_publications()) for rd in obs.cmd_readers]
     finally:
         obs.close()
-        _stop(vr)
+        stop_process(vr)
     assert r.returncode == 0, r.stderr
     assert "dry run" in r.stderr
     st = json.loads(stats.read_text())
@@ -907,7 +831,7 @@ def fastdds_peer(tmp_path_factory) -> Path:
 def test_fastdds_peer_interoperates(loopback, warm, fastdds_peer):
     """A Fast DDS robot 1 (C++, types from IDL by fastddsgen) and two virtual robots: the
     bridge must accept the peer's PoseStamped and the peer must receive sane Twists."""
-    domain = _domain()
+    domain = dds_domain()
     s = cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain})
     x, y, q = (float(a) for a in s.initial_poses()[0])
     peer = subprocess.Popen([str(fastdds_peer), "--profile", str(PEER_SRC / "loopback.xml"),
@@ -926,8 +850,8 @@ def test_fastdds_peer_interoperates(loopback, warm, fastdds_peer):
         bridge = Bridge(s, logger=log, echo=None)
         stats = bridge.run(8.0)
     finally:
-        p_out, _ = _stop(peer)
-        _stop(vr)
+        p_out, _ = stop_process(peer)
+        stop_process(vr)
     result = json.loads(p_out.strip().splitlines()[-1])
     # the bridge accepted the Fast DDS poses of robot 1 ...
     c = stats.counters
@@ -958,7 +882,7 @@ def test_twist_writer_reaches_peer_with_rmw_qos_defaults(loopback):
     from cyclonedds.sub import DataReader
     from cyclonedds.topic import Topic
 
-    domain = _domain()
+    domain = dds_domain()
     a, b = open_participant(domain), open_participant(domain)
     w = DataWriter(a, Topic(a, "rt/robot1/cmd_vel", M.Twist), qos=COMMAND_QOS.writer())
     rel = DataReader(b, Topic(b, "rt/robot1/cmd_vel", M.Twist), qos=COMMAND_QOS.reader())

@@ -13,10 +13,8 @@ import doctest
 import itertools
 import json
 import math
-import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -35,76 +33,20 @@ from clustersync.hardware.bridge import (
 )
 from clustersync.hardware.dds import (
     dds_topic,
-    loopback_config,
     open_participant,
     ros_topic,
 )
 from clustersync.scenario import with_duration
 
+from conftest import Recorder, cli_argv, dds_domain, stop_process
+
 NS = 1_000_000_000
 T = 20_000_000  # one control period at 50 Hz (ns)
-_DOMAIN_BASE = 5 + (os.getpid() % 9) * 10
-_next = [0]
-
-
-def _domain() -> int:
-    d = _DOMAIN_BASE + _next[0]
-    _next[0] += 1
-    return d
-
-
-@pytest.fixture(scope="module")
-def loopback():
-    xml = loopback_config()
-    old = os.environ.get("CYCLONEDDS_URI")
-    os.environ["CYCLONEDDS_URI"] = xml
-    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
-    env["CYCLONEDDS_URI"] = xml
-    env["PYTHONUNBUFFERED"] = "1"
-    yield env
-    if old is None:
-        os.environ.pop("CYCLONEDDS_URI", None)
-    else:
-        os.environ["CYCLONEDDS_URI"] = old
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "clustersync.cli", *args]
 
 
 def _virtual(env, scenario: str, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(_cli("virtual-robots", scenario, "--quiet", *extra), env=env,
+    return subprocess.Popen(cli_argv("virtual-robots", scenario, "--quiet", *extra), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _stop(p: subprocess.Popen) -> tuple[str, str]:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        return p.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        return p.communicate()
-
-
-class Recorder:
-    def __init__(self) -> None:
-        self.poses, self.commands, self.events = [], [], []
-
-    def pose(self, t, i, x, y, q):
-        self.poses.append((t, i, x, y, q))
-
-    def command(self, t, i, v, w):
-        self.commands.append((t, i, v, w))
-
-    def internals(self, t, d):
-        pass
-
-    def event(self, t, text):
-        self.events.append((t, text))
-
-    def close(self):
-        pass
 
 
 class PoseWatcher:
@@ -251,16 +193,16 @@ def test_bridge_refuses_cyclic_relabel_over_dds_and_writes_stats(loopback, tmp_p
     """Virtual robots with their namespaces rotated (robot1's pose on robot2's topic …):
     the bridge refuses with exit 2, names the robots, sends nothing but zeros, and
     --stats is written although start-up was refused."""
-    domain = _domain()
+    domain = dds_domain()
     stats = tmp_path / "stats.json"
     vr = _virtual(loopback, "s1", "--set", f"ros.domain_id={domain}", "--set",
                   'ros.namespaces=["robot2","robot3","robot1"]', "--duration", "40")
     try:
-        r = subprocess.run(_cli("bridge", "s1", "--set", f"ros.domain_id={domain}",
+        r = subprocess.run(cli_argv("bridge", "s1", "--set", f"ros.domain_id={domain}",
                                 "--quiet", "--no-bag", "--stats", str(stats)),
                            env=loopback, capture_output=True, text=True, timeout=90)
     finally:
-        _stop(vr)
+        stop_process(vr)
     assert r.returncode == 2, r.stderr
     line = [x for x in r.stderr.splitlines() if x.startswith("error:")]
     assert len(line) == 1 and "do not match their labels" in line[0], r.stderr
@@ -354,7 +296,7 @@ def test_team_is_never_driven_on_a_jumped_pose_over_dds(loopback):
     motion-capture offset), with ros.max_jump = 0.05 m: the old gate accepted it after
     (0.3 − 0.05) / 0.22 = 1.1 s and drove the team on it. Now every command after the jump
     is zero until the end."""
-    domain = _domain()
+    domain = dds_domain()
     s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {
         "ros.domain_id": domain, "ros.max_jump": 0.05}), 5.0)
     w = PoseWatcher(domain, s)
@@ -365,7 +307,7 @@ def test_team_is_never_driven_on_a_jumped_pose_over_dds(loopback):
         w.wait_first_pose()
         stats = Bridge(s, logger=log, echo=None).run(4.5)
     finally:
-        _stop(vr)
+        stop_process(vr)
         w.close()
     c = stats.counters
     t_jump = next(t for t, e in log.events if "jump of" in e)
@@ -391,7 +333,7 @@ def test_loopback_receive_sockets_drop_other_senders(loopback):
 
     from clustersync.hardware import dds
 
-    open_participant(_domain())
+    open_participant(dds_domain())
 
     def table():
         out = {}
@@ -425,11 +367,11 @@ def test_virtual_robots_stop_within_the_timeout_after_sigkill_of_the_bridge(loop
     from clustersync.hardware.virtual import COMMAND_TIMEOUT_S
 
     assert COMMAND_TIMEOUT_S == 0.5
-    domain = _domain()
+    domain = dds_domain()
     s = cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain})
     w = PoseWatcher(domain, s)
     vr = _virtual(loopback, "s1", "--set", f"ros.domain_id={domain}", "--duration", "30")
-    bridge = subprocess.Popen(_cli("bridge", "s1", "--set", f"ros.domain_id={domain}",
+    bridge = subprocess.Popen(cli_argv("bridge", "s1", "--set", f"ros.domain_id={domain}",
                                    "--no-bag", "--duration", "60"), env=loopback,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -445,7 +387,7 @@ def test_virtual_robots_stop_within_the_timeout_after_sigkill_of_the_bridge(loop
     finally:
         if bridge.poll() is None:
             bridge.kill()
-        _stop(vr)
+        stop_process(vr)
         w.close()
     last_cmd = max(c[-1][0] for c in w.cmds)
     assert last_cmd < t_kill + 0.05 and any(v for c in w.cmds for _, v, _ in c[-3:])
@@ -490,7 +432,7 @@ def test_saturated_commands_are_counted():
 
 @pytest.mark.slow  # 6-8 s
 def test_kick_lands_at_its_control_time(loopback, tmp_path):
-    domain = _domain()
+    domain = dds_domain()
     scen = tmp_path / "kick.toml"
     scen.write_text('name = "kick"\nduration = 20.0\n[trajectory]\npreset = "S1"\n'
                     f'[ros]\ndomain_id = {domain}\n'
@@ -503,7 +445,7 @@ def test_kick_lands_at_its_control_time(loopback, tmp_path):
         time.sleep(max(0.0, t0 + 2.5 - time.monotonic()))  # the virtual clock is at 2.5 s
         Bridge(s, echo=None).run(3.0)
     finally:
-        _stop(vr)
+        stop_process(vr)
         w.close()
     first_cmd = w.cmds[0][0][0]
     p = w.poses[0]
@@ -541,7 +483,7 @@ def test_absolute_per_robot_topic_is_refused(field):
 
 
 def test_absolute_topic_cli_error_line():
-    r = subprocess.run(_cli("bridge", "s1", "--set", "ros.pose_topic=/mocap/pose",
+    r = subprocess.run(cli_argv("bridge", "s1", "--set", "ros.pose_topic=/mocap/pose",
                             "--no-bag"), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [
@@ -558,18 +500,18 @@ def test_dds_config_needs_interface(tmp_path):
     f = tmp_path / "c.xml"
     f.write_text("<CycloneDDS/>")
     for cmd in ("bridge", "virtual-robots"):
-        r = subprocess.run(_cli(cmd, "s1", "--dds-config", str(f)), capture_output=True,
+        r = subprocess.run(cli_argv(cmd, "s1", "--dds-config", str(f)), capture_output=True,
                            text=True, timeout=60)
         assert r.returncode == 2
         assert r.stderr.strip().splitlines() == [
             "error: --dds-config: only with --interface (without it the bridge is loopback "
             "only and takes no DDS configuration)"]
-    r = subprocess.run(_cli("bridge", "s1", "--interface", "lo", "--dds-config",
+    r = subprocess.run(cli_argv("bridge", "s1", "--interface", "lo", "--dds-config",
                             str(tmp_path / "missing.xml")), capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("error: --dds-config: cannot read")
     f.write_text("<Other/>")
-    r = subprocess.run(_cli("bridge", "s1", "--interface", "lo", "--dds-config", str(f)),
+    r = subprocess.run(cli_argv("bridge", "s1", "--interface", "lo", "--dds-config", str(f)),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "expected a <CycloneDDS> document" in r.stderr
 
@@ -585,7 +527,7 @@ def test_dds_config_is_used_with_interface(loopback, tmp_path):
                  '<Discovery><Peers><Peer address="127.0.0.1"/></Peers></Discovery>'
                  f'<Tracing><Category>config</Category><OutputFile>{trace}</OutputFile>'
                  '</Tracing></Domain></CycloneDDS>')
-    r = subprocess.run(_cli("virtual-robots", "s1", "--set", f"ros.domain_id={_domain()}",
+    r = subprocess.run(cli_argv("virtual-robots", "s1", "--set", f"ros.domain_id={dds_domain()}",
                             "--interface", "127.0.0.1", "--dds-config", str(f),
                             "--duration", "0.5", "--quiet"),
                        env=loopback, capture_output=True, text=True, timeout=90)
