@@ -129,28 +129,8 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.hardware.bridge.Bridge.stats": (
         "no Returns (or Yields) section",
     ),
-    "clustersync.hardware.bridge.BridgeCounters.as_dict": (
-        "no Returns (or Yields) section",
-    ),
     "clustersync.hardware.bridge.BridgeStats.summary": (
         "no Returns (or Yields) section",
-    ),
-    "clustersync.hardware.bridge.ControlCore.event": (
-        "no Parameters section (signature: wall_ns, text)",
-        "no Returns (or Yields) section",
-    ),
-    "clustersync.hardware.bridge.ControlCore.missing": (
-        "no Returns (or Yields) section",
-    ),
-    "clustersync.hardware.bridge.ControlCore.offer_estop": (
-        "no Parameters section (signature: value, wall_ns, now_ns)",
-    ),
-    "clustersync.hardware.bridge.ControlCore.offer_pose": (
-        "no Parameters section (signature: i, x, y, yaw, now_ns, wall_ns)",
-        "no Returns (or Yields) section",
-    ),
-    "clustersync.hardware.bridge.StepOutput": (
-        "no Parameters section (signature: commands, stopped, diagnostics, events)",
     ),
     "clustersync.cli.bridge.cmd_bridge": (
         "no Parameters section (signature: args)",

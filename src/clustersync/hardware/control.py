@@ -1,0 +1,539 @@
+"""The bridge's control core: the controller and every safety rule of one control period,
+with no DDS in it (:class:`ControlCore`, :class:`BridgeCounters`, :class:`StepOutput`).
+
+The rules (watchdog, e-stop, non-finite and jumped poses, singular formations, start-up
+label and limit checks) are stated in :mod:`clustersync.hardware.bridge`, whose
+:class:`~clustersync.hardware.bridge.Bridge` feeds this core from DDS and publishes what
+it returns. Keeping it free of I/O lets the tests drive it step by step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ..controllers import ControllerState, controller_init, controller_step
+from ..errors import ClusterSyncError
+from ..gains import N_POSITION_VARS
+from ..kinematics import check_operational_limits, cluster_forward, formation_conditioning
+from ..robots import saturate
+from ..scenario import Scenario
+from ..trajectories import eval_trajectory_kernel
+from .labels import label_assignment
+
+__all__ = ["JUMP_HOLD_S", "JUMP_STEADY_M", "BridgeCounters", "ControlCore", "StepOutput"]
+
+_NS = 1_000_000_000
+#: Seconds a jumped robot's pose must be consistent (rule 2) or steady (rule 3) (s).
+JUMP_HOLD_S = 0.25
+#: Spread within which a jumped robot's new pose counts as steady (m).
+JUMP_STEADY_M = 0.05
+
+
+# ---------------------------------------------------------------------------------------
+# the decision logic (no DDS)
+
+
+@dataclass
+class BridgeCounters:
+    """What the bridge counted (all since construction).
+
+    Attributes
+    ----------
+    poses_accepted : list of int
+        Accepted poses per robot.
+    rejected_nonfinite, rejected_jump : int
+        Poses rejected for a NaN/inf value, and for an impossible jump (every rejected
+        sample of a suspect robot counts).
+    watchdog_stops, singular_stops, estop_stops, command_stops, jump_stops : int
+        Stop episodes (rising edges) per cause: stale pose, near-singular formation, e-stop,
+        non-finite command, jumped pose.
+    confirmed_poses : int
+        Jumped poses confirmed by an operator (e-stop cycle, rule 3 of the jump rule).
+    periods : int
+        Control periods processed (steps taken, stopped or not).
+    stopped_periods : int
+        Periods in which zero commands were sent because of a stop.
+    missed_periods : int
+        Periods skipped because the loop woke too late, plus periods whose commands went
+        out after the next period had begun.
+    saturated_commands : int
+        Robot commands that saturation changed (the controller's own saturation, or the
+        bridge's final one): commands sent at the robot's limits.
+    """
+
+    poses_accepted: list[int]
+    rejected_nonfinite: int = 0
+    rejected_jump: int = 0
+    watchdog_stops: int = 0
+    singular_stops: int = 0
+    estop_stops: int = 0
+    command_stops: int = 0
+    jump_stops: int = 0
+    confirmed_poses: int = 0
+    periods: int = 0
+    stopped_periods: int = 0
+    missed_periods: int = 0
+    saturated_commands: int = 0
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain dict (JSON-serialisable).
+
+        Returns
+        -------
+        dict
+            Every counter by name.
+        """
+        return {k: (list(v) if isinstance(v, list) else v) for k, v in self.__dict__.items()}
+
+
+class StepOutput:
+    """Result of one :meth:`ControlCore.step`.
+
+    Parameters
+    ----------
+    commands, stopped, diagnostics, events
+        As the attributes below.
+
+    Attributes
+    ----------
+    commands : ndarray, shape (n, 2)
+        (v m/s, ω rad/s) per robot, saturated; zeros while stopped.
+    stopped : tuple of str
+        Active stop causes (``"estop"``, ``"watchdog"``, ``"jump"``, ``"singular"``,
+        ``"command"``);
+        empty when the controller drove the robots.
+    diagnostics : Diagnostics or None
+        The controller's signals of this step (None when it did not run).
+    events : list of str
+        Safety events raised by this step (also sent to the logger).
+    """
+
+    __slots__ = ("commands", "diagnostics", "events", "stopped")
+
+    def __init__(self, commands, stopped, diagnostics, events) -> None:
+        self.commands = commands
+        self.stopped = stopped
+        self.diagnostics = diagnostics
+        self.events = events
+
+
+def _desired_cluster(traj, times: np.ndarray, n: int) -> np.ndarray:
+    """Full cluster vectors (φ = 0) of the desired trajectory at ``times``, for the limit
+    check (which looks at p, q, β_c or d only)."""
+    c = traj.evaluate(times)[0]
+    if n == 3:
+        full = np.zeros((len(times), 9))
+        full[:, :3], full[:, 6:] = c[:, :3], c[:, 3:]
+    else:
+        full = np.zeros((len(times), 6))
+        full[:, :3], full[:, 5] = c[:, :3], c[:, 3]
+    return full
+
+
+class ControlCore:
+    """The bridge's decisions, fed with poses and times (no DDS, no clock of its own).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Controller, robot limits, trajectory and ``[ros]`` safety settings.
+    logger : object, optional
+        Duck-typed logger (see the module docstring); None = no logging.
+    names : sequence of str, optional
+        Robot names for messages (default the ``[ros]`` namespaces).
+
+    Notes
+    -----
+    Times are integers in ns: ``now_ns`` on a monotonic clock (watchdog and jump checks),
+    ``wall_ns`` since the epoch (logger stamps).
+    """
+
+    def __init__(self, scenario: Scenario, logger=None, names=None) -> None:
+        self.scenario = scenario
+        self.n = n = scenario.robots.count
+        self.config = scenario.controller_config()
+        self.robot = scenario.robot()
+        self.trajectory = scenario.trajectory_object()
+        self.ros = scenario.ros
+        self.names = list(names or scenario.ros.robot_namespaces(n))
+        self.period_ns = round(_NS / scenario.controller.rate_hz)
+        self.watchdog_ns = round(scenario.ros.watchdog_periods * _NS
+                                 / scenario.controller.rate_hz)
+        self.sat_mode = (self.config.saturation if self.config.saturation != "none"
+                         else "curvature")
+        self.logger = logger
+        self.poses = np.full((n, 3), np.nan)
+        self.pose_ns = [None] * n  # monotonic reception time of the latest accepted pose
+        self.counters = BridgeCounters(poses_accepted=[0] * n)
+        # jumped robots (the jump rule): i -> {"jump", "back_ns", "anchor", "since_ns",
+        # "latest", "latest_ns", "steady_said"}
+        self.suspect: dict[int, dict] = {}
+        self.hold_ns = round(JUMP_HOLD_S * _NS)
+        self.estop = False
+        self.state: ControllerState | None = None
+        self._active: set[str] = set()
+        self._zero = np.zeros((n, 2))
+        self._coeffs = np.ascontiguousarray(self.trajectory.coefficients())
+        self._jets = np.zeros((3, N_POSITION_VARS[n]))
+
+    # -- input ----------------------------------------------------------------------------
+
+    def event(self, wall_ns: int, text: str) -> str:
+        """Record a safety event.
+
+        Parameters
+        ----------
+        wall_ns : int
+            Wall-clock time of the event (ns since the epoch).
+        text : str
+            What happened.
+
+        Returns
+        -------
+        str
+            ``text``, for the step's list of events.
+        """
+        if self.logger is not None:
+            self.logger.event(int(wall_ns), text)
+        return text
+
+    def offer_pose(self, i: int, x: float, y: float, yaw: float, now_ns: int,
+                   wall_ns: int) -> bool:
+        """Offer a measured pose of robot ``i`` (0-based).
+
+        Rejected: a non-finite value, or a jump (see *The jump rule* in
+        :mod:`clustersync.hardware.bridge`). Rejections are counted and logged as events;
+        they do not refresh the watchdog.
+
+        Parameters
+        ----------
+        i : int
+            Robot index, 0-based.
+        x, y : float
+            Position (m).
+        yaw : float
+            Heading (rad, counter-clockwise from +x).
+        now_ns : int
+            Monotonic time of the sample (ns).
+        wall_ns : int
+            Wall-clock time (ns since the epoch), for the log.
+
+        Returns
+        -------
+        bool
+            Whether the pose was accepted.
+        """
+        name = self.names[i]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
+            self.counters.rejected_nonfinite += 1
+            self.event(wall_ns, f"rejected pose of {name}: non-finite ({x!r}, {y!r}, {yaw!r})")
+            return False
+        last = self.pose_ns[i]
+        sus = self.suspect.get(i)
+        if last is not None:
+            jump = math.hypot(x - self.poses[i, 0], y - self.poses[i, 1])
+            # capped at the watchdog time: without fresh poses the team is stopped after it
+            allowed = self.ros.max_jump + self.robot.v_max * min(max(0, now_ns - last),
+                                                                 self.watchdog_ns) / _NS
+            if jump > allowed:
+                self.counters.rejected_jump += 1
+                if sus is None:
+                    self.suspect[i] = {"jump": jump, "back_ns": None, "anchor": (x, y),
+                                       "since_ns": now_ns, "latest": (x, y, yaw),
+                                       "latest_ns": now_ns, "steady_said": False}
+                    self.event(wall_ns, f"rejected pose of {name}: jump of {jump:.3f} m > "
+                                        f"{allowed:.3f} m (ros.max_jump + v_max × elapsed): "
+                                        "stopping all robots until it is consistent again")
+                else:
+                    sus["back_ns"] = None
+                    if math.hypot(x - sus["anchor"][0], y - sus["anchor"][1]) > JUMP_STEADY_M:
+                        sus["anchor"], sus["since_ns"] = (x, y), now_ns
+                    sus["latest"], sus["latest_ns"] = (x, y, yaw), now_ns
+                    if not sus["steady_said"] and now_ns - sus["since_ns"] >= self.hold_ns:
+                        sus["steady_said"] = True
+                        self.event(wall_ns, f"{name}: pose steady at ({x:.3f}, {y:.3f}) m, "
+                                            f"{jump:.3f} m from its last accepted pose; not "
+                                            "accepted: if the robot really is there, cycle "
+                                            f"the e-stop ({self.ros.estop_topic} true, then "
+                                            "false) to confirm it")
+                return False
+            if sus is not None:
+                if sus["back_ns"] is None:
+                    sus["back_ns"] = now_ns
+                elif now_ns - sus["back_ns"] >= self.hold_ns:
+                    del self.suspect[i]
+                    self.event(wall_ns, f"{name}: pose consistent again for "
+                                        f"{JUMP_HOLD_S:g} s")
+        self.poses[i] = (x, y, math.remainder(yaw, 2 * math.pi))
+        self.pose_ns[i] = now_ns
+        self.counters.poses_accepted[i] += 1
+        if self.logger is not None:
+            self.logger.pose(int(wall_ns), i, float(x), float(y), float(self.poses[i, 2]))
+        return True
+
+    def offer_estop(self, value: bool, wall_ns: int, now_ns: int | None = None) -> None:
+        """E-stop message: true stops every robot (from the next period) until false.
+
+        A release (false after true) is also the operator's confirmation of the jumped
+        robots whose new pose has been steady for :data:`JUMP_HOLD_S` (rule 3 of the jump
+        rule): their latest pose becomes their pose. ``now_ns`` (monotonic) is the time of
+        the release (default: the latest sample's time).
+
+        Parameters
+        ----------
+        value : bool
+            The e-stop message.
+        wall_ns : int
+            Wall-clock time (ns since the epoch), for the log.
+        now_ns : int, optional
+            Monotonic time of the message (ns).
+        """
+        release = self.estop and not value
+        self.estop = bool(value)
+        if not release:
+            return
+        for i in sorted(self.suspect):
+            sus = self.suspect[i]
+            t = sus["latest_ns"] if now_ns is None else now_ns
+            name = self.names[i]
+            if sus["back_ns"] is None and t - sus["since_ns"] >= self.hold_ns:
+                x, y, yaw = sus["latest"]
+                del self.suspect[i]
+                self.poses[i] = (x, y, math.remainder(yaw, 2 * math.pi))
+                self.pose_ns[i] = sus["latest_ns"]
+                self.counters.confirmed_poses += 1
+                self.counters.poses_accepted[i] += 1
+                self.event(wall_ns, f"{name}: new pose ({x:.3f}, {y:.3f}) m confirmed by the "
+                                    "operator (e-stop released)")
+            else:
+                self.event(wall_ns, f"{name}: e-stop released, but its new pose is not "
+                                    f"steady for {JUMP_HOLD_S:g} s yet: not confirmed")
+
+    # -- start-up -------------------------------------------------------------------------
+
+    def missing(self) -> list[int]:
+        """Robots without an accepted pose yet.
+
+        Returns
+        -------
+        list of int
+            Their 0-based indices.
+        """
+        return [i for i in range(self.n) if self.pose_ns[i] is None]
+
+    def check_start(self, duration: float | None = None) -> None:
+        """Refuse to start unless the measured start fits the scenario.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Seconds of control to come (default the scenario's duration): the desired
+            trajectory is checked over it.
+
+        Raises
+        ------
+        ClusterSyncError
+            A robot has no pose; the robots are in clockwise order with the unsigned β
+            (``controller.signed_beta = false``); their turning sense differs from the
+            scenario's start (swapped namespaces); the measured formation or the desired
+            trajectory is outside the operational limits.
+        """
+        s, n = self.scenario, self.n
+        missing = self.missing()
+        if missing:
+            who = ", ".join(self.names[i] for i in missing)
+            raise ClusterSyncError(f"start-up: no pose from {who}")
+        if self.suspect:
+            who = ", ".join(f"{self.names[i]} (jump of {self.suspect[i]['jump']:.3f} m)"
+                            for i in sorted(self.suspect))
+            raise ClusterSyncError(f"start-up: the pose of {who} jumped and is not "
+                                   "consistent again")
+        P = self.poses.copy()
+        fmt = "; ".join(f"{self.names[i]} at ({P[i, 0]:.3f}, {P[i, 1]:.3f}) m, "
+                        f"{math.degrees(P[i, 2]):.0f}°" for i in range(n))
+        try:
+            c = cluster_forward(P)
+        except ClusterSyncError as exc:
+            raise ClusterSyncError(f"start-up: the measured formation is singular ({exc}); "
+                                   f"measured {fmt}") from None
+        if n == 3:
+            beta = float(c[8])
+            expected = float(cluster_forward(s.initial_poses())[8])
+            order = " → ".join(self.names)
+            if beta < 0 and not s.controller.signed_beta:
+                raise ClusterSyncError(
+                    f"start-up: the robots are in clockwise order {order} (β_c = "
+                    f"{math.degrees(beta):.0f}°) but controller.signed_beta = false (the "
+                    "paper's unsigned β) only handles counter-clockwise formations; renumber "
+                    f"the robots (ros.namespaces) or set signed_beta = true; measured {fmt}")
+            if (beta < 0) != (expected < 0):
+                sense = ("clockwise", "counter-clockwise")
+                raise ClusterSyncError(
+                    f"start-up: the robots are in {sense[beta >= 0]} order {order} but the "
+                    f"scenario's start is {sense[expected >= 0]}; two robots are swapped "
+                    "(check ros.namespaces against the robots' positions) or "
+                    f"robots.initial_poses does not describe this start; measured {fmt}")
+        self._check_labels(P, fmt)
+        rep = formation_conditioning(P)
+        if bool(rep.near_singular):
+            raise ClusterSyncError(f"start-up: the measured formation is outside the "
+                                   f"operational limits ({'; '.join(rep.reasons())}); "
+                                   f"measured {fmt}")
+        times = np.linspace(0.0, s.duration if duration is None else duration, 2001)
+        bad = check_operational_limits(_desired_cluster(self.trajectory, times, n),
+                                       name="desired trajectory")
+        if bad:
+            raise ClusterSyncError(f"start-up: {'; '.join(bad)} (trajectory)")
+
+    def _check_labels(self, P: np.ndarray, fmt: str) -> None:
+        """Refuse unless the measured robots match their labels (spec formations.md §3)."""
+        ref = self.scenario.initial_poses()
+        r = label_assignment(P, ref)
+        if bool(r.ok):
+            return
+        names = self.names
+        tail = (f"(best rigid fit of the measured start to the scenario's start, "
+                f"robots.initial_poses: residual {r.residual_identity:.3f} m as labelled, "
+                f"{r.residual_other:.3f} m relabelled; check ros.namespaces against the robots' "
+                f"positions, or robots.initial_poses); measured {fmt}")
+        sigma = r.best if not np.array_equal(r.best, np.arange(self.n)) else r.other
+        moved = [i for i in range(self.n) if sigma[i] != i]
+        where = ", ".join(f"{names[int(sigma[i])]} is where {names[i]} should be"
+                          for i in moved)
+        if not np.array_equal(r.best, np.arange(self.n)):
+            raise ClusterSyncError(f"start-up: the measured robots do not match their labels"
+                                   f": {where} {tail}")
+        raise ClusterSyncError(f"start-up: ambiguous labels: the start fits nearly as well "
+                               f"if {where} (margin {r.residual_other - r.residual_identity:.3f} "
+                               f"m < {0.25 * r.scale:.3f} m) {tail}")
+
+    def start(self) -> None:
+        """Initialise the controller at the latest poses (call after :meth:`check_start`)."""
+        self.state = controller_init(self.poses, self.config)
+        self._active.clear()
+
+    def rehearse(self) -> None:
+        """Run this period's kernels once on the latest poses and throw the results away.
+
+        Called shortly before a deadline, it brings the code and data of a step back into
+        the CPU caches after the idle part of the period, so the real step that follows runs
+        hot (on a 2-core VM: median pose-in → command-out 1.7 → 0.7 ms at 50 Hz). Nothing
+        is kept: the controller step and the conditioning report are pure.
+        """
+        if self.state is None or not np.all(np.isfinite(self.poses)):
+            return
+        try:
+            res = controller_step(self.poses, self._jets, self.state, self.config)
+            saturate(res.commands, self.robot, self.sat_mode)
+            formation_conditioning(self.poses)
+        except ClusterSyncError:  # a singular formation: step() will stop the team
+            pass
+
+    def warm_up(self) -> None:
+        """Run every compiled kernel of a step once (at the scenario's start poses, nothing
+        kept), so the first real period does not pay numba's compile or cache load."""
+        P = self.scenario.initial_poses()
+        state = controller_init(P, self.config)
+        eval_trajectory_kernel(self._coeffs, 0.0, self._jets[0], self._jets[1], self._jets[2])
+        res = controller_step(P, self._jets, state, self.config)
+        saturate(res.commands, self.robot, self.sat_mode)
+        formation_conditioning(P)
+
+    # -- one period -----------------------------------------------------------------------
+
+    _cleared: ClassVar[dict[str, str]] = {"watchdog": "watchdog: every pose fresh again",
+                "jump": "jump: every pose consistent again",
+                "singular": "singular: formation back within the operational limits",
+                "estop": "e-stop: released", "command": "command: controller output finite "
+                                                        "again"}
+
+    def _set(self, cause: str, on: bool, wall_ns: int, text_on: str, events: list[str]
+             ) -> None:
+        if on and cause not in self._active:
+            self._active.add(cause)
+            attr = {"watchdog": "watchdog_stops", "singular": "singular_stops",
+                    "jump": "jump_stops",
+                    "estop": "estop_stops", "command": "command_stops"}[cause]
+            setattr(self.counters, attr, getattr(self.counters, attr) + 1)
+            events.append(self.event(wall_ns, text_on))
+        elif not on and cause in self._active:
+            self._active.discard(cause)
+            events.append(self.event(wall_ns, self._cleared[cause]))
+
+    def step(self, k: int, now_ns: int, wall_ns: int) -> StepOutput:
+        """Control period ``k`` (trajectory time k / rate_hz since control start).
+
+        Parameters
+        ----------
+        k : int
+            Period index since control started.
+        now_ns : int
+            Monotonic time of the step (ns), for the pose ages.
+        wall_ns : int
+            Wall-clock time (ns since the epoch), for the logger.
+
+        Returns
+        -------
+        StepOutput
+        """
+        if self.state is None:
+            raise ClusterSyncError("ControlCore.step: call start() first")
+        self.counters.periods += 1
+        events: list[str] = []
+        was_stopped = bool(self._active)
+        self._set("estop", self.estop, wall_ns, "e-stop: stopping all robots", events)
+        ages = [(now_ns - t) if t is not None else math.inf for t in self.pose_ns]
+        stale = [i for i in range(self.n) if ages[i] > self.watchdog_ns]
+        text = ("watchdog: " + ", ".join(
+            f"{self.names[i]} pose {ages[i] / 1e6:.0f} ms old" for i in stale)
+            + f" (> {self.watchdog_ns / 1e6:.0f} ms = {self.ros.watchdog_periods:g} control "
+              "periods): stopping all robots") if stale else ""
+        self._set("watchdog", bool(stale), wall_ns, text, events)
+        jumped = sorted(self.suspect)
+        self._set("jump", bool(jumped), wall_ns, "jump: pose of " + ", ".join(
+            self.names[i] for i in jumped) + " jumped: stopping all robots until it is "
+            "consistent again", events)
+        if not stale and not jumped:
+            try:
+                rep = formation_conditioning(self.poses)
+                near = bool(rep.near_singular)
+                why = "; ".join(rep.reasons()) if near else ""
+            except ClusterSyncError as exc:  # exactly singular (coincident, collinear)
+                near, why = True, str(exc)
+            self._set("singular", near, wall_ns, f"singular: formation near-singular ({why})"
+                      ": stopping all robots" if near else "", events)
+        diag = None
+        commands = self._zero
+        if not (self._active - {"command"}):
+            if was_stopped:
+                self.state = controller_init(self.poses, self.config)
+                if "command" not in self._active:
+                    events.append(self.event(wall_ns, "control resumes (controller restarted "
+                                                      "at the current poses)"))
+            jets = self._jets
+            eval_trajectory_kernel(self._coeffs, k * self.period_ns / _NS, jets[0], jets[1],
+                                   jets[2])
+            res = controller_step(self.poses, jets, self.state, self.config)
+            raw = res.commands
+            sent, _ = saturate(raw, self.robot, self.sat_mode)  # always, whatever the mode
+            # res.commands are already saturated by the controller (changed is then always
+            # False): its own flag says which commands saturation changed
+            changed = (np.any(np.abs(sent - raw) > 1e-9, axis=-1)
+                       | np.asarray(res.diagnostics.saturated, dtype=bool))
+            self.counters.saturated_commands += int(np.count_nonzero(changed))
+            bad = not (np.all(np.isfinite(sent)) and res.state.is_finite())
+            self._set("command", bad, wall_ns, "command: non-finite controller output: "
+                      "stopping all robots", events)
+            if not bad:
+                self.state = res.state
+                commands = sent
+            diag = res.diagnostics
+        if self._active:
+            self.counters.stopped_periods += 1
+        return StepOutput(commands, tuple(sorted(self._active)), diag, events)
+
+
