@@ -346,3 +346,36 @@ def socket_inodes(pid: int) -> set[str]:
         if target.startswith("socket:["):
             inodes.add(target[8:-1])
     return inodes
+
+
+def bag_logging_child(*, period: float, flush_period: float | None = None,
+                      yaw_step: float = 0.0, event_every: int | None = None) -> str:
+    """The source of a child process that logs a 3-robot bag (argv[1]) until it is killed.
+
+    It prints ``logging`` once the logger is open, then logs poses, internals and commands
+    every ``period`` s (yaw ``yaw_step``·k; an event every ``event_every`` steps).
+    """
+    flush = "" if flush_period is None else f", flush_period={flush_period!r}"
+    event = ("" if event_every is None else
+             f"    if k % {event_every} == 0:\n        log.event(now, f\"step {{k}}\")\n")
+    return (
+        "import sys, time\n"
+        "from clustersync import default_scenario\n"
+        "from clustersync.controllers import empty_diagnostics\n"
+        "from clustersync.hardware.bag import BagLogger\n\n"
+        f"log = BagLogger(sys.argv[1], default_scenario(){flush})\n"
+        "row = empty_diagnostics((), 3)\n"
+        "for a in row:\n    a[...] = 0\n"
+        "print(\"logging\", flush=True)\n"
+        "t0, k = time.monotonic(), 0\n"
+        "while True:\n"
+        "    now = time.time_ns()\n"
+        "    for i in range(3):\n"
+        f"        log.pose(now, i, 0.01 * k, float(i), {yaw_step!r} * k)\n"
+        "    row.c[0] = k\n"
+        "    log.internals(now, row)\n"
+        "    for i in range(3):\n"
+        "        log.command(now, i, 0.1, 0.2)\n"
+        + event +
+        "    k += 1\n"
+        f"    time.sleep(max(0.0, t0 + {period!r} * k - time.monotonic()))\n")

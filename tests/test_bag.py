@@ -18,7 +18,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 import tomllib
 import warnings
@@ -40,6 +39,8 @@ from clustersync.hardware.bag import schema as S
 from clustersync.io import write_run
 from clustersync.plotting import FIGURE_KINDS
 from clustersync.scenario import scenario_from_dict
+
+from conftest import bag_logging_child
 
 with warnings.catch_warnings():  # its module docstring is a deprecation notice for mcap_ros1
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -455,31 +456,7 @@ def test_recover_cuts_a_torn_write_back_to_the_last_flush(tmp_path):
 # ---------------------------------------------------------------------------------------
 # SIGKILL
 
-CHILD = textwrap.dedent("""
-    import sys, time
-    from clustersync import default_scenario
-    from clustersync.controllers import empty_diagnostics
-    from clustersync.hardware.bag import BagLogger
-
-    log = BagLogger(sys.argv[1], default_scenario())  # flush_period = 1 s
-    row = empty_diagnostics((), 3)
-    for a in row:
-        a[...] = 0
-    print("logging", flush=True)
-    t0, k = time.monotonic(), 0
-    while True:  # 50 Hz until killed
-        now = time.time_ns()
-        for i in range(3):
-            log.pose(now, i, 0.01 * k, float(i), 0.0)
-        row.c[0] = k
-        log.internals(now, row)
-        for i in range(3):
-            log.command(now, i, 0.1, 0.2)
-        if k % 25 == 0:
-            log.event(now, f"step {k}")
-        k += 1
-        time.sleep(max(0.0, t0 + 0.02 * k - time.monotonic()))
-""")
+CHILD = bag_logging_child(period=0.02, event_every=25)  # 50 Hz, flush_period = 1 s
 
 
 @pytest.mark.slow

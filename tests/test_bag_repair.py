@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -22,29 +21,9 @@ from clustersync import default_scenario
 from clustersync.controllers import empty_diagnostics
 from clustersync.hardware import bag as B
 
-CHILD = textwrap.dedent("""
-    import sys, time
-    from clustersync import default_scenario
-    from clustersync.controllers import empty_diagnostics
-    from clustersync.hardware.bag import BagLogger
+from conftest import bag_logging_child
 
-    log = BagLogger(sys.argv[1], default_scenario(), flush_period=0.5)
-    row = empty_diagnostics((), 3)
-    for a in row:
-        a[...] = 0
-    print("logging", flush=True)
-    t0, k = time.monotonic(), 0
-    while True:  # 100 Hz until killed
-        now = time.time_ns()
-        for i in range(3):
-            log.pose(now, i, 0.01 * k, float(i), 0.1 * k)
-        row.c[0] = k
-        log.internals(now, row)
-        for i in range(3):
-            log.command(now, i, 0.1, 0.2)
-        k += 1
-        time.sleep(max(0.0, t0 + 0.01 * k - time.monotonic()))
-""")
+CHILD = bag_logging_child(period=0.01, flush_period=0.5, yaw_step=0.1)  # 100 Hz
 
 
 def mcap_file(bag: Path) -> Path:
