@@ -302,9 +302,10 @@ def test_bad_omega_peak(omega_peak):
         certify_gains(Gains(), omega_peak=omega_peak)
 
 
-@pytest.mark.parametrize("n", [1, 4])
+@pytest.mark.parametrize("n", [1, 0, 51, 2.5, True])
 def test_bad_n(n):
-    with pytest.raises(ShapeError, match=rf"^n: expected 2 or 3 robots, got {n}"):
+    with pytest.raises(ShapeError, match=r"^n: expected an integer number of robots in "
+                                         r"\[2, 50\]"):
         certify_gains(Gains(), n=n)
     with pytest.raises(ShapeError, match=r"^n: "):
         admissible_beta_bar(1.0, n)
@@ -353,3 +354,124 @@ def test_certificate_is_frozen():
         cert.verdict = False  # type: ignore[misc]
     with pytest.raises(ValueError, match="read-only"):
         cert.Q3[0, 0] = 1.0
+
+
+# ---------------------------------------------------------------- n robots (formations §2.1)
+
+N_ROBOTS = [2, 3, 4, 5, 8, 10, 20]
+
+
+@pytest.mark.parametrize("n", N_ROBOTS)
+def test_certificate_runs_for_n_robots(n):
+    cert = certify_gains(Gains(), n, omega_peak=0.01, dt=0.02, mode="B", straight=0.0)
+    assert cert.S_G.shape == (n, n) and cert.Q3.shape == (2 * n, 2 * n)
+    assert len(cert.S_G_minors) == n and len(cert.conditions) == 8
+    np.testing.assert_allclose(cert.S_G_eigenvalues, np.linalg.eigvalsh(cert.S_G), atol=1e-12)
+    text = cert.summary()
+    assert ("PASS" if cert.verdict else "FAIL") in text
+    back = json.loads(json.dumps(cert.to_dict(), allow_nan=False))
+    assert back["n"] == n and back["coupling"] == "paper"
+    if n > 3:
+        assert "S_G ≻ 0 (eigenvalues)" in text and f"((70) for n = {n})" in text
+
+
+@pytest.mark.parametrize("n", [4, 5, 8, 10, 20])
+@pytest.mark.parametrize("L", [1.3, 2.0, 3.0])
+def test_generalized_70_is_q3_for_the_uniform_s_g(n, L):
+    beta = 1.7
+    iv = certify_gains(paper_gains(beta=beta), n, L).paper_interval
+    lo = max(-(L - 1) * beta, -(L + 1) * beta / (n - 1))
+    assert iv.as_tuple() == pytest.approx((lo, (L - 1) * beta / (n - 1)), rel=1e-14)
+    assert iv.excludes_zero
+    exact = certify_gains(paper_gains(beta=beta), n, L).exact_Q3_interval
+    assert exact.as_tuple() == pytest.approx(iv.as_tuple()) and not exact.excludes_zero
+    eps = 1e-6 * beta
+    for edge, inward in ((iv.lo, +1), (iv.hi, -1)):
+        assert _min_eig_q3(beta, edge + inward * eps, n, L) > 0
+        assert _min_eig_q3(beta, edge - inward * eps, n, L) < 0
+
+
+def test_generalized_70_reduces_to_70_and_n2_is_unchanged():
+    c3 = certify_gains(paper_gains(), 3, 2.0)
+    assert c3.paper_interval == Interval(-1.0, 0.5, True)  # (70)
+    # the generic formula of formations §2.1 at n = 3, L = 2
+    n, L, b = 3, 2.0, 1.0
+    assert (max(-(L - 1) * b, -(L + 1) * b / (n - 1)), (L - 1) * b / (n - 1)) == (-1.0, 0.5)
+    c2 = certify_gains(paper_gains(), 2, 2.0)
+    assert c2.paper_interval == Interval(-1.0, 1.0, False)
+    assert c2.S_G_interval == Interval(-1.0, 1.0)
+
+
+@pytest.mark.parametrize("n", [4, 5, 8, 10, 20])
+def test_uniform_s_g_interval_and_eigenvalues(n):
+    beta = 1.0
+    cert = certify_gains(paper_gains(beta=beta, beta_bar=-0.05), n)
+    assert cert.S_G_interval == Interval(-beta / (n - 1), beta)
+    lam = np.linalg.eigvalsh(cert.S_G)
+    np.testing.assert_allclose(lam, np.sort([beta + 0.05] * (n - 1) + [beta - (n - 1) * 0.05]))
+    np.testing.assert_allclose(cert.paper_eigenvalues, cert.Q3_eigenvalues, atol=1e-12)
+    # just below −β/(n−1) the uniform S_G is indefinite: G2 fails, whatever (70) says
+    bad = certify_gains(paper_gains(beta=beta, beta_bar=-1.01 / (n - 1)), n)
+    assert bad.condition("G2").satisfied is False and bad.verdict is False
+    assert admissible_beta_bar(beta, n) == pytest.approx(
+        (max(-beta / (n - 1), cert.paper_interval.lo), cert.paper_interval.hi))
+
+
+@settings(max_examples=60)
+@given(n=st.integers(4, 12), mu=st.floats(-3, 3), mu_bar=st.floats(-2, 2),
+       beta=st.floats(-3, 3), beta_bar=st.floats(-2, 2))
+def test_g2_by_eigenvalues_for_n_robots(n, mu, mu_bar, beta, beta_bar):
+    g = Gains(mu=mu, mu_bar=mu_bar, beta_g=beta, beta_bar=beta_bar)
+    lam = np.linalg.eigvalsh(g.sync_matrix(n))
+    assume(abs(lam[0]) > 1e-9)
+    cert = certify_gains(g, n)
+    assert cert.condition("G2").satisfied is bool(lam[0] > 0)
+    S = g.sync_matrix(n)
+    np.testing.assert_allclose(cert.S_G_minors, [np.linalg.det(S[:i, :i])
+                                                 for i in range(1, n + 1)], atol=1e-9)
+    # Q3's eigenvalues are ω̄ ± (k/(2n))·λ(S_G) for any n (G3)
+    w, c = cert.omega_bar, g.k / (2 * n)
+    np.testing.assert_allclose(cert.Q3_eigenvalues, np.sort(np.r_[w + c * lam, w - c * lam]),
+                               atol=1e-9)
+
+
+def test_explicit_graph_s_g_falls_back_to_q3():
+    from clustersync.gains import graph_sync_matrix
+
+    S = graph_sync_matrix(6, 1.0, "ring", 0.3)
+    g = Gains(S_G=S)
+    cert = certify_gains(g, 6, omega_peak=0.01, dt=0.02)
+    assert cert.coupling == "matrix" and cert.paper_eigenvalues is None
+    assert cert.condition("G4").satisfied is False
+    assert "explicit S_G" in cert.condition("G4").detail
+    assert cert.condition("G5").satisfied is cert.condition("G3").satisfied
+    assert cert.condition("G2").satisfied is True  # diagonally dominant
+    assert cert.verdict is cert.condition("G3").satisfied
+    assert any(r.startswith("choice beyond the paper") and "explicit" in r
+               for r in cert.reasons)
+    text = cert.summary()
+    assert "S_G explicit 6 × 6" in text and "S_G ≻ 0 (eigenvalues)" in text
+    json.dumps(cert.to_dict(), allow_nan=False)
+    # a diagonal explicit S_G is the uncoupled ablation
+    diag = certify_gains(Gains(S_G=np.eye(4)), 4)
+    assert diag.uncoupled and any("S_G diagonal" in r for r in diag.reasons)
+    # an indefinite explicit S_G fails G2
+    bad = certify_gains(Gains(S_G=graph_sync_matrix(4, 1.0, "complete", 0.6)), 4)
+    assert bad.condition("G2").satisfied is False and not bad.verdict
+    with pytest.raises(ShapeError, match="S_G"):
+        certify_gains(g, 5)
+
+
+def test_explicit_s_g_at_n3_uses_its_own_minors():
+    S = np.array([[2.0, -0.5, 0.1], [-0.5, 1.0, -0.2], [0.1, -0.2, 1.5]])
+    cert = certify_gains(Gains(S_G=S), 3)
+    np.testing.assert_allclose(cert.S_G_minors,
+                               [np.linalg.det(S[:i, :i]) for i in (1, 2, 3)])
+    assert "λ_min(S_G)" in cert.condition("G2").detail
+
+
+def test_n3_summary_unchanged_by_the_generalization():
+    text = certify_gains(Gains(), omega_peak=0.105).summary()
+    assert "✓ G2  S_G ≻ 0 (Sylvester): μ = 1 > 0, μβ − μ̄² = 0.91 > 0" in text
+    assert "paper (70) (-1, 0) ∪ (0, 0.5)" in text
+    assert "μ = 1, μ̄ = -0.3, β = 1, β̄ = -0.3" in text

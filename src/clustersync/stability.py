@@ -1,4 +1,4 @@
-"""Gain certificate: the stability conditions G1–G8 (spec §2.12, formations §2.1) for a gain set.
+r"""Gain certificate: the stability conditions G1–G8 (spec §2.12, formations §2.1) for a gain set.
 
 :func:`certify_gains` evaluates the paper's conditions on the inner-loop gains and returns a
 :class:`GainCertificate` that states which hold, the key numbers, and a verdict.
@@ -10,15 +10,20 @@ angle is ``beta_c``. The paper's ω_max of (62)–(65) is written ω̄ here (``o
 Provenance ([P] stated in the paper's preview, [R] reconstructed, [D] design choice):
 
 - G1 [P]: k > 0 and k_qi > 0.
-- G2 [P (33), R form]: S_G ≻ 0, checked by Sylvester's criterion with closed-form minors.
+- G2 [P (33), R form]: S_G ≻ 0, checked by Sylvester's criterion with closed-form minors
+  for the paper's S_G with n = 2 or 3, by its eigenvalues otherwise (n ≥ 4, or an explicit
+  ``graph`` / ``matrix`` S_G; formations §2.1).
 - G3 [P (63)–(64)]: Q3 = ω̄·I_2n − (k/(2n))·S_G ⊗ [[0, 1], [1, 0]] ≻ 0. For n = 3 this is
   the printed (63) entry by entry, for n = 2 its last 4 rows and columns. Its eigenvalues are
-  ω̄ ± (k/(2n))·λ(S_G), so Q3 ≻ 0 iff ω̄ > (k/(2n))·max|λ(S_G)|. Q3 sees only |λ(S_G)|:
-  it does **not** imply S_G ≻ 0.
+  ω̄ ± (k/(2n))·λ(S_G), so Q3 ≻ 0 iff ω̄ > (k/(2n))·max|λ(S_G)|, for any n. Q3 sees only
+  |λ(S_G)|: it does **not** imply S_G ≻ 0.
 - G4 [P (65)–(66)]: the parametrisation ω̄ = L·k·β/(2n), 1 < L ≤ 3, with μ = β and μ̄ = β̄,
-  under which Q3's eigenvalues have the closed form (66).
+  under which Q3's eigenvalues have the closed form (66): for any n they are
+  ω̄ ± (k/(2n))·λ with λ(S_G) = β − β̄ (n − 1 times) and β + (n − 1)β̄.
 - G5 [P (67)–(70)]: β̄ (and μ̄ "in a similar manner") in the paper's interval
-  (69) (−(L−1)β, 0) ∪ (0, (L−1)β/2) for n = 3, or (−(L−1)β, (L−1)β) for n = 2.
+  (69) (−(L−1)β, 0) ∪ (0, (L−1)β/2) for n = 3, or (−(L−1)β, (L−1)β) for n = 2. For n ≥ 4
+  it is (70) generalized (formations §2.1): β̄ ∈ (max(−(L−1)β, −(L+1)β/(n−1)),
+  (L−1)β/(n−1)) without 0, which is Q3 ≻ 0 for the uniform S_G and gives (69) at n = 3.
 - G6 [R]: sup_t |ω_id(t)| ≤ ω̄, the bound on |ġ_i| of (58).
 - G7 [P, Lemma 1]: the reference keeps turning. A trajectory whose ω_id stays 0 for
   :data:`STRAIGHT_MIN` seconds or more leaves the lateral error undamped in mode B (the
@@ -37,8 +42,13 @@ closed loop diverges (spec §4), which the certificate reports explicitly. The r
 runtime check [D] is G1 ∧ G2 ∧ G5 ∧ G6, with G8 when the control period is known and G7
 in mode B.
 
-Choice beyond the paper [D]: (66)–(70) assume μ = β and μ̄ = β̄. For other gains G5 is
-judged on Q3 ≻ 0 (63), evaluated numerically, and the verdict says so.
+Choice beyond the paper [D]: (66)–(70) assume μ = β and μ̄ = β̄. For other gains, and for
+an explicit S_G (``Gains(S_G=...)``: a coupling graph or a full matrix, where μ, μ̄, β, β̄
+do not describe the matrix), G5 is judged on Q3 ≻ 0 (63), evaluated numerically, and the
+verdict says so.
+
+For a periodic reference in mode B the exact test is the Floquet certificate of
+:mod:`clustersync.floquet` (formations §2.2); this module stays the paper's algebra.
 """
 
 from __future__ import annotations
@@ -92,6 +102,16 @@ def _f(x: float) -> str:
 
 def _fl(values: np.ndarray) -> str:
     return "[" + ", ".join(_f(v) for v in values) + "]"
+
+
+def _closed_minors(gains: Gains, n: int) -> bool:
+    """Whether G2 uses the closed-form Sylvester minors: the paper's S_G with n = 2 or 3."""
+    return gains.S_G is None and n in (2, 3)
+
+
+def _off_diagonal(S: np.ndarray) -> np.ndarray:
+    """The off-diagonal entries of a square matrix, flattened."""
+    return S[~np.eye(S.shape[0], dtype=bool)]
 
 
 def _check_L(L: float) -> float:
@@ -161,22 +181,32 @@ class Condition:
 
 
 def sync_matrix_minors(gains: Gains, n: int = 3) -> tuple[float, ...]:
-    """Leading principal minors of S_G (32) in closed form (Sylvester's criterion, G2).
+    """Leading principal minors of S_G (Sylvester's criterion, G2).
 
     Parameters
     ----------
     gains : Gains
         The controller gains.
     n : int
-        Robot count, 2 or 3.
+        Robot count, 2 … 50.
 
     Returns
     -------
     tuple of float
-        For n = 3: (μ, μβ − μ̄², (β − β̄)(μ(β + β̄) − 2μ̄²)); for n = 2: (β, β² − β̄²).
-        Dimensionless. S_G ≻ 0 iff all are > 0.
+        n values, dimensionless; S_G ≻ 0 iff all are > 0. In closed form for the paper's
+        S_G (32) with n = 3: (μ, μβ − μ̄², (β − β̄)(μ(β + β̄) − 2μ̄²)), and with n = 2:
+        (β, β² − β̄²). Otherwise (n ≥ 4 or an explicit S_G) the determinants of the leading
+        i × i blocks, computed numerically.
+
+    Raises
+    ------
+    ShapeError
+        If ``n`` is outside 2 … 50, or an explicit S_G is not n × n.
     """
     n = check_robot_count(n)
+    if not _closed_minors(gains, n):
+        S = gains.sync_matrix(n)
+        return tuple(float(np.linalg.det(S[:i, :i])) for i in range(1, n + 1))
     m, mb, b, bb = gains.mu, gains.mu_bar, gains.beta_g, gains.beta_bar
     if n == 2:
         return (b, b * b - bb * bb)
@@ -194,7 +224,7 @@ def q3_matrix(gains: Gains, n: int = 3, L: float = 2.0) -> np.ndarray:
     gains : Gains
         The controller gains.
     n : int
-        Robot count, 2 or 3.
+        Robot count, 2 … 50.
     L : float
         The paper's scaling factor, 1 < L ≤ 3.
     """
@@ -204,22 +234,34 @@ def q3_matrix(gains: Gains, n: int = 3, L: float = 2.0) -> np.ndarray:
 
 
 def _paper_interval(beta_g: float, n: int, L: float) -> Interval:
-    """(69) for n = 3; the n = 2 time-varying interval otherwise."""
+    """(69) for n = 3; the n = 2 time-varying interval; (70) generalized for n ≥ 4."""
     if n == 3:
         return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g / 2.0, excludes_zero=True)
-    return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g)
+    if n == 2:
+        return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g)
+    ex = _exact_q3_interval(beta_g, n, L)  # formations §2.1: G3 with G4, without β̄ = 0
+    return Interval(ex.lo, ex.hi, excludes_zero=True)
 
 
 def _exact_q3_interval(beta_g: float, n: int, L: float) -> Interval:
-    """β̄ for which all closed-form eigenvalues of Q3 ((66), or its n = 2 analogue) are > 0."""
+    """β̄ for which all closed-form eigenvalues of Q3 ((66), or its n-robot analogue) are > 0.
+
+    With μ = β, μ̄ = β̄: eig(S_G) = β − β̄ (n − 1 times), β + (n − 1)β̄, and eig(Q3) =
+    ω̄ ± (k/(2n))·eig(S_G), so β̄ ∈ (max(−(L−1), −(L+1)/(n−1))·β, (L−1)β/(n−1)).
+    """
     if n == 3:  # (68): the max picks −(L−1) for L ≤ 3, i.e. always inside the allowed L
         return Interval(max(-(L - 1.0), -(L + 1.0) / 2.0) * beta_g, (L - 1.0) * beta_g / 2.0)
-    return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g)
+    if n == 2:
+        return Interval(-(L - 1.0) * beta_g, (L - 1.0) * beta_g)
+    m = n - 1.0
+    return Interval(max(-(L - 1.0), -(L + 1.0) / m) * beta_g, (L - 1.0) * beta_g / m)
 
 
 def _sync_matrix_interval(beta_g: float, n: int) -> Interval:
-    """β̄ for which S_G ≻ 0 when μ = β, μ̄ = β̄: eig = {β + 2β̄, β − β̄, β − β̄} (n = 3)."""
-    return Interval(-beta_g / 2.0, beta_g) if n == 3 else Interval(-beta_g, beta_g)
+    """β̄ for which S_G ≻ 0 when μ = β, μ̄ = β̄: eig = {β + (n − 1)β̄, β − β̄ (n − 1 times)}."""
+    if n == 3:
+        return Interval(-beta_g / 2.0, beta_g)
+    return Interval(-beta_g / (n - 1.0), beta_g)
 
 
 def _recommended(beta_g: float, n: int, L: float) -> Interval:
@@ -231,18 +273,19 @@ def _recommended(beta_g: float, n: int, L: float) -> Interval:
 def admissible_beta_bar(beta_g: float, n: int = 3, L: float = 2.0) -> tuple[float, float]:
     """Bounds of the recommended admissible β̄ (= μ̄) for μ = β (spec §2.12 [D]).
 
-    The set is the intersection of S_G ≻ 0 — β̄ ∈ (−β/2, β) for n = 3, (−β, β) for n = 2 —
-    with the paper's interval (69) for n = 3 or the n = 2 time-varying interval. For n = 3 the
-    paper also removes β̄ = 0 (it assumes synchronization, β̄ ≠ 0); the returned bounds do not
-    encode that, so the n = 3 set is (lo, 0) ∪ (0, hi). With L = 2: (−β/2, β/2) for n = 3,
-    (−β, β) for n = 2.
+    The set is the intersection of S_G ≻ 0 — β̄ ∈ (−β/(n−1), β): (−β/2, β) for n = 3,
+    (−β, β) for n = 2 — with the paper's interval (69) for n = 3, the n = 2 time-varying
+    interval, or (70) generalized for n ≥ 4 (formations §2.1). For n ≥ 3 the paper also
+    removes β̄ = 0 (it assumes synchronization, β̄ ≠ 0); the returned bounds do not encode
+    that, so the set is (lo, 0) ∪ (0, hi). With L = 2: (−β/2, β/2) for n = 3, (−β, β) for
+    n = 2, (−β/(n−1), β/(n−1)) for n ≥ 4.
 
     Parameters
     ----------
     beta_g : float
         The S_G diagonal gain β > 0 (dimensionless).
     n : int
-        Robot count, 2 or 3.
+        Robot count, 2 … 50.
     L : float
         The paper's scaling factor, 1 < L ≤ 3.
 
@@ -256,7 +299,7 @@ def admissible_beta_bar(beta_g: float, n: int = 3, L: float = 2.0) -> tuple[floa
     RangeError
         If ``beta_g`` is not finite and positive or ``L`` is outside (1, 3].
     ShapeError
-        If ``n`` is not 2 or 3.
+        If ``n`` is not an integer in 2 … 50.
     """
     beta_g = positive(beta_g, "beta_g")
     return _recommended(beta_g, check_robot_count(n), _check_L(L)).as_tuple()
@@ -266,7 +309,10 @@ def _paper_eigenvalues(gains: Gains, n: int, L: float) -> np.ndarray:
     """Closed-form eigenvalues of Q3 under μ = β, μ̄ = β̄: (66) for n = 3, sorted, 1/s."""
     k, b, bb = gains.k, gains.beta_g, gains.beta_bar
     c = k / (2 * n)
-    if n == 3:
+    if n > 3:  # ω̄ ± (k/(2n))λ, λ = β − β̄ (n − 1 times) and β + (n − 1)β̄
+        lam_s = [b - bb] * (n - 1) + [b + (n - 1) * bb]
+        lam = [c * (L * b + sgn * x) for x in lam_s for sgn in (1, -1)]
+    elif n == 3:
         lam = [
             c * ((L - 1) * b + bb), c * ((L - 1) * b + bb),
             c * ((L + 1) * b - bb), c * ((L + 1) * b - bb),
@@ -308,7 +354,7 @@ class GainCertificate:
     Attributes
     ----------
     n : int
-        Robot count, 2 or 3.
+        Robot count, 2 … 50.
     L : float
         The paper's scaling factor of (65), 1 < L ≤ 3.
     gains : Gains
@@ -316,11 +362,12 @@ class GainCertificate:
     omega_peak : float or None
         The trajectory's sup_t |ω_id(t)| (rad/s), if given.
     S_G : ndarray, shape (n, n)
-        Synchronization matrix (32), dimensionless.
+        Synchronization matrix ((32) for n = 3, or the explicit one), dimensionless.
     S_G_eigenvalues : ndarray, shape (n,)
         Eigenvalues of S_G, ascending.
     S_G_minors : tuple of float
-        Closed-form leading principal minors (:func:`sync_matrix_minors`).
+        Leading principal minors (:func:`sync_matrix_minors`; closed form for the paper's
+        S_G with n ≤ 3).
     sync_rates : ndarray, shape (n,)
         k·λ(S_G)/n (1/s), ascending: convergence rates of the l-errors in (51).
     omega_bar : float
@@ -330,29 +377,33 @@ class GainCertificate:
     Q3_eigenvalues : ndarray, shape (2n,)
         Eigenvalues of Q3, ascending (1/s).
     paper_eigenvalues : ndarray of shape (2n,), or None
-        The closed form (66) (n = 3) or ω̄ ± (k/(2n))(β ± β̄) (n = 2), ascending (1/s);
-        None unless μ = β and μ̄ = β̄ (n = 3).
+        The closed form (66) (n = 3), ω̄ ± (k/(2n))(β ± β̄) (n = 2), or
+        ω̄ ± (k/(2n))·{β − β̄, β + (n − 1)β̄} (n ≥ 4), ascending (1/s); None unless
+        μ = β and μ̄ = β̄ with the paper's S_G.
     paper_interval : Interval
         The paper's interval for β̄ as printed: (69) for n = 3, the n = 2 time-varying
-        interval (−(L−1)β, (L−1)β) for n = 2.
+        interval (−(L−1)β, (L−1)β) for n = 2, and (70) generalized for n ≥ 4:
+        (max(−(L−1)β, −(L+1)β/(n−1)), (L−1)β/(n−1)) without 0 (formations §2.1).
     paper_interval_time_invariant : Interval or None
         The paper's n = 2 time-invariant interval (−β, β); None for n = 3.
     exact_Q3_interval : Interval
         β̄ for which all closed-form eigenvalues are > 0 (for μ = β, μ̄ = β̄):
-        (max(−(L−1), −(L+1)/2)·β, (L−1)β/2) for n = 3. Unlike (69) it contains 0.
+        (max(−(L−1), −(L+1)/(n−1))·β, (L−1)β/(n−1)) for n ≥ 3. Unlike (69) it contains 0.
     S_G_interval : Interval
-        β̄ for which S_G ≻ 0 when μ = β, μ̄ = β̄: (−β/2, β) for n = 3, (−β, β) for n = 2.
+        β̄ for which S_G ≻ 0 when μ = β, μ̄ = β̄: (−β/(n−1), β); (−β/2, β) for n = 3.
     admissible : Interval
         Recommended set: ``S_G_interval`` ∩ ``paper_interval`` (:func:`admissible_beta_bar`).
     conditions : tuple of Condition
         G1 … G8 in order; see :meth:`condition`.
     in_paper_interval : bool
-        β̄ (and μ̄ for n = 3) lie in ``paper_interval``.
+        β̄ (and μ̄ for n ≥ 3) lie in ``paper_interval``; False for an explicit S_G.
     paper_interval_admits_unstable : bool
         The paper's rule G5 holds but S_G is not positive definite (G2 fails): the gains
         pass the paper's design rule yet the closed loop is not stable.
     uncoupled : bool
         All off-diagonal S_G entries are 0: uncoupled trackers, no synchronization.
+    coupling : str
+        ``"paper"`` (S_G from μ, μ̄, β, β̄) or ``"matrix"`` (an explicit S_G).
     verdict : bool
         The recommended runtime check: every condition in ``required`` that was evaluated
         holds (G3 standing in for G5 for the uncoupled ablation).
@@ -389,6 +440,7 @@ class GainCertificate:
     reasons: tuple[str, ...]
     required: tuple[str, ...] = ("G1", "G2", "G5", "G6")
     dt: float | None = None
+    coupling: str = "paper"
 
     def condition(self, name: str) -> Condition:
         """Return the condition called ``name`` (``"G1"`` … ``"G8"``)."""
@@ -400,24 +452,33 @@ class GainCertificate:
     def summary(self) -> str:
         """Return a readable multi-line table of the certificate."""
         g = self.gains
-        eq = "(70)" if self.n == 3 and self.L == 2.0 else "(69)" if self.n == 3 else "(n = 2)"
+        eq = ("(70)" if self.n == 3 and self.L == 2.0 else "(69)" if self.n == 3 else
+              "(n = 2)" if self.n == 2 else f"((70) for n = {self.n})")
+        entries = (f"μ = {_f(g.mu)}, μ̄ = {_f(g.mu_bar)}, β = {_f(g.beta_g)}, "
+                   f"β̄ = {_f(g.beta_bar)}" if self.coupling == "paper" else
+                   f"S_G explicit {self.n} × {self.n} (β = min diag = {_f(g.beta_g)})")
         lines = [
             f"Gain certificate: n = {self.n} robots, L = {_f(self.L)}",
-            f"  gains      k = {_f(g.k)} 1/s, μ = {_f(g.mu)}, μ̄ = {_f(g.mu_bar)}, "
-            f"β = {_f(g.beta_g)}, β̄ = {_f(g.beta_bar)}, k_q = {_fl(np.array(g.k_q))} 1/s",
+            f"  gains      k = {_f(g.k)} 1/s, {entries}, k_q = {_fl(np.array(g.k_q))} 1/s",
             f"  eig(S_G)   {_fl(self.S_G_eigenvalues)}",
             f"  sync rates {_fl(self.sync_rates)} 1/s  (k·λ(S_G)/n)",
             f"  ω̄          {_f(self.omega_bar)} rad/s  (Lkβ/(2n))"
             + ("" if self.omega_peak is None else f",  sup|ω_id| = {_f(self.omega_peak)} rad/s"),
             f"  eig(Q3)    {_fl(self.Q3_eigenvalues)} 1/s",
-            f"  β̄ intervals (μ = β, μ̄ = β̄): paper {eq} {self.paper_interval}"
+            (f"  β̄ intervals (μ = β, μ̄ = β̄): paper {eq} {self.paper_interval}"
+             if self.coupling == "paper" else
+             "  β̄ intervals: for the paper's S_G only (this one is explicit); for its β: "
+             f"paper {eq} {self.paper_interval}")
             + ("" if self.paper_interval_time_invariant is None else
                f" (time-invariant {self.paper_interval_time_invariant})")
             + f", exact Q3 ≻ 0 {self.exact_Q3_interval}, S_G ≻ 0 {self.S_G_interval}, "
             f"recommended {self.admissible}",
             "  condition",
         ]
-        lines += [f"  {c.mark} {c.name}  {_TITLE[c.name]}: {c.detail}" for c in self.conditions]
+        title = dict(_TITLE)
+        if not _closed_minors(g, self.n):
+            title["G2"] = "S_G ≻ 0 (eigenvalues)"
+        lines += [f"  {c.mark} {c.name}  {title[c.name]}: {c.detail}" for c in self.conditions]
         g5 = "G3" if self.uncoupled and self.verdict else "G5"
         extra = [c.name for c in self.conditions if c.name in self.required
                  and c.name not in ("G1", "G2", "G5") and c.satisfied is not None]
@@ -470,14 +531,15 @@ def certify_gains(
     gains: Gains, n: int = 3, L: float = 2.0, omega_peak: float | None = None, *,
     dt: float | None = None, mode: str | None = None, straight: float | None = None,
 ) -> GainCertificate:
-    """Check the stability conditions G1–G6 of spec §2.12 for ``gains``.
+    """Check the stability conditions G1–G8 of spec §2.12 and formations §2.1 for ``gains``.
 
     Parameters
     ----------
     gains : Gains
-        The controller gains.
+        The controller gains: the paper's S_G pattern, or an explicit S_G (``Gains(S_G=...)``,
+        a ``graph`` or ``matrix`` coupling), for which G5 is judged on Q3 ≻ 0.
     n : int
-        Robot count, 2 or 3.
+        Robot count, 2 … 50.
     L : float
         The paper's scaling factor of (65), 1 < L ≤ 3; ω̄ = L·k·β/(2n) (rad/s).
     omega_peak : float, optional
@@ -504,7 +566,8 @@ def certify_gains(
     TypeError
         If ``gains`` is not a :class:`~clustersync.gains.Gains`.
     ShapeError
-        If ``n`` is not 2 or 3, or ``gains.k_q`` does not have 1 or n values.
+        If ``n`` is not an integer in 2 … 50, ``gains.k_q`` does not have 1 or n values, or
+        an explicit S_G is not n × n.
     RangeError
         If ``L`` is outside (1, 3] or ``omega_peak`` is not finite and ≥ 0.
     """
@@ -529,8 +592,9 @@ def certify_gains(
     Q3 = q3_matrix(gains, n, L)
     lam_q = np.linalg.eigvalsh(Q3)
     minors = sync_matrix_minors(gains, n)
+    explicit = gains.S_G is not None
     couplings = (bb,) if n == 2 else (bb, mb)
-    uncoupled = all(x == 0.0 for x in couplings)
+    uncoupled = bool(np.all(_off_diagonal(S) == 0.0))
 
     # G1
     k_q = gains.heading_gains(n)
@@ -538,11 +602,17 @@ def certify_gains(
                    f"k = {_f(k)} 1/s, k_q = {_fl(k_q)} 1/s")
 
     # G2
-    names = ("β", "β² − β̄²") if n == 2 else ("μ", "μβ − μ̄²", "(β − β̄)(μ(β + β̄) − 2μ̄²)")
-    g2_ok = all(m > 0 for m in minors)
-    g2 = Condition("G2", g2_ok, ", ".join(
-        f"{nm} = {_f(m)} {'>' if m > 0 else '≤'} 0" for nm, m in zip(names, minors, strict=True)
-    ) + f"; eig(S_G) = {_fl(lam_s)}")
+    if _closed_minors(gains, n):
+        names = ("β", "β² − β̄²") if n == 2 else ("μ", "μβ − μ̄²",
+                                                  "(β − β̄)(μ(β + β̄) − 2μ̄²)")
+        g2_ok = all(m > 0 for m in minors)
+        g2 = Condition("G2", g2_ok, ", ".join(
+            f"{nm} = {_f(m)} {'>' if m > 0 else '≤'} 0"
+            for nm, m in zip(names, minors, strict=True)) + f"; eig(S_G) = {_fl(lam_s)}")
+    else:  # formations §2.1: the eigenvalues, not a closed formula
+        g2_ok = bool(lam_s[0] > 0)
+        g2 = Condition("G2", g2_ok, f"λ_min(S_G) = {_f(lam_s[0])} {'>' if g2_ok else '≤'} 0; "
+                       f"eig(S_G) = {_fl(lam_s)}")
 
     # G3
     need = c * float(np.max(np.abs(lam_s)))
@@ -551,7 +621,8 @@ def certify_gains(
                    f"min eig(Q3) = {_f(lam_q[0])} 1/s; ω̄ = {_f(omega_bar)} "
                    f"{'>' if omega_bar > need else '≤'} (k/(2n))·max|λ(S_G)| = {_f(need)}; "
                    f"(64) ω̄ {'>' if omega_bar > c * S[0, 0] else '≤'} "
-                   f"k{'β' if n == 2 else 'μ'}/(2n) = {_f(c * S[0, 0])}")
+                   f"k{'S_11' if explicit else 'β' if n == 2 else 'μ'}/(2n) = "
+                   f"{_f(c * S[0, 0])}")
 
     # G4
     mismatch = [] if n == 2 else [
@@ -559,6 +630,9 @@ def certify_gains(
         for a, x, z, y in (("μ", gains.mu, "β", b), ("μ̄", mb, "β̄", bb))
         if not math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-15)
     ]
+    if explicit:
+        mismatch = ["an explicit S_G (graph or matrix coupling) is not described by μ, μ̄, β, "
+                    "β̄"]
     closed_form = not mismatch  # (66) holds whenever μ = β and μ̄ = β̄
     why_not = mismatch + ([] if b > 0 else [f"β = {_f(b)} ≤ 0"])
     paper_applies = not why_not
@@ -570,7 +644,7 @@ def certify_gains(
 
     # G5
     paper = _paper_interval(b, n, L)
-    in_paper = all(x in paper for x in couplings)
+    in_paper = not explicit and all(x in paper for x in couplings)
     label = "β̄" if n == 2 else "β̄, μ̄"
     if paper_applies:
         g5 = Condition("G5", in_paper, f"{label} = {', '.join(_f(x) for x in couplings)} "
@@ -634,7 +708,7 @@ def certify_gains(
         excl = (" The paper's interval excludes 0 only because it assumes β̄ ≠ 0, so G5 "
                 "fails as printed; the verdict uses G3 (Q3 ≻ 0) instead."
                 if paper.excludes_zero and paper_applies else "")
-        zero = "β̄ = 0" if n == 2 else "μ̄ = β̄ = 0"
+        zero = ("S_G diagonal" if explicit else "β̄ = 0" if n == 2 else "μ̄ = β̄ = 0")
         reasons.append(f"{zero}: uncoupled trackers (no synchronization), {stable} "
                        f"(S_G ≻ 0: {g2_ok}, Q3 ≻ 0: {g3_ok}).{excl}")
     if omega_peak is not None and not g6.satisfied:
@@ -645,8 +719,10 @@ def certify_gains(
         reasons.append("S_G ≻ 0 but outside the paper's interval: its upper bound is "
                        "conservative (spec §4: β̄ = 0.9β converges, slowly)")
     if not paper_applies:
-        reasons.append("choice beyond the paper: (66)–(70) assume μ = β and μ̄ = β̄, which "
-                       "these gains do not meet, so G5 is judged on Q3 ≻ 0 (63) evaluated "
+        what = ("an explicit S_G is not of that form" if explicit else
+                "these gains do not meet")
+        reasons.append(f"choice beyond the paper: (66)–(70) assume μ = β and μ̄ = β̄, which "
+                       f"{what}, so G5 is judged on Q3 ≻ 0 (63) evaluated "
                        "numerically instead of the printed interval (70)")
     if g7.satisfied is False:
         what = ("fails in mode B: the lateral error is undamped there (spec S5); use mode A "
@@ -681,5 +757,5 @@ def certify_gains(
         conditions=conditions, in_paper_interval=in_paper,
         paper_interval_admits_unstable=admits_unstable, uncoupled=uncoupled,
         verdict=verdict, reasons=tuple(reasons),
-        required=tuple(c.name for c in required), dt=dt,
+        required=tuple(c.name for c in required), dt=dt, coupling=gains.coupling,
     )
