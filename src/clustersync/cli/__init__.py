@@ -81,9 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
                    required=True, help="field and values, e.g. controller.mu_bar=0,-0.3")
     c.set_defaults(func=cmd_compare)
 
-    g = sub.add_parser("gains", help="print the gain certificate (G1–G6) of a scenario",
-                       description="Evaluate the paper's stability conditions for the "
-                                   "scenario's gains and trajectory. Exit code 1 if they fail.")
+    g = sub.add_parser("gains", help="print the gain certificate (G1–G8, and the Floquet "
+                                     "test in mode B) of a scenario",
+                       description="Evaluate the paper's stability conditions G1–G8 for the "
+                                   "scenario's gains and trajectory and, in mode B with a "
+                                   "periodic reference, the exact Floquet certificate "
+                                   "(multipliers, rate, verdict, rate-optimal k). Exit code 1 "
+                                   "if G1–G8 fail, or if in mode B the Floquet verdict is "
+                                   "FAIL or UNDAMPED.")
     common(g, out="gains-<name>")
     g.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                    help="override a scenario field (repeatable)")
@@ -93,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--grid", type=int, default=13, help="grid points per axis for --map")
     g.add_argument("--duration", type=float, default=150.0,
                    help="simulated seconds per grid point for --map")
+    g.add_argument("--monodromy", action="store_true",
+                   help="also estimate the Floquet multipliers of the full closed loop in the "
+                        "scenario's mode (one batch through the engine over one period)")
+    g.add_argument("--json", action="store_true",
+                   help="print one JSON object (certificate, feasibility, floquet, "
+                        "monodromy, exit_code) instead of the text")
     g.set_defaults(func=cmd_gains)
 
     rp = sub.add_parser("reproduce", help="reproduce the paper's claims: S1–S6 × modes A/B × "

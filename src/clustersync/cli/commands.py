@@ -108,7 +108,22 @@ def cmd_compare(args) -> int:
 
 
 def cmd_gains(args) -> int:
-    """`clustersync gains`: print the certificate; with --map, the gain map."""
+    """`clustersync gains`: print the certificate; with --map, the gain map.
+
+    After G1–G8 it prints the exact Floquet certificate of mode B (formations §2.2) when
+    the scenario runs mode B with a periodic reference, a short line otherwise; with
+    --monodromy also the numerical monodromy of the full loop in the scenario's mode.
+    --json prints one JSON object instead of the text. Exit code 1 when G1–G8 fail, and in
+    mode B also when the Floquet verdict is FAIL or UNDAMPED (the tracking error does not
+    converge, whatever the paper's conditions say); NOT PERIODIC does not change it.
+    """
+    import json
+    from dataclasses import fields, is_dataclass
+
+    import numpy as np
+
+    from ..floquet import floquet_certificate, numerical_monodromy
+
     s = _load(args.scenario, args.set)
     if args.map:
         if not 2 <= args.grid <= 101:
@@ -118,17 +133,66 @@ def cmd_gains(args) -> int:
             raise ClusterSyncError(f"--duration: expected a time in (0, 1e5] s of at least 10 "
                                    f"control periods, got {args.duration}")
         out = _out_dir(args.out, Path("clustersync-out") / f"gains-{s.name}")
+    as_json = getattr(args, "json", False)
     cert, feas = _certificate(s)
-    print(cert.summary())
-    print(feas.summary())
+    c = s.controller
+    flq = None
+    if c.mode == "B":
+        flq = floquet_certificate(s.trajectory_object(), c.gains(), s.robots.count, c.dt,
+                                  v_min=c.v_min, duration=s.duration)
+        floquet_line = flq.summary()
+    else:
+        floquet_line = (f"Floquet certificate: the exact test is for mode B (this scenario "
+                        f"runs mode {c.mode}); --monodromy estimates the multipliers of the "
+                        "full loop numerically")
+    mono = None
+    if getattr(args, "monodromy", False):
+        try:
+            mono = numerical_monodromy(s)
+        except ClusterSyncError as exc:
+            mono = f"numerical monodromy: not available ({exc})"
+    floquet_fails = flq is not None and flq.verdict in ("FAIL", "UNDAMPED")
+    rc = 0 if cert.verdict and not floquet_fails else EXIT_FAIL
+    if not as_json:
+        print(cert.summary())
+        print(feas.summary())
+        print(floquet_line)
+        if mono is not None:
+            print(mono if isinstance(mono, str) else mono.summary())
+        if cert.verdict and floquet_fails:
+            print(f"exit 1: the gain certificate passes, but the exact Floquet test says "
+                  f"{flq.verdict} in mode B")
+    doc = {}
     if args.map:
         from ..gainmap import gain_map
 
         path, summary = gain_map(s, out, points=args.grid, duration=args.duration,
                                  progress=args.progress)
-        print(summary)
-        print(f"wrote {path}")
-    return 0 if cert.verdict else EXIT_FAIL
+        if as_json:
+            doc["map"] = {"path": str(path), "summary": summary}
+        else:
+            print(summary)
+            print(f"wrote {path}")
+    if as_json:
+        def plain(x):
+            if is_dataclass(x) and not isinstance(x, type):
+                return {f.name: getattr(x, f.name) for f in fields(x)}
+            if isinstance(x, np.ndarray):
+                return x.tolist()
+            if isinstance(x, np.generic):
+                return x.item()
+            return str(x)
+
+        doc = {"scenario": s.name, "mode": c.mode, "certificate": cert.to_dict(),
+               "feasibility": plain(feas),
+               "floquet": None if flq is None else flq.to_dict(),
+               "monodromy": (None if mono is None else mono if isinstance(mono, str) else
+                             mono.to_dict()),
+               "exit_code": rc, **doc}
+        text = json.dumps(doc, default=plain, ensure_ascii=False, indent=1)
+        print(text.replace("NaN", '"nan"').replace("-Infinity", '"-inf"')
+              .replace("Infinity", '"inf"'))
+    return rc
 
 
 def cmd_reproduce(args) -> int:
