@@ -93,9 +93,9 @@ MAX_DENOMINATOR = 1000
 #: Largest multiple of the period tried to make it an integer number of control steps.
 MAX_PERIOD_MULTIPLE = 64
 #: Upper bound of h·max(‖A‖, |ω_id|) per Magnus step of the continuous monodromy.
-_STEP_SCALE = 0.1
-_MIN_STEPS = 256
-_MAX_STEPS = 200_000
+_STEP_SCALE = 0.05
+_MIN_STEPS = 512
+_MAX_STEPS = 20_000
 #: Floats per chunk of the batched products (keeps memory ~100 MB whatever n and k).
 _CHUNK_FLOATS = 4_000_000
 _SQRT3 = math.sqrt(3.0)
@@ -139,9 +139,14 @@ def _frozen(a, dtype=None) -> np.ndarray:
     return a
 
 
-def _sorted_multipliers(M: np.ndarray) -> np.ndarray:
-    """Eigenvalues of M, complex, by modulus descending (ties: by angle)."""
-    lam = np.linalg.eigvals(M).astype(np.complex128)
+def _sorted_multipliers(M: np.ndarray | tuple[np.ndarray, float]) -> np.ndarray:
+    """Eigenvalues of M (or of exp(log)·M for a pair), complex, by modulus descending."""
+    if isinstance(M, tuple):
+        M, lg = M
+        with np.errstate(over="ignore"):
+            lam = np.linalg.eigvals(M).astype(np.complex128) * math.exp(min(lg, 700.0))
+    else:
+        lam = np.linalg.eigvals(M).astype(np.complex128)
     order = np.lexsort((np.angle(lam), -np.abs(lam)))
     return lam[order]
 
@@ -168,15 +173,41 @@ def _expm(A: np.ndarray) -> np.ndarray:
     return E
 
 
-def _chain(M: np.ndarray) -> np.ndarray:
-    """Ordered product M[..., P−1, :, :] ⋯ M[..., 0, :, :] by pairwise (tree) reduction."""
+def _chain(M: np.ndarray, log_scale: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Ordered product M[..., P−1, :, :] ⋯ M[..., 0, :, :] by pairwise (tree) reduction.
+
+    Every partial product is renormalised to max|entry| = 1 and its scale kept as a
+    logarithm, so an unstable loop (|λ|^P ≈ 10^600) neither overflows nor underflows.
+    Returns (product / exp(log_scale), log_scale), log_scale of shape M.shape[:-3].
+    """
     d = M.shape[-1]
+    logs = np.zeros(M.shape[:-2]) if log_scale is None else log_scale
     while M.shape[-3] > 1:
         if M.shape[-3] % 2:
             pad = np.broadcast_to(np.eye(d), (*M.shape[:-3], 1, d, d))
             M = np.concatenate([M, pad], axis=-3)
+            logs = np.concatenate([logs, np.zeros((*logs.shape[:-1], 1))], axis=-1)
         M = M[..., 1::2, :, :] @ M[..., 0::2, :, :]
-    return M[..., 0, :, :]
+        logs = logs[..., 1::2] + logs[..., 0::2]
+        big = np.abs(M).max(axis=(-2, -1))
+        big = np.where(big > 0, big, 1.0)
+        M = M / big[..., None, None]
+        logs = logs + np.log(big)
+    return M[..., 0, :, :], logs[..., 0]
+
+
+def _product(parts) -> tuple[np.ndarray, float]:
+    """Multiply chunk products (M, log) in order: later chunks on the left."""
+    M, lg = None, 0.0
+    for Mi, li in parts:
+        if M is None:
+            M, lg = Mi, float(li)
+        else:
+            M = Mi @ M
+            big = float(np.abs(M).max()) or 1.0
+            M, lg = M / big, lg + float(li) + math.log(big)
+    return M, lg
 
 
 def _chunks(count: int, per_item: int) -> list[slice]:
@@ -377,14 +408,16 @@ def _magnus_parts(traj, S, period, steps, v_min, t0=0.0):
     return 0.5 * h * (A1 + A2), (_SQRT3 / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
 
 
-def _continuous_rho(X, Y, ks) -> list[np.ndarray]:
+def _continuous_rho(X, Y, ks) -> list[tuple[np.ndarray, float]]:
+    """Scaled monodromies (M, log scale) for each gain. Steps with k·‖X‖ > 1 (stiff gains)
+    drop the commutator term: the exponential of the averaged matrix stays contractive
+    there, while the truncated Magnus series would not converge."""
+    xn = np.abs(X).sum(axis=-2).max(axis=-1)
     out = []
     for k in ks:
-        M = None
-        for sl in _chunks(X.shape[0], X.shape[-1] ** 2):
-            part = _chain(_expm(k * X[sl] + k * k * Y[sl]))
-            M = part if M is None else part @ M
-        out.append(M)
+        keep = (k * xn <= 1.0)[:, None, None]
+        out.append(_product(_chain(_expm(k * X[sl] + np.where(keep[sl], k * k * Y[sl], 0.0)))
+                            for sl in _chunks(X.shape[0], X.shape[-1] ** 2)))
     return out
 
 
@@ -405,7 +438,7 @@ def continuous_monodromy(traj: ClusterTrajectory, gains: Gains, n: int | None = 
         Horizon (s), > 0; default the detected period (:func:`detect_period`).
     steps : int, optional
         Magnus steps over the horizon, ≥ 1; default so that
-        h·max(k·max|λ(S_G)|/n, max|ω_id|) ≤ 0.1 (at least 256).
+        h·max(k·max|λ(S_G)|/n, max|ω_id|) ≤ 0.05 (at least 512).
     v_min : float
         Speed (m/s) below which a heading is held.
 
@@ -429,7 +462,9 @@ def continuous_monodromy(traj: ClusterTrajectory, gains: Gains, n: int | None = 
         steps = _steps(T, gains.k, S, float(np.abs(w).max()))
     steps = _positive_int(steps, "steps")
     X, Y = _magnus_parts(traj, S, T, steps, v_min)
-    return _continuous_rho(X, Y, [gains.k])[0]
+    M, lg = _continuous_rho(X, Y, [gains.k])[0]
+    with np.errstate(over="ignore"):
+        return M * math.exp(lg)
 
 
 def _positive_int(x, name: str) -> int:
@@ -485,17 +520,12 @@ def _sampled_parts(traj, S, dt, steps, v_min, t0=0.0) -> np.ndarray:
     return np.einsum("ij,tiab->tiajb", S, wn).reshape(steps, 2 * n, 2 * n) / n
 
 
-def _sampled_rho(B, ks) -> list[np.ndarray]:
+def _sampled_rho(B, ks) -> list[tuple[np.ndarray, float]]:
+    """Scaled sampled monodromies (M, log scale) for each gain."""
     d = B.shape[-1]
     eye = np.eye(d)
-    out = []
-    for k in ks:
-        M = None
-        for sl in _chunks(B.shape[0], d * d):
-            part = _chain(eye - k * B[sl])
-            M = part if M is None else part @ M
-        out.append(M)
-    return out
+    return [_product(_chain(eye - k * B[sl]) for sl in _chunks(B.shape[0], d * d))
+            for k in ks]
 
 
 def sampled_monodromy(traj: ClusterTrajectory, gains: Gains, dt: float, n: int | None = None,
@@ -540,7 +570,9 @@ def sampled_monodromy(traj: ClusterTrajectory, gains: Gains, dt: float, n: int |
     T = _horizon_or_period(traj, period, v_min)
     m, P, _ = control_horizon(T, dt)
     B = _sampled_parts(traj, gains.sync_matrix(n), dt, P, v_min)
-    return _sampled_rho(B, [gains.k])[0], m, P
+    M, lg = _sampled_rho(B, [gains.k])[0]
+    with np.errstate(over="ignore"):
+        return M * math.exp(lg), m, P
 
 
 # ---------------------------------------------------------------------------------------
@@ -731,8 +763,11 @@ class FloquetResult:
         return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
 
 
-def _rho(Phi: np.ndarray) -> float:
-    return float(np.abs(np.linalg.eigvals(Phi)).max())
+def _log_rho(scaled: tuple[np.ndarray, float]) -> float:
+    """ln ρ of a scaled monodromy (M, log scale); −inf for a nilpotent one."""
+    M, lg = scaled
+    r = float(np.abs(np.linalg.eigvals(M)).max())
+    return lg + math.log(r) if r > 0 else -math.inf
 
 
 def _rate(rho: float, horizon: float) -> float:
@@ -862,8 +897,9 @@ def floquet_certificate(traj: ClusterTrajectory, gains: Gains, n: int | None = N
     X, Y = _magnus_parts(traj, S, T, st_c, v_min)
     Phi_c = _continuous_rho(X, Y, [k])[0]
     mult_c = _frozen(_sorted_multipliers(Phi_c))
-    rho_c = float(np.abs(mult_c).max())
-    rate_c = _rate(rho_c, T)
+    lr_c = _log_rho(Phi_c)
+    rho_c = math.exp(lr_c) if lr_c < 700.0 else math.inf
+    rate_c = -lr_c / T
     warnings: list[str] = []
     if dt is not None:
         _, P, exact = control_horizon(T, dt)
@@ -875,21 +911,22 @@ def floquet_certificate(traj: ClusterTrajectory, gains: Gains, n: int | None = N
         mult = _frozen(_sorted_multipliers(Phi))
         horizon = P * dt
         basis = "sampled"
+        lr = _log_rho(Phi)
 
         def rate_of(ks):
-            return [_rate(_rho(M), horizon) for M in _sampled_rho(B, ks)]
+            return [-_log_rho(M) / horizon for M in _sampled_rho(B, ks)]
     else:
-        P, horizon, basis, mult = None, T, "continuous", mult_c
+        P, horizon, basis, mult, lr = None, T, "continuous", mult_c, lr_c
 
         def rate_of(ks):
             out = []
             for kk in ks:
                 sc = _steps(T, kk, S, omega_max)
                 Xk, Yk = (X, Y) if sc == st_c else _magnus_parts(traj, S, T, sc, v_min)
-                out.append(_rate(_rho(_continuous_rho(Xk, Yk, [kk])[0]), T))
+                out.append(-_log_rho(_continuous_rho(Xk, Yk, [kk])[0]) / T)
             return out
-    rho = float(np.abs(mult).max())
-    rate = _rate(rho, horizon)
+    rho = math.exp(lr) if lr < 700.0 else math.inf
+    rate = -lr / horizon
     tau = 1.0 / rate if rate > 0 else math.inf
 
     spread = float(np.abs(np.sin(qp - qp[:, :1])).max())

@@ -402,8 +402,6 @@ class GainCertificate:
         pass the paper's design rule yet the closed loop is not stable.
     uncoupled : bool
         All off-diagonal S_G entries are 0: uncoupled trackers, no synchronization.
-    coupling : str
-        ``"paper"`` (S_G from μ, μ̄, β, β̄) or ``"matrix"`` (an explicit S_G).
     verdict : bool
         The recommended runtime check: every condition in ``required`` that was evaluated
         holds (G3 standing in for G5 for the uncoupled ablation).
@@ -413,6 +411,8 @@ class GainCertificate:
         The conditions the verdict needs: G1, G2, G5, G6, G8, and G7 in mode B.
     dt : float or None
         The control period used for G8 (s).
+    coupling : str
+        ``"paper"`` (S_G from μ, μ̄, β, β̄) or ``"matrix"`` (an explicit S_G).
     """
 
     n: int
