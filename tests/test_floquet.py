@@ -372,3 +372,23 @@ def test_gains_json_and_exit_codes():
     d = json.loads(out)
     assert rc == 0 and d["monodromy"]["control_steps"] == 3000
     assert d["floquet"]["rho"] == pytest.approx(d["monodromy"]["rho"], rel=1e-4)
+
+
+def test_explicit_graph_s_g_follows_its_eigenvalues():
+    from clustersync.gains import graph_sync_matrix
+
+    g = Gains(S_G=graph_sync_matrix(3, 1.0, "complete", 0.3))
+    res = F.floquet_certificate(S1, g, dt=DT, optimize=False)
+    lam = np.linalg.eigvalsh(g.sync_matrix(3))
+    np.testing.assert_allclose(res.S_G_eigenvalues, lam)
+    assert res.rate_continuous == pytest.approx(
+        F.common_heading_rates(1.0, lam, 3, OMEGA_S1).min(), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_numerical_monodromy_with_a_motor_lag_perturbs_the_wheels():
+    num = F.numerical_monodromy(sc("s1", controller__mode="A", actuation__motor_lag=0.1),
+                                settle=120.0)
+    assert num.state_names[-2:] == ("wheel_R_3", "wheel_L_3") and len(num.state_names) == 27
+    plain = F.numerical_monodromy(sc("s1", controller__mode="A"), settle=120.0)
+    assert num.rho == pytest.approx(plain.rho, rel=0.01)  # a 0.1 s lag barely matters
