@@ -39,7 +39,7 @@ from clustersync import scenario
 from clustersync.errors import ClusterSyncError
 from clustersync.metrics import GROUPS, THRESHOLDS
 from clustersync.scenario import _schema as kit
-from clustersync.scenario import specs
+from clustersync.scenario import formation, specs
 
 #: Probability that a present field is drawn wrong.
 P_BAD = 0.02
@@ -125,7 +125,9 @@ class Generator:
                 rng = kw["rng"]
                 if r.random() < 0.6:
                     return _in_range(rng, r)
-                size = ctx["n"] if name == "k_q" else {2: 4, 3: 6}[ctx["n"]]
+                size = ctx["n"] if name in ("k_q", "sigma") else 2 * ctx["n"]
+                if name == "weight":  # one per edge of a ring, mostly
+                    size = ctx["n"] if ctx["n"] > 2 else 1
                 return [_in_range(rng, r) for _ in range(size)]
             if f is kit._triples:
                 reach = 2.0 if name == "initial_poses" else 0.3
@@ -150,13 +152,29 @@ class Generator:
                      _in_range(specs._SIGNAL_PERIOD, r), _in_range(specs._SIGNAL_PHASE, r)]
                     for _ in range(r.randint(0, 2))]
         if check is specs._variables:
-            names = ["x_c", "y_c", "theta_c"] + (["p", "q", "beta_c"] if ctx["n"] == 3 else ["d"])
+            names = ["x_c", "y_c", "theta_c"] + (["p", "q", "beta_c"] if ctx["n"] == 3 else
+                                                 ["d"] if ctx["n"] == 2 else [])
             out = {}
             for v in r.sample(names, r.randint(0, 2)):
                 out[v] = self.table(specs.SignalSpec, ctx)
             return out
         if check is specs._disturbances:
             return [self.disturbance(ctx) for _ in range(r.randint(0, 3))]
+        if check is formation._pairs:  # a polygon, sometimes squeezed below 0.3 m
+            rho = r.choice([0.6, 1.0, 0.1])
+            return [[rho * math.cos(2 * math.pi * i / ctx["n"]),
+                     rho * math.sin(2 * math.pi * i / ctx["n"])] for i in range(ctx["n"])]
+        if check is formation._edges:
+            n = ctx["n"]
+            return [[i, i % n + 1] for i in range(1, n)] if r.random() < 0.8 else [[1, n + 1]]
+        if check is formation._matrix:
+            n = ctx["n"]
+            return [[1.0 if i == j else -0.1 for j in range(n)] for i in range(n)]
+        if check is formation._morphs:
+            dur = ctx.get("duration", 10.0)
+            return [{"at": r.uniform(0.0, dur), "duration": r.uniform(0.1, 5.0),
+                     "shape": r.choice(["polygon", "line", "column", "wedge", "grid"])}
+                    for _ in range(r.randint(0, 2))]
         if check is kit._namespaces:
             return [f"r{i}" for i in range(ctx["n"])]
         raise AssertionError(f"the fuzzer does not know the checker of {name}: {check!r}")
@@ -222,13 +240,13 @@ class Generator:
     def scenario(self) -> dict[str, Any]:
         """One scenario table."""
         r = self.r
-        n = r.choice([2, 3])
+        n = r.choice([2, 3, 3, 4, 6])
         rate = _in_range(specs._RATE, r)
         ctx = {"n": n, "rate": rate}
         data = self.table(specs.Scenario, ctx)
         data.setdefault("robots", {})
         if isinstance(data["robots"], dict):
-            data["robots"]["count"] = n if r.random() > self.p_bad else r.choice([1, 4, "3"])
+            data["robots"]["count"] = n if r.random() > self.p_bad else r.choice([1, 51, "3"])
         if isinstance(data.get("controller"), dict):
             data["controller"]["rate_hz"] = rate
         else:

@@ -231,18 +231,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: value, name, m)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.kinematics.fk_kernel": (
-        "no Parameters section (signature: P, out)",
-    ),
-    "clustersync.kinematics.fk_position_kernel": (
-        "no Parameters section (signature: X, out)",
-    ),
-    "clustersync.kinematics.ik_jet_kernel": (
-        "no Parameters section (signature: c0, c1, c2, pos, vel, acc)",
-    ),
-    "clustersync.kinematics.jinv_position_kernel": (
-        "no Parameters section (signature: c, out)",
-    ),
     "clustersync.kinematics.position_part": (
         "no Parameters section (signature: c)",
         "no Returns (or Yields) section",

@@ -287,9 +287,9 @@ def test_per_run_parameters_equal_separate_runs():
         np.testing.assert_array_equal(batch.commands[i], one.commands)
     with pytest.raises(ShapeError, match="config"):
         C.controller_step(P[:3], jets, state[:3], cfgs)
-    with pytest.raises(RangeError, match="same n and dt"):
+    with pytest.raises(RangeError, match="same n, dt"):
         C.controller_step(P[:2], jets, state[:2], [cfgs[0], C.ControllerConfig(dt=0.01)])
-    with pytest.raises(RangeError, match="same n and dt"):
+    with pytest.raises(RangeError, match="same n, dt"):
         C.stack_params([cfgs[0], C.ControllerConfig(dt=0.01)])
 
 

@@ -247,7 +247,7 @@ def test_cluster_error_wraps_angles():
 
 @pytest.mark.parametrize("bad,exc,match", [
     (np.zeros((3, 2)), ShapeError, r"\(\.\.\., n, 3\)"),
-    (np.zeros((4, 3)), ShapeError, "n in"),
+    (np.zeros((51, 3)), ShapeError, "2 ≤ n ≤ 50"),
     (np.zeros(3), ShapeError, "got shape"),
     ([[0, 0, 0], [1, 0, np.nan], [0, 1, 0]], RangeError, "finite"),
     ([[0, 0, 0], [1, 0, 0], [1, 0, 0]], SingularFormationError, "robots 2 and 3 coincide"),

@@ -168,7 +168,7 @@ BROKEN = {
                    "robots.initial_poses.1"),
     "coincident-start": ("[robots]\ninitial_poses = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], "
                          "[0.0, 1.0, 0.0]]\n", "robots.initial_poses"),
-    "count": ("[robots]\ncount = 4\n", "robots.count"),
+    "count": ("[robots]\ncount = 51\n", "robots.count"),
     "model": ('[robots]\nmodel = "waffle"\n', "robots.model"),
     "disturbance-robot-4": ('[[disturbances]]\ntype = "kick"\nrobot = 4\ntime = 60.0\n',
                             "disturbances.0.robot"),

@@ -41,12 +41,12 @@ def require_finite(arr: np.ndarray, name: str) -> None:
 
 def as_poses(value: Any, name: str = "poses", n: int | None = None,
              any_n: bool = False) -> np.ndarray:
-    """Validate robot poses of shape ``(..., n, 3)``: n in {2, 3}, or the given n, or any."""
+    """Validate robot poses of shape ``(..., n, 3)``: 2 ≤ n ≤ 50, or the given n, or any."""
     arr = as_float_array(value, name)
-    ok_n = (2, 3) if n is None else (n,)
-    bad_n = arr.ndim >= 2 and not any_n and arr.shape[-2] not in ok_n
+    bad_n = arr.ndim >= 2 and not any_n and (
+        not 2 <= arr.shape[-2] <= 50 if n is None else arr.shape[-2] != n)
     if arr.ndim < 2 or arr.shape[-1] != 3 or bad_n:
-        want = "n in {2, 3}" if n is None else f"n = {n}"
+        want = "2 ≤ n ≤ 50" if n is None else f"n = {n}"
         want = "any n" if any_n else want
         raise ShapeError(
             f"{name}: expected shape (..., n, 3) of (x, y, heading) with {want}, "
@@ -57,11 +57,12 @@ def as_poses(value: Any, name: str = "poses", n: int | None = None,
 
 
 def as_cluster(value: Any, name: str = "c", n: int | None = None) -> np.ndarray:
-    """Validate a cluster vector of shape ``(..., 3n)`` with ``n`` in {2, 3}."""
+    """Validate a cluster vector of shape ``(..., 3n)`` with 2 ≤ n ≤ 50."""
     arr = as_float_array(value, name)
-    ok = (6, 9) if n is None else (3 * n,)
-    if arr.ndim < 1 or arr.shape[-1] not in ok:
-        want = "6 (n = 2) or 9 (n = 3)" if n is None else str(3 * n)
+    ok = (arr.ndim >= 1 and arr.shape[-1] % 3 == 0 and 6 <= arr.shape[-1] <= 150
+          if n is None else arr.ndim >= 1 and arr.shape[-1] == 3 * n)
+    if not ok:
+        want = "3n, 2 ≤ n ≤ 50" if n is None else str(3 * n)
         raise ShapeError(
             f"{name}: expected a cluster vector of shape (..., {want}), got shape {arr.shape}"
         )

@@ -26,7 +26,7 @@ from .controllers import (
     state_size,
 )
 from .errors import RangeError
-from .gains import N_POSITION_VARS
+from .gains import n_position_vars
 from .scenario import BlockSpec, KickSpec, Scenario, SlipSpec, VelocitySpec
 
 LAG_SUBSTEP = 0.002  # s: plant substep when a motor lag is simulated
@@ -283,10 +283,10 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
                       for s in scen], dtype=np.int64)
     robots = [s.robot() for s in scen]
-    configs = [s.controller.config(n, r) for s, r in zip(scen, robots, strict=True)]
+    configs = [s.controller.config(n, r, s.definition) for s, r in zip(scen, robots, strict=True)]
     coeff_rows = [s.trajectory_object().coefficients() for s in scen]
     W = max(c.shape[1] for c in coeff_rows)
-    m = N_POSITION_VARS[n]
+    m = n_position_vars(n)
     coeffs = np.zeros((len(scen), m, W))
     for b, c in enumerate(coeff_rows):
         coeffs[b, :, : c.shape[1]] = c
@@ -331,7 +331,7 @@ def new_state(batch: CompiledBatch, record_rows: int) -> tuple[E.EngineState, Di
     EngineState, Diagnostics
     """
     B, n = len(batch.scenarios), batch.n
-    m = N_POSITION_VARS[n]
+    m = n_position_vars(n)
     st = E.EngineState(
         poses=batch.initial_poses.copy(), wheels=np.zeros((B, n, 2)),
         measured=batch.initial_poses.copy(), next_capture=np.zeros(B, dtype=np.int64),

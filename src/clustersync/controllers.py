@@ -44,11 +44,13 @@ from ._validate import as_float_array, as_poses, positive, require_finite
 from .angles import wrap
 from .defaults import DEFAULTS
 from .errors import RangeError, ShapeError
-from .gains import N_POSITION_VARS, Gains, check_robot_count
+from .gains import Gains, check_robot_count, n_position_vars
 from .kinematics import (
+    DEFINITIONS,
+    definition_code,
     fk_position_kernel,
     ik_jet_kernel,
-    jinv_position_kernel,
+    jinv_apply_kernel,
 )
 from .robots import BURGER, SATURATION_MODES, RobotParams, saturate_kernel, wheel_from_body
 
@@ -90,6 +92,8 @@ class ControllerParams(NamedTuple):
         Saturation mode code.
     leash : ndarray, (R,)
         Reference leash radius (m); 0 = off.
+    definition : ndarray of int64, (R,)
+        Cluster definition code (:data:`clustersync.kinematics.DEFINITIONS` index).
     """
 
     mode: np.ndarray
@@ -108,6 +112,7 @@ class ControllerParams(NamedTuple):
     wheel_separation: np.ndarray
     saturation: np.ndarray
     leash: np.ndarray
+    definition: np.ndarray
 
 
 class Diagnostics(NamedTuple):
@@ -218,7 +223,7 @@ class ControllerConfig:
     gains : Gains
         k, S_G, k_q and K.
     n : int
-        Number of robots, 2 or 3.
+        Number of robots, 2 … 50.
     robot : RobotParams
         Limits used for saturation and the reference clamp (default TurtleBot3 Burger).
     dt : float
@@ -239,6 +244,9 @@ class ControllerConfig:
         back onto the circle of that radius. Without it a blocked robot's reference keeps
         running at the clamp speed (2 m in 10 s) and the team needs minutes to recover.
         Default 0.3 m, far above the errors of normal tracking. [D] (not in the paper.)
+    definition : {"triangle", "pair", "frame"} or None
+        Cluster definition of the desired jets (:mod:`clustersync.kinematics`); None (the
+        default) resolves to ``triangle`` for n = 3, ``pair`` for n = 2, ``frame`` else.
     """
 
     mode: str = DEFAULTS["mode"]
@@ -251,6 +259,7 @@ class ControllerConfig:
     omega_filter_tau: float = DEFAULTS["omega_filter_tau"]
     saturation: str = DEFAULTS["saturation"]
     reference_leash: float = DEFAULTS["reference_leash"]
+    definition: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -261,6 +270,8 @@ class ControllerConfig:
         if not isinstance(self.gains, Gains):
             raise RangeError(f"gains: expected a clustersync.Gains, got {type(self.gains)}")
         check_robot_count(self.n)
+        code = definition_code(self.n, self.definition)
+        object.__setattr__(self, "definition", DEFINITIONS[code])
         positive(self.dt, "dt")
         f = positive(self.ref_speed_fraction, "ref_speed_fraction")
         if f > 1:
@@ -297,15 +308,16 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
     Raises
     ------
     RangeError
-        Empty list, or configurations that differ in n or dt.
+        Empty list, or configurations that differ in n, dt or cluster definition.
     """
     if not configs:
         raise RangeError("configs: expected at least one ControllerConfig, got none")
-    n, dt = configs[0].n, configs[0].dt
+    n, dt, dfn = configs[0].n, configs[0].dt, configs[0].definition
     for c in configs:
-        if c.n != n or c.dt != dt:
-            raise RangeError(f"configs: all configurations in a batch need the same n and dt, "
-                             f"got n = {c.n}, dt = {c.dt} beside n = {n}, dt = {dt}")
+        if c.n != n or c.dt != dt or c.definition != dfn:
+            raise RangeError(f"configs: all configurations in a batch need the same n, dt and "
+                             f"cluster definition, got n = {c.n}, dt = {c.dt}, "
+                             f"{c.definition!r} beside n = {n}, dt = {dt}, {dfn!r}")
 
     def col(f, dtype=np.float64):
         return np.ascontiguousarray(np.array([f(c) for c in configs], dtype=dtype))
@@ -322,7 +334,8 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
         col(lambda c: c.robot.wheel_speed_max), col(lambda c: c.robot.wheel_radius),
         col(lambda c: c.robot.wheel_separation),
         col(lambda c: SATURATION_MODES[c.saturation], np.int64),
-        col(lambda c: c.reference_leash))
+        col(lambda c: c.reference_leash),
+        col(lambda c: DEFINITIONS.index(c.definition), np.int64))
 
 
 # ---------------------------------------------------------------------------------------
@@ -351,27 +364,33 @@ def make_workspace(n):
 
 
 @kernel
-def _cluster_error_positions(cd0, c, out):
+def cluster_error_positions(cd0, c, defn, out):
+    """e = c_d − c over the position cluster variables, θ_c (and the triangle's β_c) wrapped.
+
+    Parameters
+    ----------
+    cd0, c : ndarray, shape (2n,)
+        Desired and actual position cluster variables (m, rad).
+    defn : int
+        Cluster definition code (0 = triangle).
+    out : ndarray, shape (2n,)
+        Receives the error.
+    """
     for j in range(c.shape[0]):
         out[j] = cd0[j] - c[j]
     out[2] = wrap(out[2])
-    if c.shape[0] == 6:
+    if defn == 0:  # triangle: β_c is an angle
         out[5] = wrap(out[5])
 
 
 @kernel(inline="always")
-def _resolved_rate(cd0, cd1, c, K, ws):
+def _resolved_rate(cd0, cd1, c, K, defn, ws):
     """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp)."""
     m = c.shape[0]
-    _cluster_error_positions(cd0, c, ws.u)
+    cluster_error_positions(cd0, c, defn, ws.u)
     for j in range(m):
         ws.u[j] = cd1[j] + K[j] * ws.u[j]
-    jinv_position_kernel(c, ws.jinv)
-    for r in range(m):
-        acc = 0.0
-        for j in range(m):
-            acc += ws.jinv[r, j] * ws.u[j]
-        ws.vel[r // 2, r % 2] = acc
+    jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.jinv)
 
 
 @kernel(inline="always")
@@ -407,23 +426,24 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     mode = P.mode[p]
+    defn = P.definition[p]
     # measured cluster (position part) and its error
-    fk_position_kernel(poses[b], ws.cpos)
-    _cluster_error_positions(cd[b, 0], ws.cpos, ws.ecp)
+    fk_position_kernel(poses[b], defn, ws.cpos)
+    cluster_error_positions(cd[b, 0], ws.cpos, defn, ws.ecp)
     # reference velocities and positions
     for i in range(n):
         D.ref_clamped[d, i] = False
     if mode == MODE_B:
-        ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], ws.pos, ws.vel, ws.acc)
+        ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], defn, ws.pos, ws.vel, ws.acc)
     else:
         for i in range(n):
             ws.pos[i, 0] = state[b, 2 * i]
             ws.pos[i, 1] = state[b, 2 * i + 1]
         if mode == MODE_C:
-            fk_position_kernel(ws.pos, ws.cv)  # virtual cluster c_v = FK(r_v)
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], ws)
+            fk_position_kernel(ws.pos, defn, ws.cv)  # virtual cluster c_v = FK(r_v)
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], defn, ws)
         else:
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], ws)
+            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], defn, ws)
         vmax_ref = P.ref_speed_max[p]
         for i in range(n):
             sp = math.sqrt(ws.vel[i, 0] ** 2 + ws.vel[i, 1] ** 2)
@@ -815,7 +835,7 @@ def _step_flat(poses, desired, state: np.ndarray, prm: ControllerParams
     """One step on the kernel's flat (..., 5n) state and packed parameters (private path:
     returns commands (..., n, 2), the next flat state and the diagnostics)."""
     n = prm.S_G.shape[1]
-    m = N_POSITION_VARS[n]
+    m = n_position_vars(n)
     P = as_poses(poses, "poses", n=n)
     cd = _desired_jets(desired, m)
     st = as_float_array(state, "state")

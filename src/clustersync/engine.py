@@ -330,14 +330,15 @@ def _signals(b, d, poses, D, P, out, ws):
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     cpos = ws.cv
-    fk_position_kernel(poses[b], cpos)
+    defn = P.definition[p]
+    fk_position_kernel(poses[b], defn, cpos)
     ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]
     for j in range(3, m):
         ec[j] = D.c_d[d, n + j] - cpos[j]
     ec[2] = wrap(ec[2])
-    if n == 3:
+    if defn == 0:  # the triangle's β_c is an angle
         ec[5] = wrap(ec[5])
     classic = P.mode[p] == MODE_CLASSIC  # no reference positions, only velocities
     tr = 0.0

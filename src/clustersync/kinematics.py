@@ -1,13 +1,24 @@
-"""Cluster-space kinematics of a 2- or 3-robot formation (spec §2.3–2.6).
+"""Cluster-space kinematics of n-robot formations (spec §2.3–2.6, formations spec §1).
 
-Cluster vector c, shape ``(..., 3n)``:
+A *cluster definition* maps robot poses r = (x_1, y_1, q_1, …, x_n, y_n, q_n) to the cluster
+vector c, shape ``(..., 3n)``::
 
-* n = 3: ``(x_c, y_c, θ_c, φ1, φ2, φ3, p, q, β_c)``
-* n = 2: ``(x_c, y_c, θ_c, φ1, φ2, d)``
+    (x_c, y_c, θ_c, φ_1 … φ_n, s_1 … s_{2n−3})
 
-with (x_c, y_c) the centroid, p = |P1 − P2|, q = |P3 − P1|, β_c the shape angle at robot 1,
-d half the distance between two robots, and φ_i = q_i + θ_c each robot's heading relative to
-the cluster frame.
+with (x_c, y_c) the centroid, φ_i = q_i + θ_c each robot's heading relative to the cluster
+frame and s the 2n − 3 shape variables of the definition:
+
+* ``"triangle"`` (n = 3, the paper's; the default for n = 3): s = (p, q, β_c), p = |P1 − P2|,
+  q = |P3 − P1|, β_c the shape angle at robot 1;
+* ``"pair"`` (n = 2, the default for n = 2): s = (d), half the distance between the robots;
+* ``"frame"`` (any n ≥ 2, the default for n ≥ 4): s = (d_1, a_2, b_2, …, a_{n−1}, b_{n−1}),
+  the local coordinates in the cluster frame (:mod:`clustersync.frame`). For n = 2 it
+  is the pair; for n = 3 it describes the same robots as the triangle with other shape
+  variables.
+
+All three share x_c, y_c, θ_c and φ_i, so centroid, orientation and heading errors mean the
+same in each. The *position* cluster variables (x_c, y_c, θ_c, s) — 2n values — are the
+controlled ones (spec §2.8); :func:`position_index` locates them in c.
 
 **θ_c convention (spec §2.3).** θ_c = atan2(x1 − x_c, y1 − y_c) is measured from +y towards
 +x, i.e. *clockwise*; θ_c = 0 when robot 1 is due "north" of the centroid. It is the spec's
@@ -22,7 +33,7 @@ because the unsigned IK cannot tell a clockwise triangle from its mirror image.
 
 The inverse kinematics is the exact one (spec §2.4), not the β/2 approximation, and is
 written once on second-order jets so it also yields the robots' desired velocities and
-accelerations. Jacobians are in closed form (§2.5); det J = 1/(pq) for n = 3.
+accelerations. Jacobians are in closed form (§2.5); det J = 1/(pq) for the triangle.
 
 All functions accept any leading batch axes and loop in compiled code.
 """
@@ -38,18 +49,166 @@ from ._jets import jadd, jatan2, jcos, jmul, jscale, jsin, jsqrt, jsub
 from ._jit import kernel
 from ._validate import as_cluster, as_poses
 from .angles import wrap
-from .errors import ChiralityError, RangeError, SingularFormationError
+from .errors import ChiralityError, RangeError, ShapeError, SingularFormationError
+from .frame import (
+    frame_fk_kernel,
+    frame_ik_jet_kernel,
+    frame_jacobian_kernel,
+    frame_jinv_apply_kernel,
+    frame_jinv_kernel,
+)
+from .gains import check_robot_count
 
-#: Indices of the position cluster variables inside c: (x_c, y_c, θ_c, p, q, β_c) for n = 3,
-#: (x_c, y_c, θ_c, d) for n = 2. These are the controlled variables (spec §2.8).
-POSITION_INDEX = {3: (0, 1, 2, 6, 7, 8), 2: (0, 1, 2, 5)}
-#: Indices of the relative headings φ_i inside c.
-PHI_INDEX = {3: (3, 4, 5), 2: (3, 4)}
-#: Names of the cluster variables, in order.
-CLUSTER_NAMES = {
-    3: ("x_c", "y_c", "theta_c", "phi_1", "phi_2", "phi_3", "p", "q", "beta_c"),
-    2: ("x_c", "y_c", "theta_c", "phi_1", "phi_2", "d"),
-}
+#: Cluster definitions, in the order of their integer codes inside the kernels.
+DEFINITIONS = ("triangle", "pair", "frame")
+DEF_TRIANGLE, DEF_PAIR, DEF_FRAME = 0, 1, 2
+
+
+def default_definition(n: int) -> str:
+    """The default cluster definition of ``n`` robots.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+
+    Returns
+    -------
+    str
+        ``"triangle"`` for 3 robots, ``"pair"`` for 2, ``"frame"`` otherwise.
+    """
+    n = check_robot_count(n)
+    return "triangle" if n == 3 else "pair" if n == 2 else "frame"
+
+
+def definition_code(n: int, definition: str | None = None) -> int:
+    """Validate a cluster definition for ``n`` robots and return its kernel code.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+    definition : {"triangle", "pair", "frame"} or None
+        None means :func:`default_definition`.
+
+    Returns
+    -------
+    int
+        :data:`DEF_TRIANGLE`, :data:`DEF_PAIR` or :data:`DEF_FRAME`.
+
+    Raises
+    ------
+    RangeError
+        An unknown name, ``triangle`` with n ≠ 3 or ``pair`` with n ≠ 2.
+    """
+    n = check_robot_count(n)
+    name = default_definition(n) if definition is None else definition
+    if name not in DEFINITIONS:
+        raise RangeError(f"definition: expected one of {list(DEFINITIONS)}, got {name!r}")
+    if name == "triangle" and n != 3:
+        raise RangeError(f"definition: 'triangle' needs 3 robots, got n = {n} (use 'frame')")
+    if name == "pair" and n != 2:
+        raise RangeError(f"definition: 'pair' needs 2 robots, got n = {n} (use 'frame')")
+    return DEFINITIONS.index(name)
+
+
+def shape_names(n: int, definition: str | None = None) -> tuple[str, ...]:
+    """Names of the 2n − 3 shape variables of ``n`` robots under a cluster definition.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+    definition : {"triangle", "pair", "frame"}, optional
+        Default as :func:`default_definition`.
+
+    Returns
+    -------
+    tuple of str
+        E.g. ``("p", "q", "beta_c")`` or ``("d_1", "a_2", "b_2", …)``.
+    """
+    code = definition_code(n, definition)
+    if code == DEF_TRIANGLE:
+        return ("p", "q", "beta_c")
+    if code == DEF_PAIR:
+        return ("d",)
+    return ("d_1", *tuple(f"{ab}_{i}" for i in range(2, n) for ab in "ab"))
+
+
+def cluster_names(n: int, definition: str | None = None) -> tuple[str, ...]:
+    """Names of the 3n cluster variables, in order.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+    definition : {"triangle", "pair", "frame"}, optional
+        Default as :func:`default_definition`.
+
+    Returns
+    -------
+    tuple of str
+        x_c, y_c, theta_c, phi_1 … phi_n, then :func:`shape_names`.
+    """
+    phis = tuple(f"phi_{i}" for i in range(1, n + 1))
+    return ("x_c", "y_c", "theta_c", *phis, *shape_names(n, definition))
+
+
+def position_index(n: int) -> tuple[int, ...]:
+    """Indices of the 2n position cluster variables (x_c, y_c, θ_c, shape) inside c.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+
+    Returns
+    -------
+    tuple of int
+        0, 1, 2, then 3 + n … 3n − 1.
+    """
+    n = check_robot_count(n)
+    return (0, 1, 2, *tuple(range(3 + n, 3 * n)))
+
+
+def phi_index(n: int) -> tuple[int, ...]:
+    """Indices of the relative headings φ_1 … φ_n inside c.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+
+    Returns
+    -------
+    tuple of int
+        3 … n + 2.
+    """
+    n = check_robot_count(n)
+    return tuple(range(3, 3 + n))
+
+
+class _PerCount(dict):
+    """A read-only table keyed by robot count, filled on first use."""
+
+    def __init__(self, build) -> None:
+        super().__init__()
+        self._build = build
+
+    def __missing__(self, n: int):
+        value = self._build(n)
+        self[n] = value
+        return value
+
+
+#: Indices of the position cluster variables inside c, per robot count (see
+#: :func:`position_index`): (x_c, y_c, θ_c, p, q, β_c) for n = 3, (x_c, y_c, θ_c, d) for n = 2.
+#: These are the controlled variables (spec §2.8).
+POSITION_INDEX = _PerCount(position_index)
+#: Indices of the relative headings φ_i inside c, per robot count.
+PHI_INDEX = _PerCount(phi_index)
+#: Names of the cluster variables, in order, per robot count (default definition).
+CLUSTER_NAMES = _PerCount(cluster_names)
 
 _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 
@@ -58,10 +217,21 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
 @kernel(inline="always")
-def fk_position_kernel(X, out):
-    """Position cluster variables of one formation into ``out`` (4 or 6,)."""
-    n = X.shape[0]
-    if n == 3:
+def fk_position_kernel(X, defn, out):
+    """Position cluster variables of one formation (kernel).
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, ≥ 2)
+        Robot positions (m) in the first two columns.
+    defn : int
+        Cluster definition code (:data:`DEF_TRIANGLE`, :data:`DEF_PAIR`, :data:`DEF_FRAME`).
+    out : ndarray, shape (2n,)
+        Receives (x_c, y_c, θ_c, shape).
+    """
+    if defn == DEF_FRAME:
+        frame_fk_kernel(X, out)
+    elif defn == DEF_TRIANGLE:
         x1, y1, x2, y2, x3, y3 = X[0, 0], X[0, 1], X[1, 0], X[1, 1], X[2, 0], X[2, 1]
         xc = (x1 + x2 + x3) / 3.0
         yc = (y1 + y2 + y3) / 3.0
@@ -81,11 +251,21 @@ def fk_position_kernel(X, out):
 
 
 @kernel
-def fk_kernel(P, out):
-    """Full cluster vector (3n,) of one formation of poses P (n, 3) into ``out``."""
+def fk_kernel(P, defn, out):
+    """Full cluster vector of one formation (kernel).
+
+    Parameters
+    ----------
+    P : ndarray, shape (n, 3)
+        Poses (m, m, rad).
+    defn : int
+        Cluster definition code.
+    out : ndarray, shape (3n,)
+        Receives c.
+    """
     n = P.shape[0]
     pos = np.empty(2 * n)
-    fk_position_kernel(P, pos)
+    fk_position_kernel(P, defn, pos)
     th = pos[2]
     out[0], out[1], out[2] = pos[0], pos[1], th
     for i in range(n):
@@ -95,17 +275,26 @@ def fk_kernel(P, out):
 
 
 @kernel(inline="always")
-def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
-    """Exact IK of one formation on jets.
+def ik_jet_kernel(c0, c1, c2, defn, pos, vel, acc):
+    """Exact IK of one formation on jets (kernel).
 
-    ``c0, c1, c2`` are the position cluster variables (4 or 6,) and their first and second
-    time derivatives; ``pos, vel, acc`` (n, 2) receive robot positions and derivatives.
+    Parameters
+    ----------
+    c0, c1, c2 : ndarray, shape (2n,)
+        Position cluster variables and their first and second time derivatives.
+    defn : int
+        Cluster definition code.
+    pos, vel, acc : ndarray, shape (n, 2)
+        Receive robot positions (m), velocities (m/s) and accelerations (m/s²).
     """
+    if defn == DEF_FRAME:
+        frame_ik_jet_kernel(c0, c1, c2, pos, vel, acc)
+        return
     xc = (c0[0], c1[0], c2[0])
     yc = (c0[1], c1[1], c2[1])
     th = (c0[2], c1[2], c2[2])
     st, ct = jsin(th), jcos(th)
-    if c0.shape[0] == 6:
+    if defn == DEF_TRIANGLE:
         p = (c0[3], c1[3], c2[3])
         q = (c0[4], c1[4], c2[4])
         b = (c0[5], c1[5], c2[5])
@@ -136,15 +325,26 @@ def ik_jet_kernel(c0, c1, c2, pos, vel, acc):
 
 
 @kernel(inline="always")
-def jinv_position_kernel(c, out):
-    """Closed-form ∂(robot positions)/∂(position cluster variables) into ``out`` (2n, 2n).
+def jinv_position_kernel(c, defn, out):
+    """Closed-form ∂(robot positions)/∂(position cluster variables) (kernel).
 
-    Rows (x1, y1, x2, y2[, x3, y3]); columns (x_c, y_c, θ_c, p, q, β_c) or (x_c, y_c, θ_c, d).
+    Parameters
+    ----------
+    c : ndarray, shape (2n,)
+        Position cluster variables.
+    defn : int
+        Cluster definition code.
+    out : ndarray, shape (2n, 2n)
+        Receives the block: rows (x1, y1, x2, y2, …); columns the position cluster
+        variables, e.g. (x_c, y_c, θ_c, p, q, β_c) for the triangle.
     """
+    if defn == DEF_FRAME:
+        frame_jinv_kernel(c, out)
+        return
     th = c[2]
     sth, cth = math.sin(th), math.cos(th)
     out[:, :] = 0.0
-    if c.shape[0] == 4:
+    if defn == DEF_PAIR:
         d = c[3]
         for r, sg in ((0, 1.0), (2, -1.0)):
             out[r, 0] = 1.0
@@ -189,12 +389,46 @@ def jinv_position_kernel(c, out):
     out[5, 4] -= k3
 
 
+@kernel(inline="always")
+def jinv_apply_kernel(c, defn, u, vel, scratch):
+    """ṙ = J⁻¹(c)·u: robot velocities from position-cluster rates (kernel).
+
+    O(n) for the frame definition; the triangle and the pair use the dense block in
+    ``scratch``, exactly as the paper's controller always has.
+
+    Parameters
+    ----------
+    c : ndarray, shape (2n,)
+        Position cluster variables where J⁻¹ is evaluated.
+    defn : int
+        Cluster definition code.
+    u : ndarray, shape (2n,)
+        Position-cluster rates.
+    vel : ndarray, shape (n, 2)
+        Receives the robot velocities (m/s).
+    scratch : ndarray, shape (2n, 2n)
+        Work space for the dense block.
+    """
+    if defn == DEF_FRAME:
+        frame_jinv_apply_kernel(c, u, vel)
+        return
+    m = c.shape[0]
+    jinv_position_kernel(c, defn, scratch)
+    for r in range(m):
+        acc = 0.0
+        for j in range(m):
+            acc += scratch[r, j] * u[j]
+        vel[r // 2, r % 2] = acc
+
+
 @kernel
-def _jacobian_kernel(P, out):
+def _jacobian_kernel(P, defn, out):
     """Full J = ∂c/∂r (3n, 3n) of one formation; rows c order, columns (x1, y1, q1, ...)."""
-    n = P.shape[0]
+    if defn == DEF_FRAME:
+        frame_jacobian_kernel(P, out)
+        return
     out[:, :] = 0.0
-    if n == 3:
+    if defn == DEF_TRIANGLE:
         x1, y1 = P[0, 0], P[0, 1]
         ax, ay = P[1, 0] - x1, P[1, 1] - y1
         bx, by = P[2, 0] - x1, P[2, 1] - y1
@@ -239,13 +473,13 @@ def _jacobian_kernel(P, out):
 # batch loops
 
 @kernel
-def _fk_batch(P, out):
+def _fk_batch(P, defn, out):
     for b in range(P.shape[0]):
-        fk_kernel(P[b], out[b])
+        fk_kernel(P[b], defn, out[b])
 
 
 @kernel
-def _ik_batch(c, pos_idx, phi_idx, out):
+def _ik_batch(c, defn, pos_idx, phi_idx, out):
     n = out.shape[1]
     m = pos_idx.shape[0]
     c0 = np.empty(m)
@@ -255,7 +489,7 @@ def _ik_batch(c, pos_idx, phi_idx, out):
     for b in range(c.shape[0]):
         for k in range(m):
             c0[k] = c[b, pos_idx[k]]
-        ik_jet_kernel(c0, zero, zero, pos, scratch, scratch)
+        ik_jet_kernel(c0, zero, zero, defn, pos, scratch, scratch)
         for i in range(n):
             out[b, i, 0] = pos[i, 0]
             out[b, i, 1] = pos[i, 1]
@@ -263,19 +497,19 @@ def _ik_batch(c, pos_idx, phi_idx, out):
 
 
 @kernel
-def _ik_jet_batch(c0, c1, c2, pos, vel, acc):
+def _ik_jet_batch(c0, c1, c2, defn, pos, vel, acc):
     for b in range(c0.shape[0]):
-        ik_jet_kernel(c0[b], c1[b], c2[b], pos[b], vel[b], acc[b])
+        ik_jet_kernel(c0[b], c1[b], c2[b], defn, pos[b], vel[b], acc[b])
 
 
 @kernel
-def _jacobian_batch(P, out):
+def _jacobian_batch(P, defn, out):
     for b in range(P.shape[0]):
-        _jacobian_kernel(P[b], out[b])
+        _jacobian_kernel(P[b], defn, out[b])
 
 
 @kernel
-def _jinv_batch(c, pos_idx, phi_idx, out):
+def _jinv_batch(c, defn, pos_idx, phi_idx, out):
     n = phi_idx.shape[0]
     m = pos_idx.shape[0]
     blk = np.empty((m, m))
@@ -283,7 +517,7 @@ def _jinv_batch(c, pos_idx, phi_idx, out):
     for b in range(c.shape[0]):
         for k in range(m):
             cp[k] = c[b, pos_idx[k]]
-        jinv_position_kernel(cp, blk)
+        jinv_position_kernel(cp, defn, blk)
         out[b, :, :] = 0.0
         for i in range(n):
             for k in range(2):
@@ -296,70 +530,80 @@ def _jinv_batch(c, pos_idx, phi_idx, out):
 # ---------------------------------------------------------------------------------------
 # public API
 
-def _check_configuration(poses: np.ndarray, signed_beta: bool, name: str) -> None:
+def _check_configuration(poses: np.ndarray, code: int, signed_beta: bool, name: str) -> None:
     """Raise on coincident robots, robot 1 at the centroid, or CW order with unsigned β."""
     xy = poses[..., :2]
     n = poses.shape[-2]
-    for i in range(n):
-        for j in range(i + 1, n):
-            dist = np.linalg.norm(xy[..., i, :] - xy[..., j, :], axis=-1)
-            if np.any(dist < _COINCIDENT_TOL):
-                idx = np.unravel_index(int(np.argmin(dist)), dist.shape)
-                raise SingularFormationError(
-                    f"{name}: robots {i + 1} and {j + 1} coincide (distance "
-                    f"{float(dist[idx]):.3g} m at batch index {idx}); cluster variables are "
-                    "undefined for coincident robots"
-                )
-    if n == 3:
+    if xy.size:
+        diff = xy[..., :, None, :] - xy[..., None, :, :]
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        dist[..., np.arange(n), np.arange(n)] = np.inf
+        if np.any(dist < _COINCIDENT_TOL):
+            idx = np.unravel_index(int(np.argmin(dist)), dist.shape)
+            i, j = sorted(idx[-2:])
+            raise SingularFormationError(
+                f"{name}: robots {i + 1} and {j + 1} coincide (distance "
+                f"{float(dist[idx]):.3g} m at batch index {idx[:-2]}); cluster variables are "
+                "undefined for coincident robots"
+            )
+    if n >= 3:
         rho = np.linalg.norm(xy[..., 0, :] - xy.mean(axis=-2), axis=-1)
         if np.any(rho < _COINCIDENT_TOL):
             idx = np.unravel_index(int(np.argmin(rho)), rho.shape)
+            where = "midpoint of robots 2 and 3" if n == 3 else "mean of the others"
             raise SingularFormationError(
-                f"{name}: robot 1 lies on the centroid (midpoint of robots 2 and 3) at batch "
-                f"index {idx}; θ_c is undefined there (spec §2.6)"
+                f"{name}: robot 1 lies on the centroid ({where}) at batch index {idx}; θ_c "
+                "is undefined there (spec §2.6)"
             )
-        if not signed_beta:
-            v2 = xy[..., 1, :] - xy[..., 0, :]
-            v3 = xy[..., 2, :] - xy[..., 0, :]
-            cross = v2[..., 0] * v3[..., 1] - v2[..., 1] * v3[..., 0]
-            if np.any(cross < 0):
-                idx = np.unravel_index(int(np.argmin(cross)), cross.shape)
-                raise ChiralityError(
-                    f"{name}: robots are in clockwise order 1→2→3 at batch index {idx}, but "
-                    "signed_beta=False (the paper's unsigned β) only describes "
-                    "counter-clockwise formations; renumber the robots or use signed_beta=True"
-                )
+    if code == DEF_TRIANGLE and not signed_beta:
+        v2 = xy[..., 1, :] - xy[..., 0, :]
+        v3 = xy[..., 2, :] - xy[..., 0, :]
+        cross = v2[..., 0] * v3[..., 1] - v2[..., 1] * v3[..., 0]
+        if np.any(cross < 0):
+            idx = np.unravel_index(int(np.argmin(cross)), cross.shape)
+            raise ChiralityError(
+                f"{name}: robots are in clockwise order 1→2→3 at batch index {idx}, but "
+                "signed_beta=False (the paper's unsigned β) only describes "
+                "counter-clockwise formations; renumber the robots or use signed_beta=True"
+            )
 
 
-def _flat_poses(poses, name: str, signed_beta: bool) -> tuple[np.ndarray, tuple[int, ...]]:
+def _flat_poses(poses, name: str, definition: str | None,
+                signed_beta: bool) -> tuple[np.ndarray, tuple[int, ...], int]:
     P = as_poses(poses, name)
-    _check_configuration(P, signed_beta, name)
-    return P.reshape(-1, P.shape[-2], 3), P.shape[:-2]
+    code = definition_code(P.shape[-2], definition)
+    _check_configuration(P, code, signed_beta, name)
+    return P.reshape(-1, P.shape[-2], 3), P.shape[:-2], code
 
 
-def cluster_forward(poses: np.ndarray, *, signed_beta: bool = True) -> np.ndarray:
-    """Forward kinematics c = FK(r) (spec §2.3).
+def cluster_forward(poses: np.ndarray, *, definition: str | None = None,
+                    signed_beta: bool = True) -> np.ndarray:
+    """Forward kinematics c = FK(r) (spec §2.3, formations §1).
 
     Parameters
     ----------
     poses : array_like, shape (..., n, 3)
-        (x, y, q) per robot in m, m, rad; n = 2 or 3; q counter-clockwise from +x.
+        (x, y, q) per robot in m, m, rad; 2 ≤ n ≤ 50; q counter-clockwise from +x.
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition; default ``triangle`` for n = 3, ``pair`` for n = 2, ``frame``
+        otherwise.
     signed_beta : bool
         Signed shape angle β_c ∈ (−π, π] (default). With False the paper's unsigned
-        β ∈ [0, π] is returned and clockwise formations are refused.
+        β ∈ [0, π] is returned and clockwise formations are refused (triangle only).
 
     Returns
     -------
     ndarray, shape (..., 3n)
-        ``(x_c, y_c, θ_c, φ1, φ2, φ3, p, q, β_c)`` for n = 3 or ``(x_c, y_c, θ_c, φ1, φ2, d)``
-        for n = 2; m and rad, angles wrapped to (−π, π]. θ_c is clockwise from +y (spec §2.3).
+        (x_c, y_c, θ_c, φ_1 … φ_n, shape) in m and rad, angles wrapped to (−π, π]: shape
+        (p, q, β_c), (d) or (d_1, a_2, b_2, …) (:func:`cluster_names`). θ_c is clockwise
+        from +y (spec §2.3).
 
     Raises
     ------
     ShapeError, RangeError
-        Wrong shape, or NaN/inf in ``poses``.
+        Wrong shape, NaN/inf in ``poses``, or a definition that does not fit n.
     SingularFormationError
-        Two robots coincide, or (n = 3) robot 1 is on the centroid.
+        Two robots coincide, or (n ≥ 3) robot 1 is on the centroid.
     ChiralityError
         ``signed_beta=False`` and the robots are in clockwise order.
 
@@ -370,17 +614,27 @@ def cluster_forward(poses: np.ndarray, *, signed_beta: bool = True) -> np.ndarra
     >>> np.round(c[[0, 1, 2, 6, 7]], 3).tolist()
     [0.0, 0.333, 0.0, 1.118, 1.118]
     """
-    P, batch = _flat_poses(poses, "poses", signed_beta)
+    P, batch, code = _flat_poses(poses, "poses", definition, signed_beta)
     n = P.shape[1]
     out = np.empty((P.shape[0], 3 * n))
-    _fk_batch(P, out)
+    _fk_batch(P, code, out)
     return out.reshape(*batch, 3 * n)
 
 
-def _check_cluster(c: np.ndarray, name: str, signed_beta: bool) -> int:
-    """Validate the shape variables of cluster vectors; return n."""
-    n = 3 if c.shape[-1] == 9 else 2
-    if n == 3:
+def _count(c: np.ndarray, name: str) -> int:
+    """Robot count of cluster vectors (..., 3n)."""
+    size = c.shape[-1]
+    if size % 3 or not 2 <= size // 3:
+        raise ShapeError(f"{name}: expected cluster vectors of shape (..., 3n), got shape "
+                         f"{c.shape}")
+    return check_robot_count(size // 3)
+
+
+def _check_cluster(c: np.ndarray, name: str, code: int, signed_beta: bool) -> None:
+    """Validate the shape variables of cluster vectors (..., 3n) of definition ``code``."""
+    n = c.shape[-1] // 3
+    s0 = 3 + n  # first shape variable
+    if code == DEF_TRIANGLE:
         for k, var in ((6, "p"), (7, "q")):
             if np.any(c[..., k] <= 0):
                 raise RangeError(f"{name}[..., {k}] ({var}): expected a distance in (0, inf) m, "
@@ -399,19 +653,32 @@ def _check_cluster(c: np.ndarray, name: str, signed_beta: bool) -> int:
                 f"{name}: p = q and beta_c = ±pi put robot 1 on the centroid; θ_c is "
                 "undefined there (spec §2.6)"
             )
-    elif np.any(c[..., 5] <= 0):
-        raise RangeError(f"{name}[..., 5] (d): expected a half-distance in (0, inf) m, "
-                         f"got {float(np.min(c[..., 5]))!r}")
-    return n
+    elif np.any(c[..., s0] <= 0):
+        var = "d" if code == DEF_PAIR else "d_1"
+        what = "a half-distance" if code == DEF_PAIR else "robot 1's distance to the centroid"
+        raise RangeError(f"{name}[..., {s0}] ({var}): expected {what} in (0, inf) m, "
+                         f"got {float(np.min(c[..., s0]))!r}")
 
 
-def cluster_inverse(c: np.ndarray, *, signed_beta: bool = True) -> np.ndarray:
-    """Exact inverse kinematics r = IK(c) (spec §2.4).
+def _cluster_input(c, name: str, definition: str | None,
+                   signed_beta: bool) -> tuple[np.ndarray, int, int]:
+    c = as_cluster(c, name)
+    n = _count(c, name)
+    code = definition_code(n, definition)
+    _check_cluster(c, name, code, signed_beta)
+    return c, n, code
+
+
+def cluster_inverse(c: np.ndarray, *, definition: str | None = None,
+                    signed_beta: bool = True) -> np.ndarray:
+    """Exact inverse kinematics r = IK(c) (spec §2.4, formations §1.1).
 
     Parameters
     ----------
     c : array_like, shape (..., 3n)
-        Cluster vectors as returned by :func:`cluster_forward` (n = 2 or 3).
+        Cluster vectors as returned by :func:`cluster_forward`.
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition of ``c``; the default as in :func:`cluster_forward`.
     signed_beta : bool
         With True (default) a negative β_c gives the clockwise (mirror) formation; with False
         β_c must lie in [0, π].
@@ -424,27 +691,29 @@ def cluster_inverse(c: np.ndarray, *, signed_beta: bool = True) -> np.ndarray:
     Raises
     ------
     RangeError
-        p, q or d ≤ 0, or β_c outside its range; NaN/inf.
+        p, q, d or d_1 ≤ 0, or β_c outside its range; NaN/inf.
     ChiralityError
         β_c < 0 with ``signed_beta=False``.
     SingularFormationError
         p = q with β_c = ±π (robot 1 on the centroid).
     """
-    c = as_cluster(c, "c")
-    n = _check_cluster(c, "c", signed_beta)
+    c, n, code = _cluster_input(c, "c", definition, signed_beta)
     flat = c.reshape(-1, 3 * n)
     out = np.empty((flat.shape[0], n, 3))
-    _ik_batch(flat, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
+    _ik_batch(flat, code, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
     return out.reshape(*c.shape[:-1], n, 3)
 
 
-def cluster_jacobian(poses: np.ndarray, *, signed_beta: bool = True) -> np.ndarray:
-    """Closed-form Jacobian J(r) = ∂c/∂r (spec §2.5).
+def cluster_jacobian(poses: np.ndarray, *, definition: str | None = None,
+                     signed_beta: bool = True) -> np.ndarray:
+    """Closed-form Jacobian J(r) = ∂c/∂r (spec §2.5, formations §1.1).
 
     Parameters
     ----------
     poses : array_like, shape (..., n, 3)
         Robot poses (m, m, rad).
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition; the default as in :func:`cluster_forward`.
     signed_beta : bool
         As in :func:`cluster_forward` (the formulas are the same for CCW formations).
 
@@ -452,22 +721,25 @@ def cluster_jacobian(poses: np.ndarray, *, signed_beta: bool = True) -> np.ndarr
     -------
     ndarray, shape (..., 3n, 3n)
         Rows in cluster order (see :func:`cluster_forward`), columns
-        (x1, y1, q1, x2, y2, q2[, x3, y3, q3]). det J = 1/(pq) for n = 3.
+        (x1, y1, q1, x2, y2, q2, …). det J = 1/(pq) for the triangle.
     """
-    P, batch = _flat_poses(poses, "poses", signed_beta)
+    P, batch, code = _flat_poses(poses, "poses", definition, signed_beta)
     n = P.shape[1]
     out = np.empty((P.shape[0], 3 * n, 3 * n))
-    _jacobian_batch(P, out)
+    _jacobian_batch(P, code, out)
     return out.reshape(*batch, 3 * n, 3 * n)
 
 
-def cluster_jacobian_inverse(c: np.ndarray, *, signed_beta: bool = True) -> np.ndarray:
-    """Closed-form inverse Jacobian J⁻¹(c) = ∂IK/∂c (spec §2.5).
+def cluster_jacobian_inverse(c: np.ndarray, *, definition: str | None = None,
+                             signed_beta: bool = True) -> np.ndarray:
+    """Closed-form inverse Jacobian J⁻¹(c) = ∂IK/∂c (spec §2.5, formations §1.1).
 
     Parameters
     ----------
     c : array_like, shape (..., 3n)
         Cluster vectors.
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition of ``c``; the default as in :func:`cluster_forward`.
     signed_beta : bool
         As in :func:`cluster_inverse`.
 
@@ -476,16 +748,16 @@ def cluster_jacobian_inverse(c: np.ndarray, *, signed_beta: bool = True) -> np.n
     ndarray, shape (..., 3n, 3n)
         Rows (x1, y1, q1, ...), columns in cluster order; J(IK(c)) · J⁻¹(c) = I.
     """
-    c = as_cluster(c, "c")
-    n = _check_cluster(c, "c", signed_beta)
+    c, n, code = _cluster_input(c, "c", definition, signed_beta)
     flat = c.reshape(-1, 3 * n)
     out = np.empty((flat.shape[0], 3 * n, 3 * n))
-    _jinv_batch(flat, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
+    _jinv_batch(flat, code, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
     return out.reshape(*c.shape[:-1], 3 * n, 3 * n)
 
 
 def robot_positions_jet(
-    c_pos: np.ndarray, c_pos_dot: np.ndarray, c_pos_ddot: np.ndarray
+    c_pos: np.ndarray, c_pos_dot: np.ndarray, c_pos_ddot: np.ndarray, *,
+    definition: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robot positions, velocities and accelerations from a position-cluster trajectory.
 
@@ -494,10 +766,11 @@ def robot_positions_jet(
 
     Parameters
     ----------
-    c_pos, c_pos_dot, c_pos_ddot : array_like, shape (..., m)
-        Position cluster variables (x_c, y_c, θ_c, p, q, β_c) (m = 6, n = 3) or
-        (x_c, y_c, θ_c, d) (m = 4, n = 2) and their first and second time derivatives
-        (SI units per second and per second squared).
+    c_pos, c_pos_dot, c_pos_ddot : array_like, shape (..., 2n)
+        Position cluster variables (x_c, y_c, θ_c, shape) and their first and second time
+        derivatives (SI units per second and per second squared).
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition; the default as in :func:`cluster_forward`.
 
     Returns
     -------
@@ -511,25 +784,26 @@ def robot_positions_jet(
     c2 = np.ascontiguousarray(np.broadcast_to(as_cluster_positions(c_pos_ddot, "c_pos_ddot", m),
                                               c0.shape))
     n = m // 2
+    code = definition_code(n, definition)
     full = np.zeros((*c0.shape[:-1], 3 * n))
     full[..., list(POSITION_INDEX[n])] = c0
-    _check_cluster(full, "c_pos", True)
+    _check_cluster(full, "c_pos", code, True)
     B = int(np.prod(c0.shape[:-1], dtype=np.int64))
     pos, vel, acc = (np.empty((B, n, 2)) for _ in range(3))
-    _ik_jet_batch(c0.reshape(B, m), c1.reshape(B, m), c2.reshape(B, m), pos, vel, acc)
+    _ik_jet_batch(c0.reshape(B, m), c1.reshape(B, m), c2.reshape(B, m), code, pos, vel, acc)
     shape = (*c0.shape[:-1], n, 2)
     return pos.reshape(shape), vel.reshape(shape), acc.reshape(shape)
 
 
 def as_cluster_positions(value, name: str, m: int | None = None) -> np.ndarray:
-    """Validate position cluster variables of shape ``(..., m)``, m = 6 (n = 3) or 4 (n = 2)."""
+    """Validate position cluster variables of shape ``(..., m)``, m = 2n even, 4 ≤ m ≤ 100."""
     from ._validate import as_float_array, require_finite
-    from .errors import ShapeError
 
     arr = as_float_array(value, name)
-    ok = (4, 6) if m is None else (m,)
-    if arr.ndim < 1 or arr.shape[-1] not in ok:
-        want = "6 (n = 3) or 4 (n = 2)" if m is None else str(m)
+    ok = arr.ndim >= 1 and (arr.shape[-1] == m if m is not None else
+                            arr.shape[-1] % 2 == 0 and 4 <= arr.shape[-1] <= 100)
+    if not ok:
+        want = "2n, 2 ≤ n ≤ 50" if m is None else str(m)
         raise ShapeError(f"{name}: expected position cluster variables of shape (..., {want}), "
                          f"got shape {arr.shape}")
     require_finite(arr, name)
@@ -537,19 +811,21 @@ def as_cluster_positions(value, name: str, m: int | None = None) -> np.ndarray:
 
 
 def position_part(c: np.ndarray) -> np.ndarray:
-    """Select the position cluster variables (..., 6) or (..., 4) from full c (..., 3n)."""
+    """Select the position cluster variables (..., 2n) from full cluster vectors c (..., 3n)."""
     c = as_cluster(c, "c")
-    n = 3 if c.shape[-1] == 9 else 2
-    return c[..., list(POSITION_INDEX[n])]
+    return c[..., list(POSITION_INDEX[_count(c, "c")])]
 
 
-def cluster_error(c_desired: np.ndarray, c: np.ndarray) -> np.ndarray:
+def cluster_error(c_desired: np.ndarray, c: np.ndarray, *,
+                  definition: str | None = None) -> np.ndarray:
     """Cluster error e_c = c_d − c (24), angles (θ_c, φ_i, β_c) wrapped to (−π, π].
 
     Parameters
     ----------
     c_desired, c : array_like, shape (..., 3n)
         Desired and actual cluster vectors (broadcastable).
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition; only the triangle has an angular shape variable (β_c).
 
     Returns
     -------
@@ -558,10 +834,11 @@ def cluster_error(c_desired: np.ndarray, c: np.ndarray) -> np.ndarray:
     from .angles import wrap_angle
 
     cd = as_cluster(c_desired, "c_desired")
-    ca = as_cluster(c, "c", n=3 if cd.shape[-1] == 9 else 2)
+    n = _count(cd, "c_desired")
+    ca = as_cluster(c, "c", n=n)
+    code = definition_code(n, definition)
     e = cd - ca
-    n = 3 if cd.shape[-1] == 9 else 2
-    ang = [2, *PHI_INDEX[n]] + ([8] if n == 3 else [])
+    ang = [2, *PHI_INDEX[n]] + ([8] if code == DEF_TRIANGLE else [])
     e[..., ang] = wrap_angle(e[..., ang])
     return e
 
@@ -584,12 +861,47 @@ class OperationalLimits:
     max_condition : float
         Largest acceptable cond(J) (2-norm). Default 150: cond(J) ≈ 10 for a well-shaped
         triangle and 133 at β_c = π − 0.3 (p = 0.5, q = 0.6).
+    min_d1 : float
+        Smallest distance d_1 from robot 1 to the centroid (m) of a ``frame`` formation,
+        default 0.1 m (formations spec §1.2): θ_c is undefined at d_1 = 0.
+
+    Notes
+    -----
+    For n ≥ 4 (``frame``) ``min_side`` applies to every pair of robots.
     """
 
     min_side: float = 0.3
     beta_min: float = 0.35
     beta_max: float = math.pi - 0.35
     max_condition: float = 150.0
+    min_d1: float = 0.1
+
+
+def pair_distances(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest robot-to-robot distance of each formation and the pair that has it.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (..., n, ≥ 2)
+        Robot positions (m) in the first two columns.
+
+    Returns
+    -------
+    distance : ndarray, shape (...)
+        min over pairs i < j of ‖P_i − P_j‖ (m).
+    pair : ndarray of int, shape (..., 2)
+        The 0-based (i, j), i < j, of that pair.
+    """
+    xy = np.asarray(positions, dtype=np.float64)[..., :2]
+    n = xy.shape[-2]
+    diff = xy[..., :, None, :] - xy[..., None, :, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    flat = dist.reshape(*dist.shape[:-2], n * n)
+    k = np.argmin(flat, axis=-1)
+    i, j = np.divmod(k, n)
+    return (np.take_along_axis(flat, k[..., None], -1)[..., 0],
+            np.stack([np.minimum(i, j), np.maximum(i, j)], axis=-1))
 
 
 @dataclass(frozen=True)
@@ -645,14 +957,22 @@ def formation_conditioning(
     -------
     ConditioningReport
         Distances, |sin β_c|, the robot-1-to-midpoint distance, cond(J) and signed margins;
-        ``near_singular`` flags formations outside the limits.
+        ``near_singular`` flags formations outside the limits. For n ≥ 4 (``frame``) the
+        checks are the closest pair (``min_pair``) and robot 1's distance to the centroid
+        (``d_1``).
     """
     lim = limits or OperationalLimits()
     c = cluster_forward(poses)
     J = cluster_jacobian(poses)
     cond = np.linalg.cond(J)
     batch = c.shape[:-1]
-    if c.shape[-1] == 9:
+    n = c.shape[-1] // 3
+    if n >= 4:
+        closest, _ = pair_distances(np.asarray(poses, dtype=np.float64))
+        sides = {"min_pair": closest}
+        sinb = median = None
+        margins = {"min_pair": closest - lim.min_side, "d_1": c[..., 3 + n] - lim.min_d1}
+    elif n == 3:
         p, q, beta = c[..., 6], c[..., 7], c[..., 8]
         sides = {"p": p, "q": q}
         sinb = np.abs(np.sin(beta))
@@ -676,7 +996,8 @@ def formation_conditioning(
 
 
 def check_operational_limits(
-    c: np.ndarray, limits: OperationalLimits | None = None, name: str = "c"
+    c: np.ndarray, limits: OperationalLimits | None = None, name: str = "c", *,
+    definition: str | None = None,
 ) -> list[str]:
     """List violations of the operational limits by (desired) formations.
 
@@ -688,6 +1009,8 @@ def check_operational_limits(
         Thresholds; defaults to :class:`OperationalLimits()`.
     name : str
         Name used in the messages.
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition of ``c``; the default as in :func:`cluster_forward`.
 
     Returns
     -------
@@ -697,13 +1020,24 @@ def check_operational_limits(
     Raises
     ------
     RangeError, SingularFormationError
-        p, q or d ≤ 0 or at the singular set: no formation exists there at all.
+        p, q, d or d_1 ≤ 0 or at the singular set: no formation exists there at all.
     """
-    c = as_cluster(c, name)
-    _check_cluster(c, name, True)
+    c, n, code = _cluster_input(c, name, definition, True)
     lim = limits or OperationalLimits()
     out = []
-    if c.shape[-1] == 9:
+    if code == DEF_FRAME:
+        d1 = float(np.min(c[..., 3 + n]))
+        if d1 < lim.min_d1:
+            out.append(f"{name}: d_1 = {d1:.4g} m (robot 1 to the centroid) is below "
+                       f"min_d1 = {lim.min_d1} m")
+        pos = cluster_inverse(c, definition="frame")
+        closest, pair = pair_distances(pos)
+        k = np.unravel_index(int(np.argmin(closest)), closest.shape)
+        if float(closest[k]) < lim.min_side:
+            i, j = pair[k]
+            out.append(f"{name}: robots {i + 1} and {j + 1} are {float(closest[k]):.4g} m "
+                       f"apart, below min_side = {lim.min_side} m")
+    elif code == DEF_TRIANGLE:
         for k, var in ((6, "p"), (7, "q")):
             lo = float(np.min(c[..., k]))
             if lo < lim.min_side:

@@ -40,11 +40,11 @@ from ._validate import as_float_array, finite, positive, require_finite
 from .errors import RangeError, ShapeError
 from .gains import Gains
 from .kinematics import (
-    CLUSTER_NAMES,
     POSITION_INDEX,
     OperationalLimits,
     check_operational_limits,
     robot_positions_jet,
+    shape_names,
 )
 from .robots import BURGER, RobotParams
 
@@ -53,6 +53,7 @@ __all__ = [
     "FeasibilityReport",
     "RobotReferences",
     "Signal",
+    "blend",
     "check_feasibility",
     "circle",
     "circle_pair",
@@ -83,7 +84,8 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
     ----------
     coeffs : ndarray, shape (m, 2 + 3K)
         Rows ``[offset, rate, a1, w1, ph1, a2, w2, ph2, ...]`` as returned by
-        :meth:`ClusterTrajectory.coefficients` (zero padding contributes nothing).
+        :meth:`ClusterTrajectory.coefficients` (zero padding contributes nothing). A triple
+        with w < 0 is a quintic blend (amplitude, −1/duration, start) (:class:`Signal`).
     t : float
         Time (s).
     c0, c1, c2 : ndarray, shape (m,)
@@ -98,6 +100,15 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
         for k in range(n_terms):
             a = coeffs[i, 2 + 3 * k]
             w = coeffs[i, 3 + 3 * k]
+            if w < 0.0:  # a quintic blend (a, −1/duration, start), see Signal.blends
+                u = (t - coeffs[i, 4 + 3 * k]) * -w
+                if u >= 1.0:
+                    v += a
+                elif u > 0.0:
+                    v += a * u * u * u * (10.0 + u * (6.0 * u - 15.0))
+                    d1 -= a * w * 30.0 * u * u * (1.0 - u) * (1.0 - u)
+                    d2 += a * w * w * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+                continue
             arg = w * t + coeffs[i, 4 + 3 * k]
             s = math.sin(arg)
             v += a * s
@@ -141,11 +152,15 @@ def _omega(period: float, name: str) -> float:
 
 @dataclass(frozen=True)
 class Signal:
-    """Scalar signal s(t) = offset + rate·t + Σ_k amp_k·sin(ω_k t + phase_k).
+    """Scalar signal s(t) = offset + rate·t + Σ_k amp_k·sin(ω_k t + phase_k) + Σ_j A_j·h(u_j).
+
+    The last sum holds quintic *blends*: h(u) = 10u³ − 15u⁴ + 6u⁵ with
+    u_j = clip((t − start_j)/duration_j, 0, 1), a C² step of height A_j (zero first and
+    second derivatives at both ends), which is how a formation morphs between shapes.
 
     Closed under ``+`` (with a Signal or a number), unary ``-``, ``-`` and multiplication by
-    a number. Build one with :func:`constant`, :func:`ramp`, :func:`sinusoid` or
-    :func:`cosine` and combine them.
+    a number. Build one with :func:`constant`, :func:`ramp`, :func:`sinusoid`,
+    :func:`cosine` or :func:`blend` and combine them.
 
     Parameters
     ----------
@@ -154,19 +169,23 @@ class Signal:
     rate : float
         Constant slope (unit per second).
     terms : tuple of (amplitude, omega, phase)
-        Sinusoidal terms: amplitude (unit), angular frequency ω (rad/s), phase (rad).
+        Sinusoidal terms: amplitude (unit), angular frequency ω (rad/s), phase (rad). A term
+        with ω < 0 is stored as the equal term (−amplitude, −ω, −phase).
+    blends : tuple of (amplitude, start, duration)
+        Quintic blends: height A (unit), start time (s) and duration (s, > 0).
 
     Raises
     ------
     RangeError
-        Any number is not finite.
+        Any number is not finite, or a blend duration is not > 0.
     ShapeError
-        A term is not a triple.
+        A term or blend is not a triple.
     """
 
     offset: float = 0.0
     rate: float = 0.0
     terms: tuple[tuple[float, float, float], ...] = ()
+    blends: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "offset", finite(self.offset, "Signal.offset"))
@@ -176,17 +195,27 @@ class Signal:
             if len(term) != 3:
                 raise ShapeError(f"Signal.terms[{k}]: expected (amplitude, omega, phase), "
                                  f"got {term!r}")
-            terms.append(tuple(finite(x, f"Signal.terms[{k}].{part}")
-                               for x, part in zip(term, ("amplitude", "omega", "phase"),
-                                                  strict=True)))
+            a, w, ph = (finite(x, f"Signal.terms[{k}].{part}")
+                        for x, part in zip(term, ("amplitude", "omega", "phase"), strict=True))
+            # ω < 0 marks a blend in the compiled rows: store the same sinusoid with ω > 0
+            terms.append((-a, -w, -ph) if w < 0 else (a, w, ph))
         object.__setattr__(self, "terms", tuple(terms))
+        blends = []
+        for k, item in enumerate(self.blends):
+            if len(item) != 3:
+                raise ShapeError(f"Signal.blends[{k}]: expected (amplitude, start, duration), "
+                                 f"got {item!r}")
+            a = finite(item[0], f"Signal.blends[{k}].amplitude")
+            t0 = finite(item[1], f"Signal.blends[{k}].start")
+            blends.append((a, t0, positive(item[2], f"Signal.blends[{k}].duration")))
+        object.__setattr__(self, "blends", tuple(blends))
 
     def __add__(self, other: Signal | float) -> Signal:
         if isinstance(other, Signal):
             return Signal(self.offset + other.offset, self.rate + other.rate,
-                          self.terms + other.terms)
+                          self.terms + other.terms, self.blends + other.blends)
         if isinstance(other, Real):
-            return Signal(self.offset + float(other), self.rate, self.terms)
+            return Signal(self.offset + float(other), self.rate, self.terms, self.blends)
         return NotImplemented
 
     __radd__ = __add__
@@ -196,7 +225,8 @@ class Signal:
             return NotImplemented
         k = finite(k, "scale factor")
         return Signal(k * self.offset, k * self.rate,
-                      tuple((k * a, w, ph) for a, w, ph in self.terms))
+                      tuple((k * a, w, ph) for a, w, ph in self.terms),
+                      tuple((k * a, t0, T) for a, t0, T in self.blends))
 
     __rmul__ = __mul__
 
@@ -209,19 +239,28 @@ class Signal:
     def __rsub__(self, other: float) -> Signal:
         return (-self) + other
 
+    @property
+    def n_terms(self) -> int:
+        """Number of coefficient triples: sinusoids plus blends."""
+        return len(self.terms) + len(self.blends)
+
     def coefficients(self, n_terms: int | None = None) -> np.ndarray:
         """Coefficient row ``[offset, rate, a1, w1, ph1, ...]``, shape (2 + 3·n_terms,).
 
-        ``n_terms`` (default: this signal's count) pads with zero terms; it may not be
-        smaller than the number of terms.
+        Sinusoids first, then each blend as (A, −1/duration, start). ``n_terms`` (default:
+        :attr:`n_terms`) pads with zero terms; it may not be smaller than :attr:`n_terms`.
         """
-        k = len(self.terms) if n_terms is None else int(n_terms)
-        if k < len(self.terms):
-            raise RangeError(f"n_terms: expected at least {len(self.terms)}, got {k}")
+        k = self.n_terms if n_terms is None else int(n_terms)
+        if k < self.n_terms:
+            raise RangeError(f"n_terms: expected at least {self.n_terms}, got {k}")
         row = np.zeros(2 + 3 * k)
         row[:2] = self.offset, self.rate
         if self.terms:
             row[2:2 + 3 * len(self.terms)] = np.ravel(self.terms)
+        j = 2 + 3 * len(self.terms)
+        for a, t0, T in self.blends:
+            row[j:j + 3] = a, -1.0 / T, t0
+            j += 3
         return row
 
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -240,14 +279,24 @@ class Signal:
         return c0[..., 0], c1[..., 0], c2[..., 0]
 
     def bounds(self) -> tuple[float, float]:
-        """Analytic bounds (lo, hi) valid for all t: offset ∓ Σ|amp|, or ±inf if rate ≠ 0.
+        """Bounds (lo, hi) valid for all t: offset ∓ Σ|amp| plus the blends' range, or ±inf
+        if rate ≠ 0.
 
-        The bounds are conservative: terms that partly cancel are not credited.
+        Sinusoids are bounded conservatively (terms that partly cancel are not credited);
+        the sum of the blends is evaluated exactly at its breakpoints and on a fine grid in
+        between (it is monotone within each blend when the blends do not overlap).
         """
         if self.rate != 0.0:
             return -math.inf, math.inf
         spread = sum(abs(a) for a, _, _ in self.terms)
-        return self.offset - spread, self.offset + spread
+        lo = hi = 0.0
+        if self.blends:
+            only = Signal(blends=self.blends)
+            t = np.unique(np.concatenate(
+                [np.linspace(t0, t0 + T, 65) for _, t0, T in self.blends]))
+            vals = only.evaluate(t)[0]
+            lo, hi = min(0.0, float(vals.min())), max(0.0, float(vals.max()))
+        return self.offset - spread + lo, self.offset + spread + hi
 
 
 def constant(value: float) -> Signal:
@@ -271,6 +320,29 @@ def cosine(amplitude: float, period: float, phase: float = 0.0) -> Signal:
     return sinusoid(amplitude, period, finite(phase, "phase") + 0.5 * math.pi)
 
 
+def blend(amplitude: float, start: float, duration: float) -> Signal:
+    """C² quintic step s(t) = amplitude·h(clip((t − start)/duration, 0, 1)).
+
+    h(u) = 10u³ − 15u⁴ + 6u⁵ rises from 0 to 1 with zero first and second derivatives at
+    both ends.
+
+    Parameters
+    ----------
+    amplitude : float
+        Height of the step (the variable's unit).
+    start : float
+        Time the step begins (s).
+    duration : float
+        Time it takes (s), > 0.
+
+    Returns
+    -------
+    Signal
+    """
+    return Signal(blends=((finite(amplitude, "amplitude"), finite(start, "start"),
+                           positive(duration, "duration")),))
+
+
 SignalLike = Signal | float
 
 
@@ -288,11 +360,12 @@ def _as_signal(value: SignalLike, name: str) -> Signal:
 
 @dataclass(frozen=True)
 class ClusterTrajectory:
-    """Desired position-cluster trajectory c_d(t) of a triangle (n = 3) or pair (n = 2).
+    """Desired position-cluster trajectory c_d(t) of n robots.
 
-    Build with :meth:`triangle` or :meth:`pair` (or directly: give ``p, q, beta_c`` for
-    n = 3, ``d`` alone for n = 2). Every field is a :class:`Signal`; numbers are turned
-    into constants.
+    Build with :meth:`triangle` (n = 3, the paper's), :meth:`pair` (n = 2) or :meth:`frame`
+    (any n ≥ 2, formations spec §1.1), or directly: give ``p, q, beta_c`` for the triangle,
+    ``d`` alone for the pair, or ``shape`` for the frame definition. Every field is a
+    :class:`Signal`; numbers are turned into constants.
 
     Parameters
     ----------
@@ -301,21 +374,25 @@ class ClusterTrajectory:
     theta_c : Signal
         Cluster angle (rad), **clockwise from +y** (spec §2.3): θ_c = 0 puts robot 1 due
         north of the centroid; a counter-clockwise spin has θ̇_c < 0.
-    p, q : Signal, n = 3
+    p, q : Signal, triangle
         Distances |P1 − P2| and |P3 − P1| (m); must stay > 0 for all t.
-    beta_c : Signal, n = 3
+    beta_c : Signal, triangle
         Signed shape angle at robot 1 (rad); must stay inside (0, π) (counter-clockwise
         order 1→2→3) or inside (−π, 0) (clockwise) for all t.
-    d : Signal, n = 2
+    d : Signal, pair
         Half the distance between the two robots (m); must stay > 0 for all t.
+    shape : tuple of Signal, frame
+        The 2n − 3 frame shape variables (d_1, a_2, b_2, …, a_{n−1}, b_{n−1}) (m): robot 1's
+        distance to the centroid (> 0 for all t) and the local coordinates of robots 2 … n−1.
 
     Raises
     ------
     ShapeError
-        Neither or both of the n = 3 set (p, q, beta_c) and the n = 2 set (d) given.
+        Not exactly one of the triangle set (p, q, beta_c), d and shape given, or a shape
+        whose length is not 2n − 3 for some 2 ≤ n ≤ 50.
     RangeError
         A distance can reach 0, β_c can reach 0 or ±π, or a number is not finite. The
-        check uses the analytic bound offset ∓ Σ|amp| (any nonzero rate fails).
+        check uses :meth:`Signal.bounds` (any nonzero rate fails).
     """
 
     x_c: Signal
@@ -325,19 +402,30 @@ class ClusterTrajectory:
     q: Signal | None = None
     beta_c: Signal | None = None
     d: Signal | None = None
+    shape: tuple[Signal, ...] | None = None
 
     def __post_init__(self) -> None:
         tri = [self.p is not None, self.q is not None, self.beta_c is not None]
-        if not ((all(tri) and self.d is None) or (not any(tri) and self.d is not None)):
-            raise ShapeError("ClusterTrajectory: give p, q and beta_c (n = 3) or d alone "
-                             f"(n = 2); got p={self.p!r}, q={self.q!r}, "
-                             f"beta_c={self.beta_c!r}, d={self.d!r}")
+        given = (all(tri), self.d is not None, self.shape is not None)
+        if sum(given) != 1 or (any(tri) and not all(tri)):
+            raise ShapeError("ClusterTrajectory: give p, q and beta_c (triangle, n = 3), d "
+                             "alone (pair, n = 2) or shape (frame, any n); got "
+                             f"p={self.p!r}, q={self.q!r}, beta_c={self.beta_c!r}, "
+                             f"d={self.d!r}, shape={self.shape!r}")
         for f in fields(self):
             value = getattr(self, f.name)
-            if value is not None:
+            if value is not None and f.name != "shape":
                 object.__setattr__(self, f.name, _as_signal(value, f.name))
-        for name in ("p", "q", "d"):
-            sig = getattr(self, name)
+        if self.shape is not None:
+            sh = tuple(self.shape) if not isinstance(self.shape, Signal) else (self.shape,)
+            if len(sh) % 2 == 0 or not 1 <= len(sh) <= 2 * 50 - 3:
+                raise ShapeError(f"shape: expected 2n − 3 frame shape signals (d_1, a_2, b_2, "
+                                 f"…) for 2 ≤ n ≤ 50, got {len(sh)}")
+            names = shape_names((len(sh) + 3) // 2, "frame")
+            object.__setattr__(self, "shape", tuple(_as_signal(v, f"shape.{nm}")
+                                                    for v, nm in zip(sh, names, strict=True)))
+        for name, sig in (("p", self.p), ("q", self.q), ("d", self.d),
+                          ("d_1", self.shape[0] if self.shape else None)):
             if sig is None:
                 continue
             lo = sig.bounds()[0]
@@ -365,20 +453,49 @@ class ClusterTrajectory:
         """Trajectory of a 2-robot formation (m = 4); d is half the robot distance (m)."""
         return cls(x_c, y_c, theta_c, d=d)
 
+    @classmethod
+    def frame(cls, x_c: SignalLike, y_c: SignalLike, theta_c: SignalLike,
+              shape: tuple[SignalLike, ...]) -> ClusterTrajectory:
+        """Trajectory of n robots in the ``frame`` definition (m = 2n).
+
+        Parameters
+        ----------
+        x_c, y_c : Signal or float
+            Centroid (m).
+        theta_c : Signal or float
+            Cluster angle (rad, clockwise from +y).
+        shape : sequence of Signal or float
+            The 2n − 3 signals (d_1, a_2, b_2, …, a_{n−1}, b_{n−1}) (m).
+
+        Returns
+        -------
+        ClusterTrajectory
+        """
+        return cls(x_c, y_c, theta_c, shape=tuple(shape))
+
+    @property
+    def definition(self) -> str:
+        """Cluster definition: ``"triangle"``, ``"pair"`` or ``"frame"``."""
+        return "frame" if self.shape is not None else "pair" if self.d is not None else \
+            "triangle"
+
     @property
     def n_robots(self) -> int:
-        """Number of robots, 3 or 2."""
+        """Number of robots n."""
+        if self.shape is not None:
+            return (len(self.shape) + 3) // 2
         return 2 if self.d is not None else 3
 
     @property
     def names(self) -> tuple[str, ...]:
         """Names of the position cluster variables, in order."""
-        n = self.n_robots
-        return tuple(CLUSTER_NAMES[n][i] for i in POSITION_INDEX[n])
+        return ("x_c", "y_c", "theta_c", *shape_names(self.n_robots, self.definition))
 
     @property
     def signals(self) -> tuple[Signal, ...]:
-        """The m signals in position-variable order."""
+        """The m = 2n signals in position-variable order."""
+        if self.shape is not None:
+            return (self.x_c, self.y_c, self.theta_c, *self.shape)
         return tuple(getattr(self, name) for name in self.names)
 
     def coefficients(self) -> np.ndarray:
@@ -391,7 +508,7 @@ class ClusterTrajectory:
             variable, K the largest number of sinusoidal terms, zero-padded.
         """
         sigs = self.signals
-        k = max(len(s.terms) for s in sigs)
+        k = max(s.n_terms for s in sigs)
         return np.stack([s.coefficients(k) for s in sigs])
 
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -675,7 +792,7 @@ def robot_references(traj: ClusterTrajectory, t, v_min: float = 1e-3) -> RobotRe
     Parameters
     ----------
     traj : ClusterTrajectory
-        Desired cluster trajectory (n = 2 or 3).
+        Desired cluster trajectory (any n).
     t : array_like, any shape T
         Times (s).
     v_min : float
@@ -689,7 +806,7 @@ def robot_references(traj: ClusterTrajectory, t, v_min: float = 1e-3) -> RobotRe
     v_min = positive(v_min, "v_min")
     tt = _times(t)
     c, c1, c2 = traj.evaluate(tt)
-    pos, vel, acc = robot_positions_jet(c, c1, c2)
+    pos, vel, acc = robot_positions_jet(c, c1, c2, definition=traj.definition)
     vx, vy = vel[..., 0], vel[..., 1]
     speed = np.hypot(vx, vy)
     defined = speed >= v_min
@@ -814,7 +931,8 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
     n = traj.n_robots
     full = np.zeros((t.size, 3 * n))
     full[:, list(POSITION_INDEX[n])] = ref.cluster
-    formation = check_operational_limits(full, limits, "desired formation")
+    formation = check_operational_limits(full, limits, "desired formation",
+                                         definition=traj.definition)
 
     i_v = np.unravel_index(np.argmax(ref.speed), ref.speed.shape)
     i_lo = np.unravel_index(np.argmin(ref.speed), ref.speed.shape)

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..controllers import ControllerState, controller_init, controller_step
 from ..errors import ClusterSyncError
-from ..gains import N_POSITION_VARS
+from ..gains import n_position_vars
 from ..kinematics import check_operational_limits, cluster_forward, formation_conditioning
 from ..robots import saturate
 from ..scenario import Scenario
@@ -178,7 +178,7 @@ class ControlCore:
         self._active: set[str] = set()
         self._zero = np.zeros((n, 2))
         self._coeffs = np.ascontiguousarray(self.trajectory.coefficients())
-        self._jets = np.zeros((3, N_POSITION_VARS[n]))
+        self._jets = np.zeros((3, n_position_vars(n)))
 
     # -- input ----------------------------------------------------------------------------
 

@@ -70,7 +70,8 @@ def _plain(value: Any) -> Any:
     """Dataclasses → dicts (None omitted; a field's ``null`` word written instead), tuples
     → lists, disturbances get their ``type``."""
     if is_dataclass(value):
-        kind = getattr(type(value), "kind", None)
+        names = {f.name for f in fields(value)}
+        kind = None if "kind" in names else getattr(type(value), "kind", None)
         out: dict[str, Any] = {"type": kind} if kind else {}
         for f in fields(value):
             v = getattr(value, f.name)

@@ -16,8 +16,16 @@ from ..angles import wrap_angle
 from ..controllers import MODES, ControllerConfig
 from ..defaults import DEFAULTS as _D
 from ..errors import ChiralityError, SingularFormationError
-from ..gains import CLUSTER_GAIN_MAX, K_MAX, N_POSITION_VARS, SYNC_ENTRY_MAX, Gains
-from ..kinematics import CLUSTER_NAMES, POSITION_INDEX, cluster_forward
+from ..gains import (
+    CLUSTER_GAIN_MAX,
+    K_MAX,
+    MAX_ROBOTS,
+    MIN_ROBOTS,
+    SYNC_ENTRY_MAX,
+    Gains,
+    n_position_vars,
+)
+from ..kinematics import cluster_forward, shape_names
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 from ._schema import (
@@ -48,6 +56,7 @@ from ._schema import (
     _translated,
     _triples,
 )
+from .formation import CouplingSpec, FormationSpec
 
 #: Offsets (dx m, dy m, dheading rad) added to the desired formation at t = 0 when a
 #: scenario gives neither ``initial_poses`` nor ``initial_offset`` (spec §3.5: "about
@@ -55,14 +64,39 @@ from ._schema import (
 DEFAULT_INITIAL_OFFSET: tuple[tuple[float, float, float], ...] = (
     (0.1, 0.15, 0.4), (-0.15, 0.1, 0.4), (0.2, -0.1, 0.4))
 
+
+def default_offsets(n: int) -> tuple[tuple[float, float, float], ...]:
+    """The default start offsets of ``n`` robots: :data:`DEFAULT_INITIAL_OFFSET` repeated.
+
+    Parameters
+    ----------
+    n : int
+        Robot count.
+
+    Returns
+    -------
+    tuple of (float, float, float)
+        (dx m, dy m, dheading rad) per robot.
+    """
+    return tuple(DEFAULT_INITIAL_OFFSET[i % 3] for i in range(n))
+
 #: Half distance d (m) of a 2-robot formation flying a paper preset (the presets are
 #: triangles; for n = 2 their p, q, β_c are replaced by this constant d).
 PAIR_HALF_DISTANCE = 0.25
 
-#: Position cluster variables a trajectory defines, per robot count.
-_VARIABLES = {n: tuple(CLUSTER_NAMES[n][i] for i in POSITION_INDEX[n]) for n in (2, 3)}
+def _position_variables(n: int, definition: str | None = None) -> tuple[str, ...]:
+    """Position cluster variables a trajectory of ``n`` robots defines."""
+    return ("x_c", "y_c", "theta_c", *shape_names(n, definition))
 
-_ALL_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d")
+
+#: Every variable name a [trajectory.variables] table may hold (the frame's a_i, b_i for
+#: robots 2 … 49 included).
+_ALL_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d", "d_1",
+                  *(f"{ab}_{i}" for i in range(2, MAX_ROBOTS) for ab in "ab"))
+
+#: The names shown in messages (the a_i, b_i are summarised).
+_SHOWN_VARIABLES = ("x_c", "y_c", "theta_c", "p", "q", "beta_c", "d", "d_1", "a_2", "b_2",
+                    "…")
 
 _PRESETS = ("S1", "S2", "S3", "S4", "S5", "S6")
 
@@ -110,7 +144,7 @@ def _variables(value: Any) -> dict[str, SignalSpec]:
     for name in value:
         if name not in _ALL_VARIABLES:
             raise ScenarioError(f"unknown cluster variable{_suggest(name, _ALL_VARIABLES)}; "
-                                f"allowed: {', '.join(_ALL_VARIABLES)}", str(name))
+                                f"allowed: {', '.join(_SHOWN_VARIABLES)}", str(name))
     out = {}
     for name in _ALL_VARIABLES:
         if name in value:
@@ -135,14 +169,14 @@ class RobotsSpec(_Spec):
     model : str
         A key of :data:`clustersync.robots.ROBOT_MODELS` (``"burger"``, ``"waffle_pi"``).
     count : int
-        Number of robots, 2 or 3.
+        Number of robots, 2 … 50.
     initial_poses : tuple of (float, float, float), optional
         Explicit start (x m, y m, heading rad counter-clockwise from +x), one per robot;
         |x|, |y| ≤ 1000 m, |heading| ≤ 4π.
     initial_offset : tuple of (float, float, float), optional
         Used when ``initial_poses`` is None: (dx m, dy m, dheading rad) added per robot to
         the desired formation at t = 0, |dx|, |dy| ≤ 100 m, |dheading| ≤ 4π. None means
-        :data:`DEFAULT_INITIAL_OFFSET`.
+        :data:`DEFAULT_INITIAL_OFFSET` (repeated for more than 3 robots).
     heading_degrees : bool
         If true, the headings given in ``initial_poses`` / ``initial_offset`` are in
         degrees. They are converted at construction, so the stored headings are in radians
@@ -156,7 +190,7 @@ class RobotsSpec(_Spec):
     """
 
     model: str = _field("burger", partial(_choice, options=tuple(ROBOT_MODELS)))
-    count: int = _field(3, partial(_integer, rng=_Range(2, 3)))
+    count: int = _field(3, partial(_integer, rng=_Range(MIN_ROBOTS, MAX_ROBOTS)))
     initial_poses: tuple[tuple[float, float, float], ...] | None = _field(
         None, _optional(partial(_triples, what="[x m, y m, heading] (3 numbers)")))
     initial_offset: tuple[tuple[float, float, float], ...] | None = _field(
@@ -258,13 +292,17 @@ class TrajectorySpec(_Spec):
     def __hash__(self) -> int:
         return hash((self.preset, tuple(self.variables.items())))
 
-    def build(self, n: int) -> ClusterTrajectory:
+    def build(self, n: int, definition: str | None = None) -> ClusterTrajectory:
         """Build the desired trajectory for ``n`` robots.
 
         Parameters
         ----------
         n : int
-            Robot count, 2 or 3.
+            Robot count.
+        definition : {"triangle", "pair", "frame"}, optional
+            Cluster definition whose shape variables ``variables`` may name; default
+            triangle (3 robots), pair (2), frame (more). For more than 3 robots without
+            shape variables the shape is a placeholder that ``[formation]`` replaces.
 
         Returns
         -------
@@ -278,30 +316,57 @@ class TrajectorySpec(_Spec):
             names ``trajectory.variables.<name>``.
         """
         with _at("trajectory"):
-            if n not in _VARIABLES:
-                raise ScenarioError(f"robot count must be 2 or 3, got {n!r}")
-            names = _VARIABLES[n]
+            if not MIN_ROBOTS <= n <= MAX_ROBOTS:
+                raise ScenarioError(f"robot count must be in [{MIN_ROBOTS}, {MAX_ROBOTS}], "
+                                    f"got {n!r}")
+            dfn = definition or ("triangle" if n == 3 else "pair" if n == 2 else "frame")
+            names = _position_variables(n, dfn)
+            shape_given = [v for v in names[3:] if v in self.variables]
             for name in self.variables:
                 if name not in names:
-                    raise ScenarioError(f"not a variable of a {n}-robot formation; allowed: "
-                                        f"{', '.join(names)}", f"variables.{name}")
+                    raise ScenarioError(f"not a variable of a {n}-robot formation under the "
+                                        f"{dfn!r} definition; allowed: "
+                                        f"{', '.join(names[:12])}"
+                                        f"{', …' if len(names) > 12 else ''}",
+                                        f"variables.{name}")
             if self.preset is None:
-                missing = [v for v in names if v not in self.variables]
+                need = names if shape_given or n <= 3 else names[:3]
+                missing = [v for v in need if v not in self.variables]
                 if missing:
                     raise ScenarioError(f"preset = {_NO_PRESET!r} needs every variable of a "
-                                        f"{n}-robot formation ({', '.join(names)}); missing: "
-                                        f"{', '.join(missing)}", "variables")
+                                        f"{n}-robot formation ({', '.join(need[:12])}); "
+                                        f"missing: {', '.join(missing[:12])}", "variables")
                 signals: dict[str, Signal] = {}
             else:
                 base = paper_trajectory(self.preset)
-                signals = {v: getattr(base, v) for v in _VARIABLES[2] if v != "d"}
-                if n == 3:
+                signals = {v: getattr(base, v) for v in ("x_c", "y_c", "theta_c")}
+                if dfn == "triangle":
                     signals.update(p=base.p, q=base.q, beta_c=base.beta_c)
-                else:
+                elif dfn == "pair":
                     signals["d"] = Signal(PAIR_HALF_DISTANCE)
             signals.update({name: spec.signal() for name, spec in self.variables.items()})
             with _translated("variables"):
+                if dfn == "frame":
+                    shape = _frame_shape(n, signals, names)
+                    return ClusterTrajectory(signals["x_c"], signals["y_c"], signals["theta_c"],
+                                             shape=shape)
                 return ClusterTrajectory(**signals)
+
+
+def _frame_shape(n: int, signals: dict[str, Signal], names: tuple[str, ...]
+                 ) -> tuple[Signal, ...]:
+    """The frame shape signals: as given, or (no shape variable given) a placeholder regular
+    polygon of side 0.5 m that [formation] replaces."""
+    if any(v in signals for v in names[3:]):
+        missing = [v for v in names[3:] if v not in signals]
+        if missing:
+            raise ScenarioError(f"give every frame shape variable or none; missing: "
+                                f"{', '.join(missing[:12])}", missing[0])
+        return tuple(signals[v] for v in names[3:])
+    from ..formations import formation_shape, preset_positions
+
+    _, s = formation_shape(preset_positions("polygon", n), "frame")
+    return tuple(Signal(float(v)) for v in s)
 
 
 _GAIN = _Range(0.0, K_MAX, lo_open=True)
@@ -330,12 +395,13 @@ class ControllerSpec(_Spec):
         Inner-loop gain (1/s), in (0, 1000].
     mu, mu_bar, beta_g, beta_bar : float
         Entries μ, μ̄, β, β̄ of the synchronization matrix S_G (32), dimensionless, either
-        sign, in [−100, 100] (the gain certificate judges them; it is not run here).
+        sign, in [−100, 100] (the gain certificate judges them; it is not run here). For
+        n robots see ``coupling``.
     k_q : float or tuple of float
         Heading gains k_qi (1/s), in (0, 1000]: one for all robots, or one per robot.
     K : float or tuple of float
-        Cluster gain diagonal (1/s), in (0, 100]: one value, or 6 (n = 3) / 4 (n = 2)
-        values in the order (x_c, y_c, θ_c, p, q, β_c) / (x_c, y_c, θ_c, d).
+        Cluster gain diagonal (1/s), in (0, 100]: one value, or 2n values in the order of
+        the position cluster variables, e.g. (x_c, y_c, θ_c, p, q, β_c) for the triangle.
     rate_hz : float
         Control rate (Hz), in [1, 1000]; a run needs at least 10 control steps.
     saturation : str
@@ -354,6 +420,9 @@ class ControllerSpec(_Spec):
         clockwise starts and clockwise desired formations.
     L : float
         The paper's scaling factor in ω̄ = Lkβ/(2n), in (1, 3], for the gain certificate.
+    coupling : CouplingSpec
+        ``[controller.coupling]``: how S_G is built for n robots (paper pattern, a coupling
+        graph or a full matrix; :class:`~clustersync.scenario.formation.CouplingSpec`).
 
     Raises
     ------
@@ -378,33 +447,48 @@ class ControllerSpec(_Spec):
     reference_leash: float = _num(_D["reference_leash"], _Range(0.0, 10.0))
     signed_beta: bool = _flag(_D["signed_beta"])
     L: float = _num(_D["L"], _Range(1.0, 3.0, lo_open=True))
+    coupling: CouplingSpec = field(default_factory=CouplingSpec,
+                                   metadata=_table(CouplingSpec))
 
     @property
     def dt(self) -> float:
         """Control period 1/rate_hz (s)."""
         return 1.0 / self.rate_hz
 
-    def gains(self) -> Gains:
-        """The controller gains.
+    def gains(self, n: int = 3) -> Gains:
+        """The controller gains for ``n`` robots.
+
+        Parameters
+        ----------
+        n : int
+            Robot count (S_G of a ``graph``, ``matrix`` or scaled ``auto`` coupling depends
+            on it).
 
         Returns
         -------
         Gains
-            k, μ, μ̄, β, β̄, k_q and K as given.
+            k, μ, μ̄, β, β̄, k_q and K as given, and the explicit S_G when the coupling is
+            not the paper pattern as is.
         """
+        with _at("controller"):
+            S = self.coupling.sync_matrix(n, self.mu, self.mu_bar, self.beta_g, self.beta_bar)
         with _translated("controller"):
             return Gains(k=self.k, mu=self.mu, mu_bar=self.mu_bar, beta_g=self.beta_g,
-                         beta_bar=self.beta_bar, k_q=self.k_q, K=self.K)
+                         beta_bar=self.beta_bar, k_q=self.k_q, K=self.K, S_G=S)
 
-    def config(self, n: int, robot: RobotParams) -> ControllerConfig:
+    def config(self, n: int, robot: RobotParams,
+               definition: str | None = None) -> ControllerConfig:
         """The controller configuration for ``n`` robots of model ``robot``.
 
         Parameters
         ----------
         n : int
-            Robot count, 2 or 3.
+            Robot count.
         robot : RobotParams
             Robot model (limits for saturation and the reference clamp).
+        definition : {"triangle", "pair", "frame"}, optional
+            Cluster definition of the desired trajectory (default as
+            :func:`clustersync.kinematics.default_definition`).
 
         Returns
         -------
@@ -416,13 +500,14 @@ class ControllerSpec(_Spec):
         ScenarioError
             ``k_q`` or ``K`` does not fit ``n`` (named ``controller.k_q`` / ``controller.K``).
         """
-        gains = self.gains()
+        gains = self.gains(n)
         with _translated("controller"):
             return ControllerConfig(mode=self.mode, gains=gains, n=n, robot=robot, dt=self.dt,
                                     ref_speed_fraction=self.ref_speed_fraction,
                                     v_min=self.v_min, omega_filter_tau=self.omega_filter_tau,
                                     saturation=self.saturation,
-                                    reference_leash=self.reference_leash)
+                                    reference_leash=self.reference_leash,
+                                    definition=definition)
 
 
 @dataclass(frozen=True)
@@ -813,7 +898,10 @@ class Scenario(_Spec):
     robots : RobotsSpec
         Robot model, count and start.
     trajectory : TrajectorySpec
-        Desired cluster trajectory.
+        Desired cluster trajectory (centroid path, cluster angle and, for 2–3 robots, shape).
+    formation : FormationSpec
+        Desired formation of the robots, its cluster definition and its morphs
+        (:class:`~clustersync.scenario.formation.FormationSpec`).
     controller : ControllerSpec
         Controller mode, gains and settings.
     sensing : SensingSpec
@@ -845,6 +933,8 @@ class Scenario(_Spec):
     robots: RobotsSpec = field(default_factory=RobotsSpec, metadata=_table(RobotsSpec))
     trajectory: TrajectorySpec = field(default_factory=TrajectorySpec,
                                        metadata=_table(TrajectorySpec))
+    formation: FormationSpec = field(default_factory=FormationSpec,
+                                     metadata=_table(FormationSpec))
     controller: ControllerSpec = field(default_factory=ControllerSpec,
                                        metadata=_table(ControllerSpec))
     sensing: SensingSpec = field(default_factory=SensingSpec, metadata=_table(SensingSpec))
@@ -868,16 +958,24 @@ class Scenario(_Spec):
                                 f"{len(self.ros.namespaces)}", "ros.namespaces")
         with _at("controller.k_q"):
             _length(c.k_q, n, f"one per robot, robots.count = {n}")
+        dfn = self.formation.resolved_definition(n)
+        if dfn in ("triangle", "pair") and n != (3 if dfn == "triangle" else 2):
+            raise ScenarioError(f"{dfn!r} needs {3 if dfn == 'triangle' else 2} robots, "
+                                f"robots.count = {n}; use 'frame' or 'auto'",
+                                "formation.definition")
         with _at("controller.K"):
-            _length(c.K, N_POSITION_VARS[n],
-                    f"one per cluster variable {', '.join(_VARIABLES[n])}")
+            names = _position_variables(n, dfn)
+            _length(c.K, n_position_vars(n),
+                    f"one per cluster variable {', '.join(names[:8])}"
+                    f"{', …' if len(names) > 8 else ''}")
+        c.gains(n)  # a coupling that does not fit n fails here, named
         delay = self.actuation.command_delay * c.rate_hz
         if abs(delay - round(delay)) > 1e-6:
             raise ScenarioError(f"expected a multiple of the control period {c.dt:g} s "
                                 f"(controller.rate_hz = {c.rate_hz:g} Hz), got "
                                 f"{self.actuation.command_delay:g} s; commands take effect at "
                                 "control instants", "actuation.command_delay")
-        traj = self.trajectory.build(n)
+        traj = self.trajectory_object()
         for i, dist in enumerate(self.disturbances):
             with _at(f"disturbances.{i}"):
                 dist.check_against(n, self.duration)
@@ -887,7 +985,8 @@ class Scenario(_Spec):
                                 "controller.signed_beta")
         start = "robots.initial_poses" if self.robots.initial_poses else "robots.initial_offset"
         try:
-            cluster_forward(self._start(traj), signed_beta=c.signed_beta)
+            cluster_forward(self._start(traj), signed_beta=c.signed_beta,
+                            definition=traj.definition)
         except ChiralityError:
             raise ScenarioError("false (the paper's unsigned β) refuses a clockwise start "
                                 "(robots in clockwise order 1→2→3 at t = 0); use signed_beta "
@@ -908,13 +1007,24 @@ class Scenario(_Spec):
         return ROBOT_MODELS[self.robots.model]
 
     def trajectory_object(self) -> ClusterTrajectory:
-        """The desired cluster trajectory for ``robots.count`` robots.
+        """The desired cluster trajectory for ``robots.count`` robots, in the formation's
+        cluster definition (``[trajectory]`` gives the path, ``[formation]`` the shape).
 
         Returns
         -------
         ClusterTrajectory
         """
-        return self.trajectory.build(self.robots.count)
+        n = self.robots.count
+        dfn = self.formation.resolved_definition(n)
+        shape_given = any(v in self.trajectory.variables for v in shape_names(n, dfn)) and (
+            n > 3 or dfn == "frame")
+        base = self.trajectory.build(n, dfn if shape_given else None)
+        return self.formation.build(base, n, shape_given)
+
+    @property
+    def definition(self) -> str:
+        """The cluster definition: ``"triangle"``, ``"pair"`` or ``"frame"``."""
+        return self.formation.resolved_definition(self.robots.count)
 
     def controller_config(self) -> ControllerConfig:
         """The controller configuration for this scenario's robots.
@@ -924,7 +1034,7 @@ class Scenario(_Spec):
         ControllerConfig
             :meth:`ControllerSpec.config` with ``robots.count`` and :meth:`robot`.
         """
-        return self.controller.config(self.robots.count, self.robot())
+        return self.controller.config(self.robots.count, self.robot(), self.definition)
 
     def initial_poses(self) -> np.ndarray:
         """Robot poses at t = 0.
@@ -945,7 +1055,7 @@ class Scenario(_Spec):
             return np.array(rob.initial_poses, dtype=np.float64)
         ref = robot_references(traj, 0.0)
         poses = np.column_stack([ref.positions, ref.heading])
-        offset = rob.initial_offset or DEFAULT_INITIAL_OFFSET[:rob.count]
+        offset = rob.initial_offset or default_offsets(rob.count)
         poses += np.array(offset)
         poses[:, 2] = wrap_angle(poses[:, 2])
         return poses

@@ -43,7 +43,7 @@ def replay_metrics(scenario, t: np.ndarray, poses: np.ndarray,
         robots' wheel speeds are not in the bag).
     """
     n = scenario.robots.count
-    P = stack_params([scenario.controller.config(n, scenario.robot())])
+    P = stack_params([scenario.controller_config()])
     T = len(t)
     poses = np.ascontiguousarray(poses, dtype=np.float64)
     if poses.shape != (T, n, 3):

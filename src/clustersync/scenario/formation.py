@@ -1,0 +1,445 @@
+"""``[formation]`` and ``[controller.coupling]``: the desired shape of n robots and S_G.
+
+Kept apart from :mod:`clustersync.scenario.specs` (the other sections) so that each module
+stays one concept. Both are frozen, validated dataclasses like every section.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from ..errors import ClusterSyncError
+from ..formations import (
+    MIN_D1,
+    MIN_DISTANCE,
+    PRESETS,
+    MorphStep,
+    check_formation,
+    check_trajectory_spacing,
+    formation_trajectory,
+    preset_positions,
+)
+from ..gains import GRAPH_TOPOLOGIES, SYNC_ENTRY_MAX, graph_sync_matrix, paper_sync_matrix
+from ..kinematics import DEFINITIONS, default_definition
+from ..trajectories import ClusterTrajectory, robot_references
+from ._schema import (
+    ScenarioError,
+    _at,
+    _build,
+    _choice,
+    _describe,
+    _field,
+    _integer,
+    _num,
+    _number,
+    _number_or_numbers,
+    _optional,
+    _Range,
+    _sequence,
+    _Spec,
+    _translated,
+)
+
+#: ``shape = "trajectory"``: keep the shape the [trajectory] section gives (the paper's
+#: presets are triangles) — the default for 2 and 3 robots.
+FROM_TRAJECTORY = "trajectory"
+
+_SHAPES = (FROM_TRAJECTORY, *PRESETS)
+
+_AUTO = "auto"
+
+#: A formation fits a lab: robots within 50 m of the centroid, spacings 0.05–20 m.
+_LOCAL = _Range(-50.0, 50.0)
+
+_SPACING = _Range(0.05, 20.0)
+
+_RADIUS = _Range(0.05, 50.0)
+
+_HALF_ANGLE = _Range(0.0, 0.5 * math.pi, lo_open=True)
+
+#: Morph times (s): within a day; a blend shorter than 0.1 s asks a TurtleBot3 for an
+#: impossible jerk.
+_MORPH_START = _Range(0.0, 1e5)
+
+_MORPH_DURATION = _Range(0.1, 1e4)
+
+
+def _pairs(value: Any) -> tuple[tuple[float, float], ...]:
+    """An array of [x, y] local positions (m) within ±50 m."""
+    items = _sequence(value, "an array of [x m, y m] positions")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            row = _sequence(item, "[x m, y m] (2 numbers)")
+            if len(row) != 2:
+                raise ScenarioError(f"expected [x m, y m] (2 numbers), got {_describe(item)}")
+            out.append(tuple(_number(v, _LOCAL) for v in row))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ShapeSpec(_Spec):
+    """The fields that describe one formation, shared by ``[formation]`` and each morph step.
+
+    Parameters
+    ----------
+    shape : str, optional
+        ``"trajectory"`` (keep the [trajectory] section's shape: the paper's triangle; the
+        default for 2 and 3 robots), or a preset: ``"polygon"`` (the default for 4 or more
+        robots), ``"line"``, ``"column"``, ``"wedge"``, ``"grid"``
+        (:func:`clustersync.formations.preset_positions`).
+    positions : tuple of (float, float), optional
+        Explicit local positions [x m, y m], one per robot, within ±50 m (instead of
+        ``shape``).
+    radius : float, optional
+        Polygon radius (m), in [0.05, 50]; default: the radius whose side is ``spacing``.
+    spacing : float
+        Neighbour spacing (m), in [0.05, 20], default 0.5.
+    half_angle : float
+        Wedge half-angle (rad), in (0, π/2], default π/6.
+    columns : int, optional
+        Robots per grid row, in [1, n]; default ⌈√n⌉.
+
+    Raises
+    ------
+    ScenarioError
+        A field out of range, or both ``shape`` and ``positions``.
+    """
+
+    shape: str | None = _field(None, _optional(partial(_choice, options=_SHAPES)))
+    positions: tuple[tuple[float, float], ...] | None = _field(None, _optional(_pairs))
+    radius: float | None = _field(None, _optional(partial(_number, rng=_RADIUS)))
+    spacing: float = _num(0.5, _SPACING)
+    half_angle: float = _num(math.radians(30.0), _HALF_ANGLE)
+    columns: int | None = _field(None, _optional(partial(_integer, rng=_Range(1, 50))))
+
+    def _check(self) -> None:
+        if self.shape is not None and self.positions is not None:
+            raise ScenarioError("give a preset shape or explicit positions, not both",
+                                "positions")
+
+    def local_positions(self, n: int, default: str | None = None) -> np.ndarray | None:
+        """The formation's local positions (n, 2) in m, or None for ``shape = "trajectory"``.
+
+        Parameters
+        ----------
+        n : int
+            Robot count.
+        default : str, optional
+            The shape used when none is given; default ``"trajectory"`` for up to 3 robots,
+            ``"polygon"`` for more.
+
+        Returns
+        -------
+        ndarray or None
+
+        Raises
+        ------
+        ScenarioError
+            A wrong number of positions, a preset parameter out of range, or robots closer
+            than 0.3 m (named) / robot 1 within 0.1 m of the centroid.
+        """
+        if self.positions is not None:
+            if len(self.positions) != n:
+                raise ScenarioError(f"expected {n} positions (robots.count), got "
+                                    f"{len(self.positions)}", "positions")
+            xy = np.array(self.positions, dtype=np.float64)
+            where = "positions"
+        else:
+            shape = self.shape or default or (FROM_TRAJECTORY if n <= 3 else "polygon")
+            if shape == FROM_TRAJECTORY:
+                return None
+            if self.columns is not None and self.columns > n:
+                raise ScenarioError(f"expected at most {n} columns (robots.count), got "
+                                    f"{self.columns}", "columns")
+            xy = preset_positions(shape, n, radius=self.radius, spacing=self.spacing,
+                                  half_angle=self.half_angle, columns=self.columns)
+            where = "shape"
+        with _translated(where):
+            return check_formation(xy, min_distance=MIN_DISTANCE, min_d1=MIN_D1,
+                                   name=f"the {self.shape or 'given'} formation")
+
+
+@dataclass(frozen=True)
+class MorphSpec(ShapeSpec):
+    """``[[formation.morph]]``: change to another formation during the run.
+
+    Parameters
+    ----------
+    at : float
+        Time the change begins (s), in [0, 1e5].
+    duration : float
+        Blend time T_m (s), in [0.1, 1e4]; the shape follows a C² quintic blend.
+
+    Notes
+    -----
+    The formation reached is given by the :class:`ShapeSpec` fields (``shape`` or
+    ``positions`` required; ``shape = "trajectory"`` is not allowed here).
+
+    Raises
+    ------
+    ScenarioError
+        A field out of range, or neither/both of shape and positions.
+    """
+
+    at: float = _num(0.0, _MORPH_START)
+    duration: float = _num(10.0, _MORPH_DURATION)
+
+    def _check(self) -> None:
+        super()._check()
+        if self.shape is None and self.positions is None:
+            raise ScenarioError("a morph step needs a shape or positions", "shape")
+        if self.shape == FROM_TRAJECTORY:
+            raise ScenarioError(f"expected one of {list(PRESETS)} in a morph step, got "
+                                f"{FROM_TRAJECTORY!r}", "shape")
+
+
+def _morphs(value: Any) -> tuple[MorphSpec, ...]:
+    items = _sequence(value, "an array of tables ([[formation.morph]])")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            out.append(_build(MorphSpec, item))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class FormationSpec(ShapeSpec):
+    """``[formation]``: the desired formation of the robots and how it changes.
+
+    Parameters
+    ----------
+    definition : str
+        Cluster definition (formations spec §1): ``"triangle"`` (3 robots), ``"pair"``
+        (2), ``"frame"`` (any n) or ``"auto"`` (default: triangle for 3, pair for 2, frame
+        otherwise).
+    morph : tuple of MorphSpec
+        Later formations (``[[formation.morph]]``), in time order, not overlapping.
+
+    Notes
+    -----
+    The formation at t = 0 is given by the :class:`ShapeSpec` fields.
+
+    Raises
+    ------
+    ScenarioError
+        A field out of range. Whether the formation fits the robot count, keeps robots
+        0.3 m apart (also during every morph) and robot 1 0.1 m from the centroid is
+        checked by :meth:`build`.
+    """
+
+    definition: str = _field(_AUTO, partial(_choice, options=(_AUTO, *DEFINITIONS)))
+    morph: tuple[MorphSpec, ...] = _field((), _morphs)
+
+    def resolved_definition(self, n: int) -> str:
+        """The cluster definition for ``n`` robots (``auto`` resolved).
+
+        Parameters
+        ----------
+        n : int
+            Robot count.
+
+        Returns
+        -------
+        str
+        """
+        return default_definition(n) if self.definition == _AUTO else self.definition
+
+    def build(self, base: ClusterTrajectory, n: int,
+              shape_given: bool = False) -> ClusterTrajectory:
+        """Put this formation on the centroid path of ``base``.
+
+        Parameters
+        ----------
+        base : ClusterTrajectory
+            The [trajectory] section's trajectory (x_c, y_c, θ_c are kept; its shape is
+            used for ``shape = "trajectory"``).
+        n : int
+            Robot count.
+        shape_given : bool
+            The [trajectory] section names shape variables: they are the formation, and a
+            shape or positions here is refused as a contradiction.
+
+        Returns
+        -------
+        ClusterTrajectory
+
+        Raises
+        ------
+        ScenarioError
+            The definition does not fit n, a formation is infeasible, or robots come closer
+            than 0.3 m during a morph (named ``formation.…``).
+        """
+        with _at("formation"):
+            name = self.resolved_definition(n)
+            if (name == "triangle" and n != 3) or (name == "pair" and n != 2):
+                raise ScenarioError(f"{name!r} needs {3 if name == 'triangle' else 2} robots, "
+                                    f"robots.count = {n}; use 'frame' or 'auto'", "definition")
+            if shape_given and (self.positions is not None or self.shape not in (
+                    None, FROM_TRAJECTORY)):
+                raise ScenarioError("trajectory.variables already gives the shape variables; "
+                                    "give the formation there or here, not both", "shape")
+            xy = self.local_positions(n, FROM_TRAJECTORY if shape_given else None)
+            if xy is None:  # the trajectory's own shape, at t = 0
+                if not self.morph and name == base.definition:
+                    return base
+                moving = [nm for nm, sig in zip(base.names[3:], base.signals[3:], strict=True)
+                          if sig.rate or sig.terms or sig.blends]
+                if moving:
+                    raise ScenarioError(
+                        f"the trajectory's shape varies in time ({', '.join(moving)}); it "
+                        f"cannot be carried over to the {name!r} definition or morphed — give "
+                        "the formation as a shape or positions", "shape")
+                xy = robot_references(base, 0.0).positions
+                theta = base.theta_c - float(_theta_of(xy))
+            else:
+                theta = base.theta_c
+            steps = []
+            for i, m in enumerate(self.morph):
+                with _at(f"morph.{i}"):
+                    steps.append(MorphStep(m.at, m.duration, m.local_positions(n)))
+            try:
+                traj = formation_trajectory(base.x_c, base.y_c, theta, xy, steps, name)
+            except ClusterSyncError as exc:
+                raise ScenarioError(str(exc), "morph") from None
+            if steps:
+                t = np.concatenate([np.linspace(s.start, s.start + s.duration, 201)
+                                    for s in steps])
+                bad = check_trajectory_spacing(traj, t)
+                if bad:
+                    raise ScenarioError("; ".join(bad) + " during the morph", "morph")
+            return traj
+
+
+def _theta_of(xy: np.ndarray) -> float:
+    """θ_c (rad, clockwise from +y) of positions (n, 2)."""
+    u = xy[0] - xy.mean(axis=0)
+    return math.atan2(u[0], u[1])
+
+
+#: Coupling kinds of ``[controller.coupling]``.
+COUPLINGS = ("auto", "paper", "graph", "matrix")
+
+_SYNC = _Range(-SYNC_ENTRY_MAX, SYNC_ENTRY_MAX)
+
+_SIGMA = _Range(0.0, SYNC_ENTRY_MAX, lo_open=True)
+
+_WEIGHT = _Range(0.0, SYNC_ENTRY_MAX)
+
+
+def _edges(value: Any) -> tuple[tuple[int, int], ...]:
+    items = _sequence(value, "an array of robot pairs [[i, j], ...] (1-based)")
+    out = []
+    for i, item in enumerate(items):
+        with _at(str(i)):
+            row = _sequence(item, "a robot pair [i, j]")
+            if len(row) != 2:
+                raise ScenarioError(f"expected a robot pair [i, j], got {_describe(item)}")
+            out.append(tuple(_integer(v, _Range(1, 50)) for v in row))
+    return tuple(out)
+
+
+def _matrix(value: Any) -> tuple[tuple[float, ...], ...]:
+    rows = _sequence(value, "an n × n array of numbers")
+    out = []
+    for i, row in enumerate(rows):
+        with _at(str(i)):
+            items = _sequence(row, "a row of numbers")
+            out.append(tuple(_number(v, _SYNC) for v in items))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class CouplingSpec(_Spec):
+    """``[controller.coupling]``: how S_G is built for n robots (formations spec §2).
+
+    Parameters
+    ----------
+    kind : str
+        ``"paper"``: robot 1's row (μ, μ̄, …), β on the rest of the diagonal, β̄ off it, from
+        ``controller.mu`` … ``beta_bar`` (exactly (32) for 3 robots). ``"auto"`` (default):
+        ``paper`` for 2 and 3 robots; for n ≥ 4 the same with μ̄ and β̄ scaled by 2/(n − 1),
+        so S_G keeps the 3-robot spectrum (unscaled, the default β̄ = −0.3 makes S_G
+        indefinite from n = 5 on, and condition G2 fails). ``"graph"``: S_G = diag(σ) − W
+        of a coupling graph. ``"matrix"``: ``matrix`` in full.
+    topology : str
+        Graph (``kind = "graph"``) when ``edges`` is empty: ``"ring"`` (default),
+        ``"complete"``, ``"path"`` or ``"star"``.
+    edges : tuple of (int, int)
+        Explicit graph edges, 1-based robot pairs.
+    weight : float or tuple of float
+        Edge weights w_ij in [0, 100], one value or one per edge; default 0.3.
+    sigma : float or tuple of float
+        Graph diagonal σ_i in (0, 100], one value or one per robot; default 1.
+    matrix : tuple of tuple of float, optional
+        The full symmetric S_G (``kind = "matrix"``), entries in [−100, 100].
+
+    Raises
+    ------
+    ScenarioError
+        A field out of range; the matrix size against the robot count is checked by
+        :meth:`sync_matrix`.
+    """
+
+    kind: str = _field("auto", partial(_choice, options=COUPLINGS))
+    topology: str = _field("ring", partial(_choice, options=GRAPH_TOPOLOGIES))
+    edges: tuple[tuple[int, int], ...] = _field((), _edges)
+    weight: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_WEIGHT))
+    sigma: float | tuple[float, ...] = _field(1.0, partial(_number_or_numbers, rng=_SIGMA))
+    matrix: tuple[tuple[float, ...], ...] | None = _field(None, _optional(_matrix))
+
+    def _check(self) -> None:
+        if self.kind == "matrix" and self.matrix is None:
+            raise ScenarioError("kind = 'matrix' needs the matrix", "matrix")
+        if self.kind != "matrix" and self.matrix is not None:
+            raise ScenarioError(f"a matrix is only used with kind = 'matrix' (kind = "
+                                f"{self.kind!r})", "matrix")
+
+    def sync_matrix(self, n: int, mu: float, mu_bar: float, beta_g: float,
+                    beta_bar: float) -> np.ndarray | None:
+        """S_G for ``n`` robots, or None when the paper pattern of the gains applies as is.
+
+        Parameters
+        ----------
+        n : int
+            Robot count.
+        mu, mu_bar, beta_g, beta_bar : float
+            The controller's S_G entries (dimensionless).
+
+        Returns
+        -------
+        ndarray, shape (n, n), or None
+            None for ``paper`` (and ``auto`` with n ≤ 3): :class:`~clustersync.Gains`
+            builds it from μ, μ̄, β, β̄.
+
+        Raises
+        ------
+        ScenarioError
+            A matrix, σ or weight list of the wrong size, or an edge outside 1..n (named).
+        """
+        with _at("coupling"):
+            if self.kind == "paper" or (self.kind == "auto" and n <= 3):
+                return None
+            if self.kind == "auto":
+                f = 2.0 / (n - 1)
+                return paper_sync_matrix(n, mu, f * mu_bar, beta_g, f * beta_bar)
+            if self.kind == "matrix":
+                S = self.matrix
+                if len(S) != n or any(len(row) != n for row in S):
+                    sizes = f"{len(S)} × {max((len(r) for r in S), default=0)}"
+                    raise ScenarioError(f"expected a {n} × {n} matrix (robots.count = {n}), "
+                                        f"got {sizes}", "matrix")
+                return np.array(S, dtype=np.float64)
+            edges = self.edges or self.topology
+            where = "edges" if self.edges else "weight"
+            with _translated(where):
+                return graph_sync_matrix(n, self.sigma, edges, self.weight)
+
+
+__all__ = ["COUPLINGS", "FROM_TRAJECTORY", "CouplingSpec", "FormationSpec", "MorphSpec",
+           "ShapeSpec"]
