@@ -19,7 +19,7 @@ from .controllers import (
     Diagnostics,
 )
 from .errors import RangeError
-from .kinematics import CLUSTER_NAMES
+from .kinematics import cluster_names
 from .scenario import Scenario
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -247,7 +247,7 @@ def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
 
     check_run(result, run, needs="time-series tables")
     D = result.diagnostics
-    names = CLUSTER_NAMES[result.n_robots]
+    names = cluster_names(result.n_robots, result.scenarios[run].definition)
     cols: dict[str, np.ndarray] = {"t": result.t}
     xyq = ("x", "y", "q")
     cols |= _robot_cols("", result.poses[run], xyq)
