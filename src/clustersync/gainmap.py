@@ -89,7 +89,7 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     conv = np.array([m.converged for m in result.metrics]).reshape(len(mu_bar), -1)
     rows = []
     for s, m in zip(scen, result.metrics, strict=True):
-        cert = certify_gains(s.controller.gains(), n=s.robots.count, L=s.controller.L)
+        cert = certify_gains(s.controller.gains(s.robots.count), n=s.robots.count, L=s.controller.L)
         rows.append({"mu_bar": s.controller.mu_bar, "beta_bar": s.controller.beta_bar,
                      "S_G_positive_definite": bool(cert.condition("G2").satisfied),
                      "in_paper_interval": bool(cert.in_paper_interval),

@@ -101,10 +101,10 @@ def _certificate(s):
     from ..stability import certify_gains, straight_time
     from ..trajectories import check_feasibility
 
-    c, traj = s.controller, s.trajectory_object()
-    feas = check_feasibility(traj, s.duration, robot=s.robot(), gains=c.gains(), L=c.L,
+    c, traj, n = s.controller, s.trajectory_object(), s.robots.count
+    feas = check_feasibility(traj, s.duration, robot=s.robot(), gains=c.gains(n), L=c.L,
                              v_min=c.v_min, speed_fraction=c.ref_speed_fraction)
-    cert = certify_gains(c.gains(), n=s.robots.count, L=c.L, omega_peak=feas.peak_omega,
+    cert = certify_gains(c.gains(n), n=n, L=c.L, omega_peak=feas.peak_omega,
                          dt=c.dt, mode=c.mode, straight=straight_time(traj, s.duration))
     return cert, feas
 

@@ -138,7 +138,8 @@ def cmd_gains(args) -> int:
     c = s.controller
     flq = None
     if c.mode == "B":
-        flq = floquet_certificate(s.trajectory_object(), c.gains(), s.robots.count, c.dt,
+        n = s.robots.count
+        flq = floquet_certificate(s.trajectory_object(), c.gains(n), n, c.dt,
                                   v_min=c.v_min, duration=s.duration)
         floquet_line = flq.summary()
     else:
