@@ -1,4 +1,5 @@
-"""Tests of the exact Floquet certificate (formations §2.2) and the numerical monodromy."""
+"""Tests of the exact Floquet certificate (formations §2.2): periods, the mode-B LTV system,
+its monodromies, the certificate, and the command line."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from clustersync import floquet as F
+from clustersync import ltv
 from clustersync.errors import RangeError, ShapeError
 from clustersync.gains import Gains
 from clustersync.trajectories import circle, circle_pair, paper_trajectory, sinusoid
@@ -53,7 +55,7 @@ def test_batched_exponential_matches_scipy():
     rng = np.random.default_rng(1)
     A = rng.normal(size=(20, 6, 6)) * np.geomspace(1e-3, 30, 20)[:, None, None]
     ref = np.stack([scipy_linalg.expm(a) for a in A])
-    np.testing.assert_allclose(F._expm(A), ref, rtol=1e-11, atol=1e-13)
+    np.testing.assert_allclose(ltv._expm(A), ref, rtol=1e-11, atol=1e-13)
 
 
 def test_ordered_product():
@@ -62,10 +64,10 @@ def test_ordered_product():
     ref = np.eye(3)
     for m in M:
         ref = m @ ref
-    scaled, log_scale = F._chain(M)
+    scaled, log_scale = ltv._chain(M)
     np.testing.assert_allclose(scaled * np.exp(log_scale), ref, rtol=1e-12)
     # an unstable product keeps its scale as a logarithm instead of overflowing
-    big, lg = F._chain(np.broadcast_to(2.0 * np.eye(2), (4000, 2, 2)).copy())
+    big, lg = ltv._chain(np.broadcast_to(2.0 * np.eye(2), (4000, 2, 2)).copy())
     assert np.isfinite(big).all() and lg == pytest.approx(4000 * math.log(2.0))
 
 
@@ -244,63 +246,6 @@ def test_rho_below_one_iff_the_simulated_error_decays():
     assert decays == verdicts
 
 
-# ---------------------------------------------------------------- numerical monodromy
-
-def test_numerical_monodromy_mode_b_agrees_with_the_exact_one():
-    s = sc("s1", controller__mode="B")
-    num = F.numerical_monodromy(s)
-    exact = F.floquet_certificate(s.trajectory_object(), s.controller.gains(), 3, DT,
-                                  optimize=False)
-    assert num.state_names == tuple(f"{v}_{i}" for i in (1, 2, 3) for v in "xyq")
-    assert num.horizon == pytest.approx(60.0) and num.control_steps == 3000
-    # the position block carries the 2n exact multipliers; the headings decay as (1 − T k_q)^P
-    top = num.multipliers[:6]
-    for z in exact.multipliers:
-        assert np.abs(top - z).min() < 1e-5 * max(1.0, abs(z)) + 1e-7
-    assert num.rho == pytest.approx(exact.rho, rel=1e-5)
-    assert num.rate == pytest.approx(exact.rate, rel=1e-4)
-    assert num.marginal == ()
-    text = num.summary()
-    assert "mode B" in text and "ρ = " in text
-    json.dumps(num.to_dict(), allow_nan=False)
-
-
-@pytest.mark.parametrize("mode", ["A", "C"])
-def test_numerical_monodromy_modes_a_and_c(mode):
-    num = F.numerical_monodromy(sc("s1", controller__mode=mode))
-    assert len(num.state_names) == 7 * 3 and num.jacobian.shape == (21, 21)
-    assert "ref_x_1" in num.state_names and "omega_filter_3" in num.state_names
-    assert 0.0 < num.rho < 1.0 and num.marginal == ()
-    assert num.orbit_residual < 1e-3
-
-
-def test_numerical_monodromy_names_the_undamped_states_on_a_line():
-    # S5 travels along +x: in mode B the lateral errors (y) have multiplier 1
-    s = sc("s5", controller__mode="B", controller__k_q=3.0)
-    num = F.numerical_monodromy(s, period=20.0, settle=20.0)
-    assert num.rho == pytest.approx(1.0, abs=1e-6)
-    names = {nm for _, states in num.marginal for nm in states}
-    assert len(num.marginal) == 3 and names <= {"y_1", "y_2", "y_3"}
-    assert "y_1" in num.summary()
-
-
-def test_numerical_monodromy_of_a_pair():
-    num = F.numerical_monodromy(sc("pair", controller__mode="B"))
-    exact = F.floquet_certificate(sc("pair").trajectory_object(), Gains(), 2, DT,
-                                  optimize=False)
-    assert num.n == 2 and len(num.state_names) == 6
-    assert num.rho == pytest.approx(exact.rho, rel=1e-4)
-
-
-def test_numerical_monodromy_bad_input():
-    with pytest.raises(RangeError, match="period"):
-        F.numerical_monodromy(sc("s5", controller__mode="B"))
-    with pytest.raises(RangeError, match="eps"):
-        F.numerical_monodromy(sc("s1"), eps=0.5)
-    with pytest.raises(RangeError, match="scenario"):
-        F.numerical_monodromy("s1")
-
-
 # ---------------------------------------------------------------- n robots, output, input
 
 def test_pair_certificate():
@@ -383,12 +328,3 @@ def test_explicit_graph_s_g_follows_its_eigenvalues():
     np.testing.assert_allclose(res.S_G_eigenvalues, lam)
     assert res.rate_continuous == pytest.approx(
         F.common_heading_rates(1.0, lam, 3, OMEGA_S1).min(), rel=1e-6)
-
-
-@pytest.mark.slow
-def test_numerical_monodromy_with_a_motor_lag_perturbs_the_wheels():
-    num = F.numerical_monodromy(sc("s1", controller__mode="A", actuation__motor_lag=0.1),
-                                settle=120.0)
-    assert num.state_names[-2:] == ("wheel_R_3", "wheel_L_3") and len(num.state_names) == 27
-    plain = F.numerical_monodromy(sc("s1", controller__mode="A"), settle=120.0)
-    assert num.rho == pytest.approx(plain.rho, rel=0.01)  # a 0.1 s lag barely matters

@@ -122,7 +122,8 @@ def cmd_gains(args) -> int:
 
     import numpy as np
 
-    from ..floquet import floquet_certificate, numerical_monodromy
+    from ..floquet import floquet_certificate
+    from ..monodromy import numerical_monodromy
 
     s = _load(args.scenario, args.set)
     if args.map:
