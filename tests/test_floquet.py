@@ -216,7 +216,7 @@ def test_predicted_rate_matches_simulation_on_s1(k, duration, t_start, t_end):
     from clustersync import simulate
 
     s = sc("s1", controller__mode="B", controller__k=k, duration=duration)
-    res = F.floquet_certificate(s.trajectory_object(), s.controller.gains(), 3,
+    res = F.floquet_certificate(s.trajectory_object(), s.gains(), 3,
                                 s.controller.dt, optimize=False)
     r = simulate(s)
     fitted = F.envelope_rate(r.t, _tracking_error(r), 60.0, t_start, t_end)

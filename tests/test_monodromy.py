@@ -20,7 +20,7 @@ DT = 0.02
 def test_numerical_monodromy_mode_b_agrees_with_the_exact_one():
     s = sc("s1", controller__mode="B")
     num = numerical_monodromy(s)
-    exact = F.floquet_certificate(s.trajectory_object(), s.controller.gains(), 3, DT,
+    exact = F.floquet_certificate(s.trajectory_object(), s.gains(), 3, DT,
                                   optimize=False)
     assert num.state_names == tuple(f"{v}_{i}" for i in (1, 2, 3) for v in "xyq")
     assert num.horizon == pytest.approx(60.0) and num.control_steps == 3000

@@ -260,7 +260,7 @@ def test_feasibility_summary_prints_the_limits_in_use():
     s = load_scenario("s6")
     c, robot = s.controller, s.robot()
     assert (c.v_min, c.ref_speed_fraction) == (0.005, 0.9)  # the scenario's values
-    rep = check_feasibility(s.trajectory_object(), 20.0, robot=robot, gains=c.gains(), L=c.L,
+    rep = check_feasibility(s.trajectory_object(), 20.0, robot=robot, gains=c.gains(3), L=c.L,
                             v_min=c.v_min, speed_fraction=c.ref_speed_fraction)
     assert (rep.v_min, rep.speed_fraction) == (0.005, 0.9)
     assert rep.speed_limit == pytest.approx(0.9 * robot.v_max)
@@ -417,7 +417,7 @@ def test_report_numbers_come_from_the_runs(report):
     assert f"Worst final values: tracking {sel['tracking_final'].max():.3g} m" in md
     # Appendix B: the eigenvalue printed is the certificate's
     ctrl = replace(load_scenario("s1").controller, mu_bar=-0.6, beta_bar=-0.6)
-    cert = certify_gains(ctrl.gains())
+    cert = certify_gains(ctrl.gains(3))
     assert f"S_G has eigenvalue {cert.S_G_eigenvalues[0]:.2f} < 0" in md
     assert "The certificate says FAIL" in md
 

@@ -291,7 +291,7 @@ def test_controller_spec_gains_and_config():
         "B", 3, WAFFLE_PI, "clip", 0.0)
     assert cfg.dt == pytest.approx(0.01)
     np.testing.assert_array_equal(cfg.gains.heading_gains(3), [1.0, 2.0, 3.0])
-    np.testing.assert_array_equal(spec.gains().cluster_gains(3), np.full(6, 0.5))
+    np.testing.assert_array_equal(spec.gains(3).cluster_gains(3), np.full(6, 0.5))
     with pytest.raises(ScenarioError, match=r"^controller\.k_q:"):
         spec.config(2, BURGER)
     assert load_scenario("pair").controller_config().n == 2

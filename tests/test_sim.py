@@ -272,7 +272,7 @@ def test_indefinite_sync_matrix_diverges(long_runs, name, growth):
 
 def test_indefinite_sync_matrix_is_rejected_by_certify_gains():
     s = sc("s1", controller__mu_bar=-0.6, controller__beta_bar=-0.6)
-    cert = certify_gains(s.controller.gains(), n=3, L=s.controller.L)
+    cert = certify_gains(s.gains(), n=3, L=s.controller.L)
     assert cert.verdict is False
     assert cert.paper_interval_admits_unstable is True
     assert cert.in_paper_interval is True
@@ -685,7 +685,7 @@ def recomputed_signals(r) -> dict[str, np.ndarray]:
     ec = cd[:, POS] - c[:, POS]
     ec[:, [2, 5]] = wrap_angle(ec[:, [2, 5]])
     e = d.r_d[0] - P[..., :2]
-    S = s.controller.gains().sync_matrix(3)
+    S = s.gains().sync_matrix(3)
     delta = np.einsum("ij,tjk->tik", S, e) / 3
     return {
         "tracking": np.sqrt((e ** 2).sum(axis=(1, 2))),

@@ -397,7 +397,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
     doc.h(3, "Appendix B: the gain conditions")
     ia, ib = _find(cs, "s1 β̄=μ̄=−0.6", "A", "indefinite"), _find(cs, "s1 β̄=μ̄=−0.6", "B",
                                                                  "indefinite")
-    cert = certify_gains(cs[ia].spec.controller.gains())
+    cert = certify_gains(cs[ia].spec.gains(), n=cs[ia].spec.robots.count)
     doc.p(f"μ̄ = β̄ = −0.6 lies inside the paper's interval (70), {cert.paper_interval}, but "
           f"S_G has eigenvalue {cert.S_G_eigenvalues[0]:.2f} < 0. The certificate says "
           f"{'FAIL' if not cert.verdict else 'PASS'}; simulated, mode A "

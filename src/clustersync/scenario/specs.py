@@ -455,8 +455,8 @@ class ControllerSpec(_Spec):
         """Control period 1/rate_hz (s)."""
         return 1.0 / self.rate_hz
 
-    def gains(self, n: int = 3) -> Gains:
-        """The controller gains for ``n`` robots.
+    def gains(self, n: int) -> Gains:
+        """The controller gains for ``n`` robots (:meth:`Scenario.gains` passes the count).
 
         Parameters
         ----------
@@ -653,8 +653,19 @@ class RosSpec(_Spec):
         Returns
         -------
         tuple of str
+            ``ros.namespaces`` when given, else ``robot1`` … ``robot<n>`` (any n).
+
+        Raises
+        ------
+        ScenarioError
+            ``ros.namespaces`` is given with a length other than ``n``.
         """
-        return self.namespaces or tuple(f"robot{i + 1}" for i in range(n))
+        if self.namespaces is None:
+            return tuple(f"robot{i + 1}" for i in range(n))
+        if len(self.namespaces) != n:
+            raise ScenarioError(f"expected {n} namespaces (robots.count), got "
+                                f"{len(self.namespaces)}", "ros.namespaces")
+        return self.namespaces
 
 
 @dataclass(frozen=True)
@@ -1020,6 +1031,15 @@ class Scenario(_Spec):
             n > 3 or dfn == "frame")
         base = self.trajectory.build(n, dfn if shape_given else None)
         return self.formation.build(base, n, shape_given)
+
+    def gains(self) -> Gains:
+        """The controller gains for ``robots.count`` robots (S_G as the coupling builds it).
+
+        Returns
+        -------
+        Gains
+        """
+        return self.controller.gains(self.robots.count)
 
     @property
     def definition(self) -> str:
