@@ -4,6 +4,12 @@ Every function takes a :class:`~clustersync.results.SimulationResult` (recorded)
 :class:`matplotlib.figure.Figure` objects; :func:`save_figures` writes them as PNG/SVG/PDF.
 θ_c in the cluster plots is the spec's clockwise-from-+y angle (§2.3); robot headings are
 REP-103 (counter-clockwise from +x). Angles are plotted in radians.
+
+Any robot count: each robot keeps one colour in every figure and video
+(:mod:`clustersync.robotstyle`), the formation polygon joins the robots around their
+centroid, and above :data:`~clustersync.robotstyle.SUMMARY_ABOVE` robots the per-robot
+panels show the maximum and median of |x| over the robots and the worst robot, named in
+the legend, instead of one curve per robot.
 """
 
 from __future__ import annotations
@@ -16,12 +22,25 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .errors import RangeError
-from .kinematics import POSITION_INDEX, cluster_inverse
+from .kinematics import POSITION_INDEX, cluster_inverse, cluster_names
+from .robotstyle import (
+    ROBOT_COLORS,
+    closed_outline,
+    outline_order,
+    robot_color,
+    robot_marker,
+    robot_summary,
+    summarised,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from .results import SimulationResult
 
-ROBOT_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
+__all__ = ["FIGURE_KINDS", "ROBOT_COLORS", "error_norms", "figures", "formation_positions",
+           "kick_displacements", "overlay_title", "plot_cluster_errors", "plot_gain_map",
+           "plot_orientation_errors", "plot_overlay", "plot_paths", "plot_sync_errors",
+           "plot_tracking_errors", "plot_velocities", "plot_wheel_speeds", "save_figures"]
+
 FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_errors",
                 "sync_errors", "velocities", "wheel_speeds")
 
@@ -38,9 +57,43 @@ def _figure(rows: int = 1, cols: int = 1, size=(7.0, 4.2), sharex: bool = True):
     return fig, axes
 
 
-def _outline(ax, pts: np.ndarray, **kw) -> None:
-    closed = np.vstack([pts, pts[:1]])
+def formation_positions(result: SimulationResult, run: int = 0) -> np.ndarray:
+    """The desired robot positions of a run: the exact IK of the recorded c_d.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+        Run index.
+
+    Returns
+    -------
+    ndarray, shape (T, n, 2)
+        Positions (m), in the scenario's cluster definition (``triangle``, ``pair`` or
+        ``frame``).
+    """
+    _check(result, run)
+    s = result.scenarios[run]
+    return cluster_inverse(result.diagnostics.c_d[run], definition=s.definition,
+                           signed_beta=s.controller.signed_beta)[..., :2]
+
+
+def _outline(ax, pts: np.ndarray, order: np.ndarray, **kw) -> None:
+    closed = closed_outline(pts, order)
     ax.plot(closed[:, 0], closed[:, 1], **kw)
+
+
+def _label_robots(ax, xy: np.ndarray, **kw) -> list:
+    """Robot numbers beside positions ``xy`` (n, 2), pushed away from their centroid."""
+    rel = xy - xy.mean(axis=0)
+    norm = np.hypot(rel[:, 0], rel[:, 1])
+    u = rel / np.where(norm > 1e-9, norm, 1.0)[:, None]
+    u[norm <= 1e-9] = (0.0, 1.0)
+    return [ax.annotate(str(i + 1), xy=tuple(xy[i]), xytext=(9 * u[i, 0], 9 * u[i, 1]),
+                        textcoords="offset points", ha="center", va="center",
+                        color=robot_color(i), gid="robot_label", **kw)
+            for i in range(len(xy))]
 
 
 def kick_displacements(result: SimulationResult, run: int = 0
@@ -81,8 +134,12 @@ def kick_displacements(result: SimulationResult, run: int = 0
 def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> Figure:
     """Top view: robot paths, desired paths, the formation every ``every`` s and the kicks.
 
-    A kick is drawn as an arrow from the robot's position before it to the one after,
-    labelled with its time.
+    The formation polygon (actual: dark, solid, gid ``formation_actual``; desired: grey,
+    dashed, gid ``formation_desired``) joins the robots in the order of the desired
+    formation around its centroid (:func:`~clustersync.robotstyle.outline_order`). Above
+    six robots the robots are numbered at their final positions instead of listed in the
+    legend. A kick is drawn as an arrow from the robot's position before it to the one
+    after, labelled with its time.
 
     Parameters
     ----------
@@ -99,35 +156,46 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
     """
     _check(result, run)
     P = result.poses[run]
-    D = result.diagnostics
     n = result.n_robots
+    many = summarised(n)
     fig, ax = _figure(size=(6.4, 6.0))
     ax = ax[0, 0]
-    cd = D.c_d[run]
-    desired = cluster_inverse(cd)[..., :2]  # (T, n, 2)
+    cd = result.diagnostics.c_d[run]
+    desired = formation_positions(result, run)  # (T, n, 2)
     for i in range(n):
-        col = ROBOT_COLORS[i]
+        col = robot_color(i)
         ax.plot(desired[:, i, 0], desired[:, i, 1], "--", color=col, lw=0.9, alpha=0.6)
-        ax.plot(P[:, i, 0], P[:, i, 1], "-", color=col, lw=1.4, label=f"robot {i + 1}")
-        ax.plot(P[0, i, 0], P[0, i, 1], "o", color=col, ms=5, mfc="white")
+        ax.plot(P[:, i, 0], P[:, i, 1], "-", color=col, lw=1.4 if n <= 10 else 1.1,
+                label=None if many else f"robot {i + 1}", gid=f"path_{i + 1}")
+        ax.plot(P[0, i, 0], P[0, i, 1], robot_marker(i), color=col, ms=5 if n <= 10 else 4,
+                mfc="white")
     ax.plot(cd[:, 0], cd[:, 1], ":", color="0.4", lw=1.0, label="desired centroid")
     step = max(1, round(every / result.dt))
     for k in range(0, len(result.t), step):
-        _outline(ax, P[k, :, :2], color="0.2", lw=0.8, alpha=0.7)
-        _outline(ax, desired[k], color="0.5", lw=0.8, ls="--", alpha=0.7)
+        order = outline_order(desired[k])
+        _outline(ax, P[k, :, :2], order, color="0.2", lw=0.8, alpha=0.7,
+                 gid="formation_actual")
+        _outline(ax, desired[k], order, color="0.5", lw=0.8, ls="--", alpha=0.7,
+                 gid="formation_desired")
     # final headings as arrows
     for i in range(n):
         x, y, q = P[-1, i]
         ax.annotate("", xy=(x + 0.12 * np.cos(q), y + 0.12 * np.sin(q)), xytext=(x, y),
-                    arrowprops={"arrowstyle": "->", "color": ROBOT_COLORS[i], "lw": 1.5})
+                    arrowprops={"arrowstyle": "->", "color": robot_color(i), "lw": 1.5})
+    if many:
+        _label_robots(ax, P[-1, :, :2], fontsize=7, fontweight="bold")
     for t_kick, i, before, after in kick_displacements(result, run):
-        ax.plot(*before, "x", color=ROBOT_COLORS[i], ms=6, mew=1.5)
+        col = robot_color(i)
+        ax.plot(*before, "x", color=col, ms=6, mew=1.5)
         ax.annotate(f"kick t = {t_kick:g} s", xy=tuple(after), xytext=tuple(before),
-                    fontsize=8, color=ROBOT_COLORS[i], ha="right", va="top", gid="kick",
+                    fontsize=8, color=col, ha="right", va="top", gid="kick",
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none",
                           "alpha": 0.85},
-                    arrowprops={"arrowstyle": "-|>", "color": ROBOT_COLORS[i], "lw": 1.5,
+                    arrowprops={"arrowstyle": "-|>", "color": col, "lw": 1.5,
                                 "shrinkA": 0, "shrinkB": 0})
+    if many:
+        ax.plot([], [], "-", color="0.3", lw=1.4, label=f"{n} robot paths (numbered at the end)")
+        ax.plot([], [], "--", color="0.3", lw=0.9, alpha=0.6, label="desired paths")
     ax.plot([], [], "-", color="0.2", lw=0.8, label="formation (actual)")
     ax.plot([], [], "--", color="0.5", lw=0.8, label="formation (desired)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -135,7 +203,11 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
     ax.set_ylabel("y (m)")
     ax.set_title(f"{result.scenarios[run].name}: paths (formation every {every:g} s)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    if many:  # outside: inside, any corner of a large formation's view covers a robot
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=3,
+                   fontsize=7, frameon=False)
+    else:
+        ax.legend(fontsize=8, loc="best", ncol=2 if n > 4 else 1)
     return fig
 
 
@@ -157,10 +229,46 @@ def _disturbance_marks(result: SimulationResult, run: int, axes) -> None:
                 ax.axvspan(d.start, d.end, color="0.85", alpha=0.5, lw=0)
 
 
+def _robot_panel(ax, t: np.ndarray, values: np.ndarray, symbol: str, unit: str,
+                 worst_word: str = "worst") -> bool:
+    """One curve per robot, or past six robots the summary; returns whether summarised.
+
+    The summary draws max_i |x_i| (gid ``summary_max``), the worst robot's |x_i| in its
+    colour (``summary_worst``, labelled ``"<worst_word>: robot k"``) and median_i |x_i|
+    (``summary_median``).
+    """
+    n = values.shape[1]
+    if not summarised(n):
+        for i in range(n):
+            ax.plot(t, values[:, i], color=robot_color(i), lw=1.2, label=f"robot {i + 1}")
+        ax.set_ylabel(f"{symbol} ({unit})")
+        return False
+    s = robot_summary(t, values)
+    w = s["worst"]
+    # the band 0 … max holds every robot; it also pins the axis at 0 (a sticky edge)
+    ax.fill_between(t, 0.0, s["max"], color="0.9", lw=0)
+    ax.plot(t, s["max"], color="0.15", lw=1.0, label=f"max over {n} robots", gid="summary_max")
+    ax.plot(t, s["worst_curve"], color=robot_color(w), lw=1.6, alpha=0.9,
+            label=f"{worst_word}: robot {w + 1}", gid="summary_worst")
+    ax.plot(t, s["median"], color="0.45", lw=1.0, ls="--", label="median",
+            gid="summary_median")
+    ax.set_ylabel(f"|{symbol}| ({unit})")
+    ax.legend(fontsize=7, loc="upper right")
+    return True
+
+
 def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
-    """Cluster errors e_c = c_d − c vs time: centroid, θ_c, shape distances, shape angle.
+    """Cluster errors e_c = c_d − c vs time: centroid, θ_c and the shape.
 
     θ_c is measured clockwise from +y (spec §2.3); its error is wrapped to (−π, π].
+    The shape panels follow the scenario's cluster definition:
+
+    * ``triangle``: e_p, e_q (m) and e_βc (rad);
+    * ``pair``: e_d (m);
+    * ``frame`` (any n, and n = 3 with ``definition = "frame"``): the norm ‖e_s‖ of the
+      2n − 3 shape errors with e_d1 (m), and each robot's place error in the cluster frame,
+      ‖(e_ai, e_bi)‖ (m; robot 1's is |e_d1|, robot n's follows from the others since the
+      local coordinates sum to zero), one curve per robot or, past six robots, the summary.
 
     Parameters
     ----------
@@ -173,6 +281,8 @@ def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
     """
     _check(result, run)
     n = result.n_robots
+    definition = result.scenarios[run].definition
+    names = cluster_names(n, definition)
     e = result.diagnostics.e_c[run]
     t = result.t
     fig, ax = _figure(2, 2, size=(8.0, 5.0))
@@ -182,40 +292,56 @@ def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
     ax[0, 0].set_ylabel("centroid error (m)")
     ax[0, 1].plot(t, e[:, 2], color="C2", label=r"$e_{\theta_c}$")
     ax[0, 1].set_ylabel(r"$e_{\theta_c}$ (rad)")
-    if n == 3:
-        ax[1, 0].plot(t, e[:, 6], label="$e_p$")
-        ax[1, 0].plot(t, e[:, 7], label="$e_q$")
-        ax[1, 1].plot(t, e[:, 8], color="C3", label=r"$e_{\beta_c}$")
+    summary = False
+    if definition == "triangle":
+        ax[1, 0].plot(t, e[:, names.index("p")], label="$e_p$")
+        ax[1, 0].plot(t, e[:, names.index("q")], label="$e_q$")
+        ax[1, 1].plot(t, e[:, names.index("beta_c")], color="C3", label=r"$e_{\beta_c}$")
         ax[1, 1].set_ylabel(r"shape angle error $e_{\beta_c}$ (rad)")
-    else:
-        ax[1, 0].plot(t, e[:, 5], label="$e_d$")
+    elif definition == "pair":
+        ax[1, 0].plot(t, e[:, names.index("d")], label="$e_d$")
         ax[1, 1].set_visible(False)
+    else:
+        es = e[:, 3 + n:]  # (T, 2n − 3): d_1, a_2, b_2, …
+        ax[1, 0].plot(t, np.linalg.norm(es, axis=-1), color="C3",
+                      label=rf"$\|e_s\|$ ({es.shape[1]} shape errors)")
+        ax[1, 0].plot(t, es[:, 0], color="C4", lw=1.0, label="$e_{d_1}$")
+        local = np.zeros((len(t), n, 2))
+        local[:, 0, 1] = es[:, 0]
+        local[:, 1:n - 1] = es[:, 1:].reshape(len(t), n - 2, 2)
+        local[:, n - 1] = -local[:, :n - 1].sum(axis=1)
+        summary = _robot_panel(ax[1, 1], t, np.linalg.norm(local, axis=-1),
+                               r"$\|(e_{a_i}, e_{b_i})\|$", "m")
+        ax[1, 1].set_ylabel("place error in the cluster frame (m)")
     ax[1, 0].set_ylabel("shape error (m)")
     for a in ax.ravel():
-        if a.get_visible():
-            a.legend(fontsize=8)
+        if a.get_visible() and not (summary and a is ax[1, 1]):
+            a.legend(fontsize=8, ncol=3 if a is ax[1, 1] and n > 3 else 1)
     _time_axes(ax)
     _disturbance_marks(result, run, ax)
     fig.suptitle(f"{result.scenarios[run].name}: cluster errors")
     return fig
 
 
-def _per_robot(result: SimulationResult, run: int, arrays, ylabels, title) -> Figure:
+def _per_robot(result: SimulationResult, run: int, arrays, symbols, unit, title,
+               worst_word: str = "worst") -> tuple[Figure, bool]:
     t = result.t
+    n = result.n_robots
     fig, ax = _figure(len(arrays), 1, size=(7.0, 2.2 * len(arrays) + 0.6))
-    for r, (arr, lab) in enumerate(zip(arrays, ylabels, strict=True)):
-        for i in range(result.n_robots):
-            ax[r, 0].plot(t, arr[:, i], color=ROBOT_COLORS[i], lw=1.2, label=f"robot {i + 1}")
-        ax[r, 0].set_ylabel(lab)
-    ax[0, 0].legend(fontsize=8, ncol=3)
+    summary = False
+    for r, (arr, sym) in enumerate(zip(arrays, symbols, strict=True)):
+        summary = _robot_panel(ax[r, 0], t, arr, sym, unit[r], worst_word)
+    if not summary:
+        ax[0, 0].legend(fontsize=8, ncol=3)
     _time_axes(ax)
     _disturbance_marks(result, run, ax)
-    fig.suptitle(f"{result.scenarios[run].name}: {title}")
-    return fig
+    how = f" ({n} robots)" if summary else ""
+    fig.suptitle(f"{result.scenarios[run].name}: {title}{how}")
+    return fig, summary
 
 
 def plot_tracking_errors(result: SimulationResult, run: int = 0) -> Figure:
-    """Robot tracking errors e_xi, e_yi vs time.
+    """Robot tracking errors e_xi, e_yi vs time (summarised past six robots).
 
     Parameters
     ----------
@@ -228,12 +354,12 @@ def plot_tracking_errors(result: SimulationResult, run: int = 0) -> Figure:
     """
     _check(result, run)
     e = result.diagnostics.e[run]
-    return _per_robot(result, run, [e[..., 0], e[..., 1]], ["$e_{x_i}$ (m)", "$e_{y_i}$ (m)"],
-                      "tracking errors")
+    return _per_robot(result, run, [e[..., 0], e[..., 1]], ["$e_{x_i}$", "$e_{y_i}$"],
+                      ["m", "m"], "tracking errors")[0]
 
 
 def plot_orientation_errors(result: SimulationResult, run: int = 0) -> Figure:
-    """Heading errors e_qi = wrap(q_id − q_i) vs time.
+    """Heading errors e_qi = wrap(q_id − q_i) vs time (summarised past six robots).
 
     Parameters
     ----------
@@ -245,12 +371,12 @@ def plot_orientation_errors(result: SimulationResult, run: int = 0) -> Figure:
     Figure
     """
     _check(result, run)
-    return _per_robot(result, run, [result.diagnostics.e_q[run]], ["$e_{q_i}$ (rad)"],
-                      "orientation errors")
+    return _per_robot(result, run, [result.diagnostics.e_q[run]], ["$e_{q_i}$"], ["rad"],
+                      "orientation errors")[0]
 
 
 def plot_sync_errors(result: SimulationResult, run: int = 0) -> Figure:
-    """Synchronization errors Δx_i, Δy_i = (S_G e / n) vs time.
+    """Synchronization errors Δx_i, Δy_i = (S_G e / n) vs time (summarised past six robots).
 
     Parameters
     ----------
@@ -263,12 +389,20 @@ def plot_sync_errors(result: SimulationResult, run: int = 0) -> Figure:
     """
     _check(result, run)
     d = result.diagnostics.delta[run]
-    return _per_robot(result, run, [d[..., 0], d[..., 1]],
-                      [r"$\Delta x_i$ (m)", r"$\Delta y_i$ (m)"], "synchronization errors")
+    return _per_robot(result, run, [d[..., 0], d[..., 1]], [r"$\Delta x_i$", r"$\Delta y_i$"],
+                      ["m", "m"], "synchronization errors")[0]
+
+
+def _limit_lines(fig: Figure, summary: bool, limits, text: str, **kw) -> None:
+    """±limit lines on each panel (only +limit on the summary panels, which show |x|)."""
+    for ax, lim in zip(fig.axes, limits, strict=True):
+        for sgn in (1,) if summary else (1, -1):
+            ax.axhline(sgn * lim, color="k", ls="--", lw=0.8, **kw)
+        ax.text(0.99, 0.02, text.format(lim), transform=ax.transAxes, ha="right", fontsize=7)
 
 
 def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
-    """Commanded v_i and ω_i with the robot's limits.
+    """Commanded v_i and ω_i with the robot's limits (summarised past six robots).
 
     Parameters
     ----------
@@ -281,13 +415,10 @@ def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
     """
     _check(result, run)
     D = result.diagnostics
-    fig = _per_robot(result, run, [D.v[run], D.omega[run]], ["$v_i$ (m/s)", r"$\omega_i$ (rad/s)"],
-                     "velocity commands")
+    fig, summary = _per_robot(result, run, [D.v[run], D.omega[run]], ["$v_i$", r"$\omega_i$"],
+                              ["m/s", "rad/s"], "velocity commands", worst_word="largest")
     robot = result.scenarios[run].robot()
-    for ax, lim in zip(fig.axes, (robot.v_max, robot.omega_max), strict=True):
-        for sgn in (1, -1):
-            ax.axhline(sgn * lim, color="k", ls="--", lw=0.8)
-        ax.text(0.99, 0.02, f"limit ±{lim:g}", transform=ax.transAxes, ha="right", fontsize=7)
+    _limit_lines(fig, summary, (robot.v_max, robot.omega_max), "limit ±{:g}")
     return fig
 
 
@@ -305,19 +436,16 @@ def plot_wheel_speeds(result: SimulationResult, run: int = 0) -> Figure:
     Returns
     -------
     Figure
-        Two panels (right, left wheel), rad/s, one curve per robot, dashed limit lines.
+        Two panels (right, left wheel), rad/s, one curve per robot (past six robots: the
+        max and median of |ω| and the robot with the largest ∫|ω| dt), dashed limit lines.
     """
     _check(result, run)
     W = result.diagnostics.wheels[run]  # (T, n, 2): (ω_R, ω_L) of the sent commands
-    fig = _per_robot(result, run, [W[..., 0], W[..., 1]],
-                     [r"$\omega_{R,i}$ (rad/s)", r"$\omega_{L,i}$ (rad/s)"],
-                     "wheel speeds (commanded)")
+    fig, summary = _per_robot(result, run, [W[..., 0], W[..., 1]],
+                              [r"$\omega_{R,i}$", r"$\omega_{L,i}$"], ["rad/s", "rad/s"],
+                              "wheel speeds (commanded)", worst_word="largest")
     lim = result.scenarios[run].robot().wheel_speed_max
-    for ax in fig.axes:
-        for sgn in (1, -1):
-            ax.axhline(sgn * lim, color="k", ls="--", lw=0.8, gid="wheel_speed_limit")
-        ax.text(0.99, 0.02, f"limit ±{lim:.3g} rad/s", transform=ax.transAxes, ha="right",
-                fontsize=7)
+    _limit_lines(fig, summary, (lim, lim), "limit ±{:.3g} rad/s", gid="wheel_speed_limit")
     return fig
 
 

@@ -7,6 +7,7 @@ imported through :mod:`clustersync.physics`, which sets up headless rendering fi
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import sys
@@ -18,9 +19,9 @@ from matplotlib.figure import Figure
 
 from .angles import yaw_to_quaternion
 from .errors import ClusterSyncError
-from .kinematics import cluster_inverse
 from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
-from .plotting import ROBOT_COLORS, _check
+from .plotting import _check, formation_positions
+from .robotstyle import closed_outline, outline_order, robot_color, robot_rgb, summarised
 
 if TYPE_CHECKING:  # pragma: no cover
     from .results import SimulationResult
@@ -50,13 +51,30 @@ def _add_line(scene, a, b, rgba, width=2.0) -> None:
     scene.ngeom += 1
 
 
+def _paint_robots(model, n: int) -> None:
+    """Give each robot's chassis and desired-position disc its figure colour (visual only)."""
+    for i in range(n):
+        r, g, b = robot_rgb(i)
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"chassis{i + 1}")
+        if gid >= 0:
+            model.geom_rgba[gid] = (r, g, b, 1.0)
+        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"desired{i + 1}")
+        if bid >= 0:
+            for k in range(model.body_geomadr[bid], model.body_geomadr[bid]
+                           + model.body_geomnum[bid]):
+                model.geom_rgba[k] = (r, g, b, model.geom_rgba[k][3])
+
+
 def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
-                  size: int = 480):
+                  size: int = 480, tail: float = 10.0):
     """Top-view frames of a run rendered by MuJoCo (a generator of (size, size, 3) uint8).
 
-    The robots are posed from the recorded true poses at each frame's control instant;
-    translucent discs mark the desired formation (exact IK of c_d), lines join the
-    actual (dark) and desired (grey) formation.
+    The robots (any number) are posed from the recorded true poses at each frame's control
+    instant, each chassis in its figure colour (:mod:`clustersync.robotstyle`); translucent
+    discs mark the desired formation (exact IK of c_d in the scenario's cluster
+    definition), the formation polygon joins the actual (dark) and desired (grey) robots
+    in the desired formation's order around its centroid, and a trail in each robot's
+    colour shows its last ``tail`` seconds.
 
     Parameters
     ----------
@@ -69,6 +87,8 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
         Simulated seconds per video second.
     size : int
         Frame width and height (pixels).
+    tail : float
+        Length of each robot's trail (s); 0 draws none.
 
     Yields
     ------
@@ -76,20 +96,26 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     """
     from PIL import Image, ImageDraw
 
-    from .kinematics import cluster_inverse
     from .results import check_run
 
     check_run(result, run, needs="videos")
     s = result.scenarios[run]
     robot = s.robot()
     P = result.poses[run]
-    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
+    desired = formation_positions(result, run)
+    order = outline_order(desired)
     world = PhysicsWorld(robot, P[0], s.physics, markers=True)
     m, d = world.model, world.data
+    _paint_robots(m, world.n)
     cam = _top_camera(np.concatenate([P[..., :2].reshape(-1, 2), desired.reshape(-1, 2)]))
     step = max(1, round(speedup / fps / result.dt))
+    trail_step = max(1, round(0.25 / result.dt))  # one trail segment per 0.25 s
+    tail_steps = int(tail / result.dt)
     z = robot.wheel_radius
-    with mujoco.Renderer(m, size, size) as renderer:
+    n = world.n
+    # every line of a frame fits: outlines, trails, on top of the model's own geoms
+    max_geom = m.ngeom + 2 * (n + 1) + n * (tail_steps // trail_step + 2) + 16
+    with mujoco.Renderer(m, size, size, max_geom=max(10000, max_geom)) as renderer:
         for k in range(0, len(result.t), step):
             for i in range(world.n):
                 a = world.qadr[i]
@@ -99,15 +125,19 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
                 d.mocap_pos[world.mocap[i]] = (desired[k, i, 0], desired[k, i, 1], 0.001)
             mujoco.mj_forward(m, d)
             renderer.update_scene(d, camera=cam)
-            n = world.n
-            for i in range(n):
-                j = (i + 1) % n
-                _add_line(renderer.scene, (*P[k, i, :2], 0.21), (*P[k, j, :2], 0.21),
+            a = closed_outline(P[k, :, :2], order[k])
+            b = closed_outline(desired[k], order[k])
+            for v in range(n if n > 2 else 1):
+                _add_line(renderer.scene, (*a[v], 0.21), (*a[v + 1], 0.21),
                           (0.2, 0.2, 0.2, 1.0))
-                _add_line(renderer.scene, (*desired[k, i], 0.2), (*desired[k, j], 0.2),
+                _add_line(renderer.scene, (*b[v], 0.2), (*b[v + 1], 0.2),
                           (0.5, 0.5, 0.5, 1.0))
-                if n == 2:
-                    break
+            ks = np.arange(k, max(-1, k - tail_steps - 1), -trail_step)[::-1]
+            for i in range(n):
+                rgba = (*robot_rgb(i), 1.0)
+                for k0, k1 in itertools.pairwise(ks):
+                    _add_line(renderer.scene, (*P[k0, i, :2], 0.005), (*P[k1, i, :2], 0.005),
+                              rgba, width=1.5)
             img = Image.fromarray(renderer.render())
             ImageDraw.Draw(img).text((8, 6), f"{s.name} (MuJoCo)  t = {result.t[k]:6.1f} s",
                                      fill=(0, 0, 0))
@@ -208,7 +238,12 @@ def _show_progress(progress: bool | None) -> bool:
 def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
             speedup: float = 10.0, tail: float = 20.0, *,
             progress: bool | None = None) -> Path:
-    """Top-view animation: robots as triangles, actual and desired formation outlines.
+    """Top-view animation: robots as triangles, actual and desired formation polygons.
+
+    Any number of robots: each keeps its figure colour (:mod:`clustersync.robotstyle`) for
+    its body and trail; the polygons join the robots in the desired formation's order
+    around its centroid (actual dark, desired grey dashed); above six robots each robot's
+    number moves with it.
 
     Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
     The static part (axes, grid, labels) is drawn once; each frame restores it and redraws
@@ -241,7 +276,8 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
 
     _check(result, run)
     P = result.poses[run]
-    desired = cluster_inverse(result.diagnostics.c_d[run])[..., :2]
+    desired = formation_positions(result, run)
+    order = outline_order(desired)
     n = result.n_robots
     fig = Figure(figsize=(5.0, 5.0), layout="constrained")
     canvas = FigureCanvasAgg(fig)
@@ -258,18 +294,24 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
     moving = dict(animated=True)  # left out of the background, drawn per frame
     actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
     desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
-    trails = [ax.plot([], [], "-", color=ROBOT_COLORS[i], lw=1.0, **moving)[0]
+    trails = [ax.plot([], [], "-", color=robot_color(i), lw=1.0, **moving)[0]
               for i in range(n)]
-    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=ROBOT_COLORS[i], **moving)[0]
+    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=robot_color(i), **moving)[0]
               for i in range(n)]
-    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, **moving)
-    artists = [*trails, actual_line, desired_line, *bodies, label]
+    numbers = [ax.text(0, 0, str(i + 1), color=robot_color(i), fontsize=7, fontweight="bold",
+                       ha="center", va="center", **moving)
+               for i in range(n)] if summarised(n) else []
+    # the name (static) and the time (per frame) above the axes, clear of every robot
+    ax.set_title(result.scenarios[run].name, loc="left", fontsize=9)
+    label = ax.annotate("", xy=(1.0, 1.0), xycoords="axes fraction", xytext=(0, 6),
+                        textcoords="offset points", ha="right", va="baseline", fontsize=9,
+                        **moving)
+    artists = [*trails, actual_line, desired_line, *bodies, *numbers, label]
     frame_dt = speedup / fps
     step = max(1, round(frame_dt / result.dt))
     frames = range(0, len(result.t), step)
     tail_steps = int(tail / result.dt)
     size = 0.06
-    name = result.scenarios[run].name
 
     canvas.draw()  # lays out once and renders the static background
     fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
@@ -285,11 +327,16 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
             bodies[i].set_xy(pts)
             k0 = max(0, k - tail_steps)
             trails[i].set_data(P[k0:k + 1, i, 0], P[k0:k + 1, i, 1])
-        a = np.vstack([P[k, :, :2], P[k, :1, :2]])
-        d = np.vstack([desired[k], desired[k, :1]])
+        if numbers:  # beside each body, away from the formation's centroid
+            rel = P[k, :, :2] - P[k, :, :2].mean(axis=0)
+            u = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)[:, None]
+            for i, txt in enumerate(numbers):
+                txt.set_position(P[k, i, :2] + 3.5 * size * u[i])
+        a = closed_outline(P[k, :, :2], order[k])
+        d = closed_outline(desired[k], order[k])
         actual_line.set_data(a[:, 0], a[:, 1])
         desired_line.set_data(d[:, 0], d[:, 1])
-        label.set_text(f"{name}  t = {result.t[k]:6.1f} s")
+        label.set_text(f"t = {result.t[k]:6.1f} s")
         canvas.restore_region(background)
         for art in artists:
             ax.draw_artist(art)
