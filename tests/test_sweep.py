@@ -580,11 +580,21 @@ def test_varied_seed_is_refused_in_favour_of_seeds(tmp_path):
                          '[grid]\nseed = [1, 2]\n'))
 
 
-def test_robot_count_can_be_varied(tmp_path):
-    with_overrides(load_scenario("s1"), {"robots.count": 2})  # a valid scenario
+def test_robot_count_can_be_varied(tmp_path, monkeypatch):
+    # a pair and a triangle: two engine batches in one chunk, each row its direct run
+    # (tests/test_sweep_n.py sweeps larger formations, their parameters and S_G)
     spec = load_sweep(write(tmp_path, TINY + '[grid]\n"robots.count" = [2, 3]\n'))
+    calls = _spy_simulate(monkeypatch)
     cols = run_chunk(spec, 0)
+    monkeypatch.undo()
     assert cols["robots.count"] == [2, 3]
+    assert sorted({s.robots.count for s in batch} for batch, _ in calls) == [{2}, {3}]
+    for j, n in enumerate((2, 3)):
+        s = with_overrides(load_scenario("s1"), {"duration": 3.0, "robots.count": n})
+        (direct,) = simulate(s, record=False).metrics
+        bad = [k for k in metric_names() if not _same(direct[k], cols[k][j])]
+        assert not bad, (n, bad)
+    assert cols["tracking_iae"][0] != cols["tracking_iae"][1]
 
 
 def test_initial_poses_can_be_varied(tmp_path):

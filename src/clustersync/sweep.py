@@ -91,6 +91,10 @@ class SweepSpec:
         to it).
     json_fields : tuple of str
         Fields with list or table values, stored as JSON text in the results.
+    notes : tuple of str
+        Warnings found while validating: a varied field whose values give identical runs of
+        the base scenario (e.g. a coupling weight without ``controller.coupling.kind =
+        "graph"``); :func:`describe` prints them.
     """
 
     name: str
@@ -103,6 +107,7 @@ class SweepSpec:
     distributions: tuple[str, ...]
     text: str
     json_fields: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
     @property
     def n_runs(self) -> int:
@@ -205,7 +210,7 @@ def _materialize(base: Scenario, paths: Iterable[str] = ()) -> dict[str, Any]:
 
 
 def _apply(base: Scenario, data: dict[str, Any], over: Mapping[str, Any], seed: int | None,
-           tag: str) -> Scenario:
+           tag: str, what: str = "sweep") -> Scenario:
     from .scenario import scenario_from_dict
     from .scenario.overrides import _set_path
 
@@ -218,10 +223,31 @@ def _apply(base: Scenario, data: dict[str, Any], over: Mapping[str, Any], seed: 
             d["seed"] = seed
         return scenario_from_dict(d)
     except ScenarioError as exc:
-        near = [p for p in over if exc.field and (p == exc.field or p.startswith(exc.field + ".")
-                                                  or exc.field.startswith(p + "."))]
-        where = (f"sweep value {near[0]} = {over[near[0]]!r}" if near else "sweep overrides")
-        raise SweepError(exc.detail, exc.field, where) from None
+        raise _blame(exc, over, what) from None
+
+
+def _blame(exc: ScenarioError, over: Mapping[str, Any], what: str) -> SweepError:
+    """The error of a scenario built from a valid base and the overrides ``over``, named by
+    the varied field that caused it and its value.
+
+    One override: it is the cause, whatever field of the scenario it made invalid (a
+    ``formation.radius`` that brings robots too close fails on ``formation.shape``). Several
+    (a sweep point, each value valid alone): the override at or around the failing field,
+    else one in the same section, else the scenario's field; the source names the point.
+    """
+    f = exc.field
+    near = [p for p in over if f and (p == f or p.startswith(f + ".") or f.startswith(p + "."))]
+    near = near or [p for p in over if f and p.split(".", 1)[0] == f.split(".", 1)[0]]
+    if len(over) == 1:
+        (path, value), = over.items()
+        detail = exc.detail if near or not f else f"makes {f} invalid: {exc.detail}"
+        return SweepError(detail, path, f"{what} value {path} = {value!r}")
+    if not over:
+        return SweepError(exc.detail, f, what)
+    point = ", ".join(f"{p} = {v!r}" for p, v in over.items())
+    field = near[0] if near else f
+    detail = exc.detail if field == f or not f else f"makes {f} invalid: {exc.detail}"
+    return SweepError(detail, field, f"{what} point {point}")
 
 
 def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | None = None
@@ -273,7 +299,8 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     over = data.get("overrides", {})
     if not isinstance(over, dict):
         raise _err("overrides", "expected a table of dotted paths", source)
-    base = _apply(base, _materialize(base), _flatten(over), None, base.name) if over else base
+    if over:
+        base = _apply(base, _materialize(base), _flatten(over), None, base.name, "overrides")
     grid = data.get("grid", {})
     rand = dict(data.get("random", {}))
     if not isinstance(grid, dict) or not isinstance(rand, dict):
@@ -306,16 +333,11 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     g = np.random.default_rng(rseed)
     draws = {f: s(g, samples) for f, s in samplers.items()}
     fields = tuple(axes) + tuple(draws)
-    data0 = _materialize(base, fields)
-    for f, values in {**axes, **draws}.items():
-        for key in dict.fromkeys(json.dumps(v) for v in values):  # each distinct value once
-            _apply(base, data0, {f: json.loads(key)}, None, base.name)
     grid_points = list(itertools.product(*axes.values())) if axes else [()]
     rand_points = list(zip(*draws.values(), strict=True)) if draws else [()]
     points = tuple(gp + rp for gp in grid_points for rp in rand_points)
-    if len(fields) > 1:
-        for p in points:
-            _apply(base, data0, dict(zip(fields, p, strict=True)), None, base.name)
+    built = _check_points(base, fields, {**axes, **draws}, points)
+    notes = tuple(_no_effect_notes(base, built))
     json_fields = tuple(f for i, f in enumerate(fields)
                         if any(isinstance(p[i], (list, dict)) for p in points))
     summary = data.get("summary", {})
@@ -352,7 +374,87 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
                         "chunk_size": chunk, "clustersync": __version__}, sort_keys=True,
                        default=str)
     return SweepSpec(name, base, fields, points, seeds, chunk, heat, tuple(dists), canon,
-                     json_fields)
+                     json_fields, notes)
+
+
+def _check_points(base: Scenario, fields: tuple[str, ...], values: Mapping[str, list],
+                  points: tuple[tuple[Any, ...], ...]) -> dict[str, list[Scenario]]:
+    """Validate every distinct value alone on the base (fast, precise errors), then every
+    point; return the base with each valid value of each field, for the notes.
+
+    A value that fails alone is an error at once when it is the only field. With several
+    fields it may need the others (``robots.count = 6`` with six ``formation.positions``):
+    the first point holding it is checked at once (its error, if any, names the point),
+    and the value is accepted when every point holding it is valid.
+    """
+    data0 = _materialize(base, fields)
+    built: dict[str, list[Scenario]] = {}
+    alone_bad: list[tuple[int, Any, SweepError]] = []
+    for i, (f, vals) in enumerate(values.items()):
+        for key in dict.fromkeys(json.dumps(v) for v in vals):  # each distinct value once
+            try:
+                built.setdefault(f, []).append(_apply(base, data0, {f: json.loads(key)}, None,
+                                                      base.name))
+            except SweepError as exc:
+                if len(fields) == 1:
+                    raise
+                alone_bad.append((i, json.loads(key), exc))
+    for i, v, alone in alone_bad:
+        p = next(p for p in points if json.dumps(p[i]) == json.dumps(v))
+        try:
+            _apply(base, data0, dict(zip(fields, p, strict=True)), None, base.name)
+        except SweepError as exc:  # wrong whatever the others: the value's own error
+            raise (alone if exc.field == alone.field else exc) from None
+    if len(fields) > 1:
+        for p in points:
+            _apply(base, data0, dict(zip(fields, p, strict=True)), None, base.name)
+    return built
+
+
+#: Most values of a field compiled to tell whether the field changes the runs at all.
+_EFFECT_PROBES = 8
+
+
+def _no_effect_notes(base: Scenario, built: Mapping[str, list[Scenario]]) -> list[str]:
+    """A note for each varied field whose values (up to :data:`_EFFECT_PROBES` of them), each
+    set alone on the base, lower to identical engine inputs: its rows would repeat."""
+    from .batch import compile_batch
+
+    notes = []
+    for f, scen in built.items():
+        scen = scen[:_EFFECT_PROBES]
+        if len(scen) < 2 or any(s.plant != "kinematic" for s in scen):
+            continue  # another plant reads fields the kinematic lowering does not
+        first = _engine_inputs(compile_batch([scen[0]]))
+        if all(_same_inputs(first, _engine_inputs(compile_batch([s]))) for s in scen[1:]):
+            notes.append(f"{f}: its values give identical runs of the base scenario"
+                         f"{_no_effect_hint(base, f)}; rows will repeat unless another "
+                         "varied field makes it matter")
+    return notes
+
+
+def _engine_inputs(b) -> list[Any]:
+    """Everything of a lowered batch the engine reads (not the scenarios' names)."""
+    return [b.n, b.n_steps, b.dt, b.n_sub, b.coeffs, *b.params, b.plant, b.sensing, b.dists,
+            b.delay, b.keys, b.initial_poses, b.history_len, b.ring_len]
+
+
+def _same_inputs(a: list[Any], b: list[Any]) -> bool:
+    return all(np.shape(x) == np.shape(y) and np.array_equal(x, y) for x, y in
+               zip(a, b, strict=True))
+
+
+def _no_effect_hint(base: Scenario, field: str) -> str:
+    """Why a field may do nothing on this base (the two usual cases), or ''."""
+    kind = base.controller.coupling.kind
+    if field.startswith("controller.coupling.") and kind != "graph" and field.split(".")[2] in (
+            "weight", "sigma", "topology", "edges"):
+        return f" (it is used only with controller.coupling.kind = 'graph'; the base has {kind!r})"
+    if (field.startswith("formation.") and base.robots.count <= 3
+            and base.formation.shape in (None, "trajectory") and base.formation.positions is None):
+        return (" (with 2 or 3 robots and no formation.shape the formation is the trajectory's "
+                "own shape; set formation.shape)")
+    return ""
 
 
 def _numeric(fields: tuple[str, ...], points) -> set[str]:
@@ -419,6 +521,23 @@ def chunk_runs(spec: SweepSpec, chunk: int) -> range:
     return range(chunk * spec.chunk_size, min(spec.n_runs, (chunk + 1) * spec.chunk_size))
 
 
+def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
+    """What runs of one engine batch share (:func:`clustersync.batch.compile_batch`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    tuple
+        (robot count, control rate Hz, duration s, cluster definition): a chunk is
+        simulated as one batch per distinct key, so a sweep may vary any of them.
+    """
+    return (scenario.robots.count, scenario.controller.rate_hz, scenario.duration,
+            scenario.definition)
+
+
 def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     """Simulate one chunk (metrics only) and return its rows as columns.
 
@@ -441,10 +560,10 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     for r in runs:
         over, seed = spec.run_overrides(r)
         scen.append(_apply(spec.base, data0, over, seed, f"{spec.base.name}-run{r}"))
-    # a batch shares robot count, rate and duration: simulate each group on its own
+    # one engine batch per robot count, rate, duration and cluster definition
     groups: dict[tuple, list[int]] = {}
     for j, s in enumerate(scen):
-        groups.setdefault((s.robots.count, s.controller.rate_hz, s.duration), []).append(j)
+        groups.setdefault(batch_key(s), []).append(j)
     metrics: list[Metrics | None] = [None] * len(scen)
     for idx in groups.values():
         res = simulate([scen[j] for j in idx], record=False, progress=False, parallel=False)
@@ -687,7 +806,7 @@ def summary_figures(spec: SweepSpec, table, out: Path) -> dict[str, Path]:
 
 
 def describe(spec: SweepSpec) -> str:
-    """One-paragraph description of a sweep (fields, points, seeds, chunks).
+    """One-paragraph description of a sweep (fields, points, seeds, chunks), then its notes.
 
     Parameters
     ----------
@@ -697,11 +816,12 @@ def describe(spec: SweepSpec) -> str:
     -------
     str
     """
-    return (f"sweep {spec.name}: base {spec.base.name!r}, {len(spec.points)} point(s) × "
+    text = (f"sweep {spec.name}: base {spec.base.name!r}, {len(spec.points)} point(s) × "
             f"{spec.seeds} seed(s) = {spec.n_runs} runs of {spec.base.duration:g} s in "
             f"{spec.n_chunks} chunk(s) of {spec.chunk_size}; varied: "
             f"{', '.join(spec.fields) or 'nothing'}")
+    return "\n".join([text, *(f"note: {n}" for n in spec.notes)])
 
 
-__all__ = ["SweepError", "SweepResult", "SweepSpec", "describe", "load_sweep", "parse_sweep",
-           "run_chunk", "run_sweep", "summary_figures"]
+__all__ = ["SweepError", "SweepResult", "SweepSpec", "batch_key", "describe", "load_sweep",
+           "parse_sweep", "run_chunk", "run_sweep", "summary_figures"]
