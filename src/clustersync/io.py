@@ -54,7 +54,9 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
     -------
     dict
         ``{"scenario", "seed", "clustersync_version", "git_commit", "duration", "dt",
-        "metrics": {...}}``; non-finite metrics (e.g. an unsettled settling time) are None,
+        "robots", "definition", "metrics": {...}}`` (``robots``: the robot count n,
+        ``definition``: the cluster definition, ``"triangle"``, ``"pair"`` or ``"frame"``,
+        which names the shape variables of the time series); non-finite metrics (e.g. an unsettled settling time) are None,
         ``converged`` and ``diverged`` are booleans (JSON true / false).
     """
     from ._version import __version__
@@ -68,6 +70,8 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
         "git_commit": git_commit(),
         "duration": float(result.t[-1]),
         "dt": result.dt,
+        "robots": result.scenarios[run].robots.count,
+        "definition": result.scenarios[run].definition,
         "metrics": mets,
     }
 

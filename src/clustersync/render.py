@@ -108,7 +108,6 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     m, d = world.model, world.data
     _paint_robots(m, world.n)
     cam = _top_camera(np.concatenate([P[..., :2].reshape(-1, 2), desired.reshape(-1, 2)]))
-    step = max(1, round(speedup / fps / result.dt))
     trail_step = max(1, round(0.25 / result.dt))  # one trail segment per 0.25 s
     tail_steps = int(tail / result.dt)
     z = robot.wheel_radius
@@ -116,8 +115,8 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     # every line of a frame fits: outlines, trails, on top of the model's own geoms
     max_geom = m.ngeom + 2 * (n + 1) + n * (tail_steps // trail_step + 2) + 16
     with mujoco.Renderer(m, size, size, max_geom=max(10000, max_geom)) as renderer:
-        for k in range(0, len(result.t), step):
-            for i in range(world.n):
+        for k in _frame_steps(result, fps, speedup):
+            for i in range(n):
                 a = world.qadr[i]
                 x, y, q = P[k, i]
                 d.qpos[a:a + 3] = (x, y, z)
@@ -144,75 +143,20 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
             yield np.asarray(img)
 
 
-def _counted(frames, bar):
-    """Yield ``frames``, ticking ``bar`` after each one and closing it at the end."""
-    try:
-        for f in frames:
-            yield f
-            bar.update(1)
-    finally:
-        bar.close()
-
-
-def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
-                 speedup: float = 10.0, size: int = 480, progress: bool | None = None) -> Path:
-    """Write a headless MuJoCo top-view video of a run (MP4, GIF without ffmpeg).
-
-    Parameters
-    ----------
-    result : SimulationResult
-        Recorded result (any plant; the robots are drawn as the MuJoCo model).
-    path_stem : str or Path
-        Output path without suffix.
-    run : int
-    fps, speedup, size
-        See :func:`render_frames`.
-    progress : bool, optional
-        Progress bar over the frames (on stderr; ~0.1 s a frame); default when stderr is
-        a terminal.
-
-    Returns
-    -------
-    Path
-        The ``.mp4`` (or ``.gif``) written.
-
-    Raises
-    ------
-    ClusterSyncError
-        MuJoCo cannot open an OpenGL context (no EGL/OSMesa); the message says what to set.
-    """
-    stem = Path(path_stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    import sys
-
-    from tqdm.auto import tqdm
-
-    n_frames = len(range(0, len(result.t), max(1, round(speedup / fps / result.dt))))
-    show = sys.stderr.isatty() if progress is None else bool(progress)
-    bar = tqdm(total=n_frames, desc="video", unit="frame", disable=not show, file=sys.stderr)
-    frames = _counted(render_frames(result, run, fps=fps, speedup=speedup, size=size), bar)
-    try:
-        first = next(frames)
-    except Exception as exc:  # GL context failures come in many types
-        if isinstance(exc, ClusterSyncError):
-            raise
-        raise ClusterSyncError(
-            f"video: MuJoCo could not render headless (MUJOCO_GL="
-            f"{os.environ.get('MUJOCO_GL', '')!r}): {exc}; set MUJOCO_GL=egl before mujoco "
-            "is first imported (import clustersync.physics first), and install EGL (Debian: "
-            "libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa with libosmesa6") from None
+def _write_video(first: np.ndarray, frames, stem: Path, fps: int, **ffmpeg) -> Path:
+    """Write ``first`` then ``frames`` (H, W, 3 uint8) as MP4 (ffmpeg), else as GIF."""
     try:
         import imageio_ffmpeg
 
         imageio_ffmpeg.get_ffmpeg_exe()
-        have_ffmpeg = True
     except (ImportError, RuntimeError, OSError):
-        have_ffmpeg = False
-    if have_ffmpeg:
+        imageio_ffmpeg = None
+    if imageio_ffmpeg is not None:
         path = stem.with_suffix(".mp4")
-        writer = imageio_ffmpeg.write_frames(str(path), (size, size), fps=fps,
+        height, width = first.shape[:2]
+        writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
                                              codec="libx264", pix_fmt_out="yuv420p",
-                                             macro_block_size=1, quality=7)
+                                             macro_block_size=1, **ffmpeg)
         writer.send(None)
         try:
             writer.send(np.ascontiguousarray(first))
@@ -235,19 +179,190 @@ def _show_progress(progress: bool | None) -> bool:
     return sys.stderr.isatty() if progress is None else bool(progress)
 
 
+def _counted(frames, bar):
+    """Yield ``frames``, ticking ``bar`` after each one and closing it at the end."""
+    try:
+        for f in frames:
+            yield f
+            bar.update(1)
+    finally:
+        bar.close()
+
+
+def _frame_steps(result, fps: int, speedup: float) -> range:
+    """The recorded steps shown as video frames: one every speedup / fps simulated seconds."""
+    return range(0, len(result.t), max(1, round(speedup / fps / result.dt)))
+
+
+def render_video(result, path_stem: str | Path, run: int = 0, *, fps: int = 20,
+                 speedup: float = 10.0, size: int = 480, progress: bool | None = None) -> Path:
+    """Write a headless MuJoCo top-view video of a run (MP4, GIF without ffmpeg).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result (any plant, any robot count; the robots are drawn as the MuJoCo
+        model).
+    path_stem : str or Path
+        Output path without suffix.
+    run : int
+    fps, speedup, size
+        See :func:`render_frames`.
+    progress : bool, optional
+        Progress bar over the frames (on stderr; ~0.1 s a frame); default when stderr is
+        a terminal.
+
+    Returns
+    -------
+    Path
+        The ``.mp4`` (or ``.gif``) written.
+
+    Raises
+    ------
+    ClusterSyncError
+        MuJoCo cannot open an OpenGL context (no EGL/OSMesa); the message says what to set.
+    """
+    from tqdm.auto import tqdm
+
+    stem = Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    n_frames = len(_frame_steps(result, fps, speedup))
+    bar = tqdm(total=n_frames, desc="video", unit="frame", disable=not _show_progress(progress),
+               file=sys.stderr)
+    frames = _counted(render_frames(result, run, fps=fps, speedup=speedup, size=size), bar)
+    try:
+        first = next(frames)
+    except Exception as exc:  # GL context failures come in many types
+        if isinstance(exc, ClusterSyncError):
+            raise
+        raise ClusterSyncError(
+            f"video: MuJoCo could not render headless (MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL', '')!r}): {exc}; set MUJOCO_GL=egl before mujoco "
+            "is first imported (import clustersync.physics first), and install EGL (Debian: "
+            "libegl1 libgl1-mesa-dri) or use MUJOCO_GL=osmesa with libosmesa6") from None
+    return _write_video(first, frames, stem, fps, quality=7)
+
+
+class TopView:
+    """The matplotlib top view of one run, drawn frame by frame (what :func:`animate` writes).
+
+    Robots are triangles pointing along their heading, in their figure colours
+    (:mod:`clustersync.robotstyle`), with a trail of their last ``tail`` seconds; the
+    formation polygons join the robots in the desired formation's order around its centroid
+    (actual: dark, desired: grey dashed); above six robots each robot's number moves with
+    it. The static part (axes, grid, labels) is rendered once; :meth:`frame` restores it
+    and redraws only the moving artists (blitting), ~10× faster than a full redraw.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+        Run index.
+    tail : float
+        Length of each robot's trail (s).
+
+    Attributes
+    ----------
+    fig : Figure
+        5 × 5 in at 100 dpi (500 × 500 pixels).
+    bodies : list of Polygon
+        One triangle per robot (robot order).
+    trails : list of Line2D
+        One trail per robot.
+    numbers : list of Text
+        The robot numbers (empty up to six robots).
+    actual_line, desired_line : Line2D
+        The formation polygons, closed (n + 1 vertices).
+    """
+
+    size = 0.06  #: m; a body is 3·size long
+
+    def __init__(self, result: SimulationResult, run: int = 0, tail: float = 20.0) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        _check(result, run)
+        self.t = result.t
+        self.P = result.poses[run]
+        self.desired = formation_positions(result, run)
+        self.order = outline_order(self.desired)
+        self.tail_steps = int(tail / result.dt)
+        n = result.n_robots
+        self.fig = fig = Figure(figsize=(5.0, 5.0), layout="constrained")
+        self.canvas = FigureCanvasAgg(fig)
+        self.ax = ax = fig.subplots()
+        pad = 0.3
+        both = np.concatenate([self.P[..., :2].reshape(-1, 2), self.desired.reshape(-1, 2)])
+        ax.set_xlim(both[:, 0].min() - pad, both[:, 0].max() + pad)
+        ax.set_ylim(both[:, 1].min() - pad, both[:, 1].max() + pad)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        moving = dict(animated=True)  # left out of the background, drawn per frame
+        self.actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
+        self.desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
+        self.trails = [ax.plot([], [], "-", color=robot_color(i), lw=1.0, **moving)[0]
+                       for i in range(n)]
+        self.bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=robot_color(i), **moving)[0]
+                       for i in range(n)]
+        self.numbers = [ax.text(0, 0, str(i + 1), color=robot_color(i), fontsize=7,
+                                fontweight="bold", ha="center", va="center", **moving)
+                        for i in range(n)] if summarised(n) else []
+        # the name (static) and the time (per frame) above the axes, clear of every robot
+        ax.set_title(result.scenarios[run].name, loc="left", fontsize=9)
+        self.label = ax.annotate("", xy=(1.0, 1.0), xycoords="axes fraction", xytext=(0, 6),
+                                 textcoords="offset points", ha="right", va="baseline",
+                                 fontsize=9, **moving)
+        self._artists = [*self.trails, self.actual_line, self.desired_line, *self.bodies,
+                         *self.numbers, self.label]
+        self.canvas.draw()  # lays out once and renders the static background
+        fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
+        self._background = self.canvas.copy_from_bbox(fig.bbox)
+
+    def frame(self, k: int) -> np.ndarray:
+        """The image at recorded step ``k``.
+
+        Parameters
+        ----------
+        k : int
+            Index into the recorded time steps.
+
+        Returns
+        -------
+        ndarray of uint8, shape (500, 500, 3)
+            RGB, a copy (the canvas buffer is reused by the next frame).
+        """
+        P, s = self.P[k], self.size
+        ang = P[:, 2, None] + np.array([0.0, 2.5, -2.5])  # nose, rear corners
+        rad = s * np.array([2.0, 1.0, 1.0])
+        tri = P[:, None, :2] + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+        k0 = max(0, k - self.tail_steps)
+        for i, body in enumerate(self.bodies):
+            body.set_xy(tri[i])
+            self.trails[i].set_data(self.P[k0:k + 1, i, 0], self.P[k0:k + 1, i, 1])
+        if self.numbers:  # beside each body, away from the formation's centroid
+            rel = P[:, :2] - P[:, :2].mean(axis=0)
+            u = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)[:, None]
+            for i, txt in enumerate(self.numbers):
+                txt.set_position(P[i, :2] + 3.5 * s * u[i])
+        a = closed_outline(P[:, :2], self.order[k])
+        d = closed_outline(self.desired[k], self.order[k])
+        self.actual_line.set_data(a[:, 0], a[:, 1])
+        self.desired_line.set_data(d[:, 0], d[:, 1])
+        self.label.set_text(f"t = {self.t[k]:6.1f} s")
+        self.canvas.restore_region(self._background)
+        for art in self._artists:
+            self.ax.draw_artist(art)
+        return np.ascontiguousarray(np.asarray(self.canvas.buffer_rgba())[..., :3])
+
+
 def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
             speedup: float = 10.0, tail: float = 20.0, *,
             progress: bool | None = None) -> Path:
-    """Top-view animation: robots as triangles, actual and desired formation polygons.
-
-    Any number of robots: each keeps its figure colour (:mod:`clustersync.robotstyle`) for
-    its body and trail; the polygons join the robots in the desired formation's order
-    around its centroid (actual dark, desired grey dashed); above six robots each robot's
-    number moves with it.
+    """Top-view animation of a run (:class:`TopView`) for any number of robots.
 
     Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
-    The static part (axes, grid, labels) is drawn once; each frame restores it and redraws
-    only the moving artists (blitting), ~10× faster than a full redraw per frame.
 
     Parameters
     ----------
@@ -271,107 +386,13 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
     Path
         The written file (``.mp4`` or ``.gif``).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from tqdm.auto import tqdm
 
-    _check(result, run)
-    P = result.poses[run]
-    desired = formation_positions(result, run)
-    order = outline_order(desired)
-    n = result.n_robots
-    fig = Figure(figsize=(5.0, 5.0), layout="constrained")
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    pad = 0.3
-    allx = np.concatenate([P[..., 0].ravel(), desired[..., 0].ravel()])
-    ally = np.concatenate([P[..., 1].ravel(), desired[..., 1].ravel()])
-    ax.set_xlim(allx.min() - pad, allx.max() + pad)
-    ax.set_ylim(ally.min() - pad, ally.max() + pad)
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    moving = dict(animated=True)  # left out of the background, drawn per frame
-    actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
-    desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
-    trails = [ax.plot([], [], "-", color=robot_color(i), lw=1.0, **moving)[0]
-              for i in range(n)]
-    bodies = [ax.fill([0, 0, 0], [0, 0, 0], color=robot_color(i), **moving)[0]
-              for i in range(n)]
-    numbers = [ax.text(0, 0, str(i + 1), color=robot_color(i), fontsize=7, fontweight="bold",
-                       ha="center", va="center", **moving)
-               for i in range(n)] if summarised(n) else []
-    # the name (static) and the time (per frame) above the axes, clear of every robot
-    ax.set_title(result.scenarios[run].name, loc="left", fontsize=9)
-    label = ax.annotate("", xy=(1.0, 1.0), xycoords="axes fraction", xytext=(0, 6),
-                        textcoords="offset points", ha="right", va="baseline", fontsize=9,
-                        **moving)
-    artists = [*trails, actual_line, desired_line, *bodies, *numbers, label]
-    frame_dt = speedup / fps
-    step = max(1, round(frame_dt / result.dt))
-    frames = range(0, len(result.t), step)
-    tail_steps = int(tail / result.dt)
-    size = 0.06
-
-    canvas.draw()  # lays out once and renders the static background
-    fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
-    background = canvas.copy_from_bbox(fig.bbox)
-    width, height = canvas.get_width_height()
-
-    def draw(k: int) -> np.ndarray:
-        for i in range(n):
-            x, y, q = P[k, i]
-            pts = np.array([[x + 2 * size * np.cos(q), y + 2 * size * np.sin(q)],
-                            [x + size * np.cos(q + 2.5), y + size * np.sin(q + 2.5)],
-                            [x + size * np.cos(q - 2.5), y + size * np.sin(q - 2.5)]])
-            bodies[i].set_xy(pts)
-            k0 = max(0, k - tail_steps)
-            trails[i].set_data(P[k0:k + 1, i, 0], P[k0:k + 1, i, 1])
-        if numbers:  # beside each body, away from the formation's centroid
-            rel = P[k, :, :2] - P[k, :, :2].mean(axis=0)
-            u = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)[:, None]
-            for i, txt in enumerate(numbers):
-                txt.set_position(P[k, i, :2] + 3.5 * size * u[i])
-        a = closed_outline(P[k, :, :2], order[k])
-        d = closed_outline(desired[k], order[k])
-        actual_line.set_data(a[:, 0], a[:, 1])
-        desired_line.set_data(d[:, 0], d[:, 1])
-        label.set_text(f"t = {result.t[k]:6.1f} s")
-        canvas.restore_region(background)
-        for art in artists:
-            ax.draw_artist(art)
-        # copy: the canvas buffer is reused by the next frame
-        return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
-
+    view = TopView(result, run, tail)
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(frames, desc="video", unit="frame", disable=not _show_progress(progress),
-               file=sys.stderr)
-    try:
-        import imageio_ffmpeg
-
-        imageio_ffmpeg.get_ffmpeg_exe()
-    except (ImportError, RuntimeError, OSError):
-        imageio_ffmpeg = None
-    if imageio_ffmpeg is not None:
-        path = stem.with_suffix(".mp4")
-        writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps,
-                                             codec="libx264", pix_fmt_out="yuv420p",
-                                             bitrate="1800k", quality=None,
-                                             macro_block_size=1)
-        writer.send(None)
-        try:
-            for k in bar:
-                writer.send(draw(k))
-        finally:
-            writer.close()
-            bar.close()
-        return path
-    from PIL import Image
-
-    path = stem.with_suffix(".gif")
-    images = [Image.fromarray(draw(k)) for k in bar]
-    bar.close()
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps),
-                   loop=0)
-    return path
+    steps = _frame_steps(result, fps, speedup)
+    bar = tqdm(total=len(steps), desc="video", unit="frame",
+               disable=not _show_progress(progress), file=sys.stderr)
+    frames = _counted((view.frame(k) for k in steps), bar)
+    return _write_video(next(frames), frames, stem, fps, bitrate="1800k", quality=None)
