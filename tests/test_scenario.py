@@ -39,8 +39,9 @@ from clustersync.trajectories import paper_trajectory, robot_references
 
 from conftest import SCENARIOS_DIR, SHIPPED
 
-EXPECTED = ["blocked", "far-start", "noisy-mocap", "pair", "paper",
-            "s1", "s2", "s3", "s4", "s5", "s6"]
+EXPECTED = ["blocked", "far-start", "hex6", "morph6", "noisy-mocap", "pair", "paper",
+            "pentagon5", "ring10", "s1", "s1-frame", "s2", "s3", "s4", "s5", "s6", "square4",
+            "wedge7"]
 
 
 def shipped_text(name: str) -> str:

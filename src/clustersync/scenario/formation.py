@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ClusterSyncError
+from ..errors import ClusterSyncError, RangeError
 from ..formations import (
     MIN_D1,
     MIN_DISTANCE,
@@ -24,8 +24,14 @@ from ..formations import (
     formation_trajectory,
     preset_positions,
 )
-from ..gains import GRAPH_TOPOLOGIES, SYNC_ENTRY_MAX, graph_sync_matrix, paper_sync_matrix
-from ..kinematics import DEFINITIONS, default_definition
+from ..gains import (
+    GRAPH_TOPOLOGIES,
+    SYNC_ENTRY_MAX,
+    graph_edges,
+    graph_sync_matrix,
+    paper_sync_matrix,
+)
+from ..kinematics import DEFINITIONS, default_definition, pair_distances
 from ..trajectories import ClusterTrajectory, robot_references
 from ._schema import (
     ScenarioError,
@@ -67,6 +73,10 @@ _HALF_ANGLE = _Range(0.0, 0.5 * math.pi, lo_open=True)
 _MORPH_START = _Range(0.0, 1e5)
 
 _MORPH_DURATION = _Range(0.1, 1e4)
+
+#: Samples per blend at which the desired robots' spacing is checked: a quintic blend moves
+#: a robot by at most 1.9/200 of its path between two samples.
+_MORPH_SAMPLES = 201
 
 
 def _pairs(value: Any) -> tuple[tuple[float, float], ...]:
@@ -146,10 +156,10 @@ class ShapeSpec(_Spec):
         """
         if self.positions is not None:
             if len(self.positions) != n:
-                raise ScenarioError(f"expected {n} positions (robots.count), got "
-                                    f"{len(self.positions)}", "positions")
+                raise ScenarioError(f"expected {n} positions, one per robot (robots.count = "
+                                    f"{n}), got {len(self.positions)}", "positions")
             xy = np.array(self.positions, dtype=np.float64)
-            where = "positions"
+            where, what = "positions", ""
         else:
             shape = self.shape or default or (FROM_TRAJECTORY if n <= 3 else "polygon")
             if shape == FROM_TRAJECTORY:
@@ -157,12 +167,37 @@ class ShapeSpec(_Spec):
             if self.columns is not None and self.columns > n:
                 raise ScenarioError(f"expected at most {n} columns (robots.count), got "
                                     f"{self.columns}", "columns")
-            xy = preset_positions(shape, n, radius=self.radius, spacing=self.spacing,
-                                  half_angle=self.half_angle, columns=self.columns)
-            where = "shape"
-        with _translated(where):
-            return check_formation(xy, min_distance=MIN_DISTANCE, min_d1=MIN_D1,
-                                   name=f"the {self.shape or 'given'} formation")
+            with _translated("shape"):
+                xy = preset_positions(shape, n, radius=self.radius, spacing=self.spacing,
+                                      half_angle=self.half_angle, columns=self.columns)
+            where = _distance_parameter(self, shape, xy)
+            what = f"in the {shape} formation ({_preset_parameters(self, shape)}), "
+        try:
+            return check_formation(xy, min_distance=MIN_DISTANCE, min_d1=MIN_D1)
+        except RangeError as exc:  # "positions: robots 1 and 2 are ..."
+            raise ScenarioError(what + str(exc).partition(": ")[2], where) from None
+
+
+def _distance_parameter(spec: ShapeSpec, shape: str, xy: np.ndarray) -> str:
+    """The preset parameter that sets the closest distance of ``xy``: the one to change."""
+    if shape == "polygon":
+        return "radius" if spec.radius is not None else "spacing"
+    if shape == "wedge":  # the two robots of one rank (2 and 3, 4 and 5, ...): the angle
+        i, j = sorted(int(v) for v in pair_distances(xy)[1])
+        return "half_angle" if i % 2 == 1 and j == i + 1 else "spacing"
+    return "spacing"
+
+
+def _preset_parameters(spec: ShapeSpec, shape: str) -> str:
+    """The parameters of a preset as a message fragment, e.g. ``spacing = 0.5 m``."""
+    if shape == "polygon" and spec.radius is not None:
+        return f"radius = {spec.radius:g} m"
+    out = f"spacing = {spec.spacing:g} m"
+    if shape == "wedge":
+        out += f", half_angle = {spec.half_angle:.4g} rad"
+    elif shape == "grid" and spec.columns is not None:
+        out += f", columns = {spec.columns}"
+    return out
 
 
 @dataclass(frozen=True)
@@ -299,21 +334,34 @@ class FormationSpec(ShapeSpec):
                 theta = base.theta_c - float(_theta_of(xy))
             else:
                 theta = base.theta_c
-            steps = []
-            for i, m in enumerate(self.morph):
-                with _at(f"morph.{i}"):
-                    steps.append(MorphStep(m.at, m.duration, m.local_positions(n)))
+            steps = self._morph_steps(n)
             try:
                 traj = formation_trajectory(base.x_c, base.y_c, theta, xy, steps, name)
             except ClusterSyncError as exc:
                 raise ScenarioError(str(exc), "morph") from None
-            if steps:
-                t = np.concatenate([np.linspace(s.start, s.start + s.duration, 201)
-                                    for s in steps])
-                bad = check_trajectory_spacing(traj, t)
+            for i, (m, s) in enumerate(zip(self.morph, steps, strict=True)):
+                bad = check_trajectory_spacing(traj, np.linspace(s.start, s.start + s.duration,
+                                                                 _MORPH_SAMPLES))
                 if bad:
-                    raise ScenarioError("; ".join(bad) + " during the morph", "morph")
+                    to = "positions" if m.positions is not None else m.shape
+                    raise ScenarioError(
+                        "; ".join(bad) + f" during the blend to the {to} (renumber the robots "
+                        "of one formation so that their paths do not cross, or move them "
+                        "further apart)", f"morph.{i}")
             return traj
+
+    def _morph_steps(self, n: int) -> list[MorphStep]:
+        """The morph steps for ``n`` robots, each formation checked, in time order."""
+        steps: list[MorphStep] = []
+        for i, m in enumerate(self.morph):
+            with _at(f"morph.{i}"):
+                if steps and m.at < steps[-1].start + steps[-1].duration:
+                    end = steps[-1].start + steps[-1].duration
+                    raise ScenarioError(f"expected a time ≥ {end:g} s (blends may not "
+                                        f"overlap: morph.{i - 1} ends at {end:g} s), got "
+                                        f"{m.at:g} s", "at")
+                steps.append(MorphStep(m.at, m.duration, m.local_positions(n)))
+        return steps
 
 
 def _theta_of(xy: np.ndarray) -> float:
@@ -399,6 +447,15 @@ class CouplingSpec(_Spec):
         if self.kind != "matrix" and self.matrix is not None:
             raise ScenarioError(f"a matrix is only used with kind = 'matrix' (kind = "
                                 f"{self.kind!r})", "matrix")
+        if self.matrix is not None:
+            _check_square_symmetric(self.matrix)
+        for e, (i, j) in enumerate(self.edges):
+            if i == j:
+                raise ScenarioError(f"a robot cannot be coupled to itself, got [{i}, {j}]",
+                                    f"edges.{e}")
+            first = next(f for f, (a, b) in enumerate(self.edges) if {a, b} == {i, j})
+            if first != e:
+                raise ScenarioError(f"edge [{i}, {j}] is edges.{first} again", f"edges.{e}")
 
     def sync_matrix(self, n: int, mu: float, mu_bar: float, beta_g: float,
                     beta_bar: float) -> np.ndarray | None:
@@ -430,15 +487,45 @@ class CouplingSpec(_Spec):
                 return paper_sync_matrix(n, mu, f * mu_bar, beta_g, f * beta_bar)
             if self.kind == "matrix":
                 S = self.matrix
-                if len(S) != n or any(len(row) != n for row in S):
-                    sizes = f"{len(S)} × {max((len(r) for r in S), default=0)}"
-                    raise ScenarioError(f"expected a {n} × {n} matrix (robots.count = {n}), "
-                                        f"got {sizes}", "matrix")
+                if len(S) != n:
+                    raise ScenarioError(f"expected a {n} × {n} matrix, one row and column per "
+                                        f"robot (robots.count = {n}), got {len(S)} × {len(S)}",
+                                        "matrix")
                 return np.array(S, dtype=np.float64)
-            edges = self.edges or self.topology
-            where = "edges" if self.edges else "weight"
-            with _translated(where):
+            for e, pair in enumerate(self.edges):
+                if max(pair) > n:
+                    raise ScenarioError(f"expected robots in 1..{n} (robots.count = {n}), got "
+                                        f"{list(pair)}", f"edges.{e}")
+            if self.edges:
+                edges, n_edges, what = self.edges, len(self.edges), "one per edge in edges"
+            else:
+                edges, what = self.topology, f"one per edge of the {n}-robot {self.topology}"
+                n_edges = len(graph_edges(n, self.topology))
+            _check_count(self.weight, n_edges, "weight", what)
+            _check_count(self.sigma, n, "sigma", f"one per robot, robots.count = {n}")
+            with _translated(""):
                 return graph_sync_matrix(n, self.sigma, edges, self.weight)
+
+
+def _check_count(value: float | tuple[float, ...], size: int, name: str, what: str) -> None:
+    """One value, or ``size`` of them (``what`` says what they are for)."""
+    if isinstance(value, tuple) and len(value) not in (1, size):
+        raise ScenarioError(f"expected 1 or {size} values ({what}), got {len(value)}", name)
+
+
+def _check_square_symmetric(S: tuple[tuple[float, ...], ...]) -> None:
+    """A square symmetric matrix, or a ScenarioError naming the row or the entry."""
+    for i, row in enumerate(S):
+        if len(row) != len(S):
+            raise ScenarioError(f"expected a square matrix: {len(S)} rows, so {len(S)} entries "
+                                f"per row, got {len(row)}", f"matrix.{i}")
+    A = np.array(S, dtype=np.float64)
+    asym = np.abs(A - A.T)
+    if np.any(asym > 1e-12 * max(1.0, float(np.abs(A).max()))):
+        i, j = (int(v) for v in np.unravel_index(int(np.argmax(asym)), A.shape))
+        raise ScenarioError(f"expected a symmetric matrix, got S_G[{i + 1}, {j + 1}] = "
+                            f"{A[i, j]:g} but S_G[{j + 1}, {i + 1}] = {A[j, i]:g} (robots "
+                            "1-based)", "matrix")
 
 
 __all__ = ["COUPLINGS", "FROM_TRAJECTORY", "CouplingSpec", "FormationSpec", "MorphSpec",
