@@ -1,7 +1,8 @@
 """clustersync benchmarks: one command, one table, each figure beside its baseline.
 
-    python benchmarks/bench.py            # full (several minutes), writes docs/performance.md
-    python benchmarks/bench.py --quick    # smaller sizes, prints only
+    python benchmarks/bench.py               # full (several minutes), writes docs/performance.md
+    python benchmarks/bench.py --quick       # smaller sizes, prints only
+    python benchmarks/bench.py --only scale  # only the robot-count table (benchmarks/scale.py)
 
 Every engine figure is the median of several repetitions and is printed beside the
 baseline measured in the same run: the same closed loop driven from a plain Python loop,
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import scale  # benchmarks/scale.py: benchmarks/ is on sys.path when this file is run
 
 import clustersync as cs
 from clustersync.sim import simulate, simulate_stepwise
@@ -103,13 +105,50 @@ def machine() -> str:
             f" numba {numba.__version__}")
 
 
+SCALE_BEGIN, SCALE_END = "<!-- scale -->", "<!-- /scale -->"
+
+
+def scale_section(quick: bool, reps: int) -> list[str]:
+    """Run benchmarks/scale.py; its Markdown between the scale markers."""
+    B = 200 if quick else 1000
+    print(f"\nscale: cost per robot-step for n = {', '.join(map(str, scale.COUNTS))}")
+    rows = scale.run(B, reps)
+    return [SCALE_BEGIN, *scale.markdown(rows, B, reps), SCALE_END]
+
+
+def write_docs(table: list[str] | None, scale_md: list[str]) -> Path:
+    """docs/performance.md: the generated part (``table``, or the one on disk when None)
+    with ``scale_md`` as its scale section, then the notes below ``<!-- notes -->`` as
+    they are."""
+    perf = ROOT / "docs" / "performance.md"
+    perf.parent.mkdir(exist_ok=True)
+    old = perf.read_text() if perf.exists() else ""
+    head, _, tail = old.partition("<!-- notes -->")
+    if table is None:
+        table = head.rstrip("\n").split("\n")
+        if SCALE_BEGIN in table and SCALE_END in table:
+            i, j = table.index(SCALE_BEGIN), table.index(SCALE_END)
+            table = table[:i] + table[j + 1:]
+        while table and not table[-1]:
+            table.pop()
+    perf.write_text("\n".join([*table, "", *scale_md]) + "\n\n<!-- notes -->"
+                    + (tail or "\n"))
+    return perf
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes; do not write the docs")
     ap.add_argument("--reps", type=int, default=5, help="repetitions per engine figure")
+    ap.add_argument("--only", choices=["scale"], help="run one section (and write it)")
     args = ap.parse_args()
     q = args.quick
     reps = 3 if q else args.reps
+    if args.only == "scale":
+        md = scale_section(q, reps)
+        if not q:
+            print(f"\nwrote {write_docs(None, md)}")
+        return 0
     rows: list[tuple[str, str, str, str, str]] = []
     base = baseline_rate()
     print(f"baseline (per-step Python loop): {base:,.0f} run-steps/s")
@@ -143,6 +182,7 @@ def main() -> int:
     print("\ncost of one closed-loop run-step vs batch size (engine, parallel when B ≥ 64):")
     for B, ns in scaling:
         print(f"  B = {B:>6,}: {ns:8.0f} ns per run-step ({ns / ROBOTS:6.0f} ns per robot-step)")
+    scale_md = scale_section(q, reps)
     if not q:
         md = ["# Performance", "", f"Measured by `python benchmarks/bench.py` on {machine()}, "
               f"{time.strftime('%Y-%m-%d')}. Engine figures are medians of {reps} repetitions "
@@ -153,12 +193,7 @@ def main() -> int:
         md += ["", "Cost of one run-step (3 robots) vs batch size B:", "",
                "| B | ns per run-step | ns per robot-step |", "|---|---|---|"]
         md += [f"| {B:,} | {ns:.0f} | {ns / ROBOTS:.0f} |" for B, ns in scaling]
-        (ROOT / "docs").mkdir(exist_ok=True)
-        perf = ROOT / "docs" / "performance.md"
-        old = perf.read_text() if perf.exists() else ""
-        tail = old.split("<!-- notes -->", 1)[1] if "<!-- notes -->" in old else "\n"
-        perf.write_text("\n".join(md) + "\n\n<!-- notes -->" + tail)
-        print(f"\nwrote {perf}")
+        print(f"\nwrote {write_docs(md, scale_md)}")
     return 0
 
 

@@ -1,22 +1,26 @@
 """Where one closed-loop run-step's time goes: each stage of the engine timed alone.
 
-    python benchmarks/profile_step.py
+    python benchmarks/profile_step.py                 # S1, 3 robots
+    python benchmarks/profile_step.py --robots 3 6 20 # one column per robot count
 
 Each stage kernel of ``clustersync.engine.run_steps`` is called N times from a compiled loop on
-the state of an S1 run (3 robots, ideal sensing), and the full loop is timed with the same
-scenario; the stages add up to the loop. numba cannot attribute samples inside JIT code to
-source lines, so this stage-by-stage timing stands in for a profiler. Medians of 5.
+the state of an S1 run (ideal sensing; the scenario of ``benchmarks/scale.py``: the triangle
+for 3 robots, a polygon for more) after ``--warm`` seconds of the loop itself, and the full
+loop is timed with the same scenario; the stages add up to the loop. numba cannot attribute
+samples inside JIT code to source lines, so this stage-by-stage timing stands in for a
+profiler. Medians of 5.
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 
 import numpy as np
 from numba import njit
+from scale import scenario  # benchmarks/ is on sys.path when this file is run
 
-import clustersync as cs
 from clustersync import batch, sim
 from clustersync import engine as E
 from clustersync import metrics as M
@@ -74,38 +78,60 @@ def median_ns(fn, n: int) -> float:
     return statistics.median(times) / n * 1e9
 
 
-def main() -> None:
-    s = cs.with_overrides(cs.load_scenario("s1"), {"duration": 120.0})
+def profile(n: int, definition: str = "auto", warm: float = 1.0, calls: int = 200_000
+            ) -> tuple[list[tuple[str, float]], float]:
+    """ns per run-step of each stage and of the whole serial loop, for ``n`` robots."""
+    s = scenario(n, 120.0, definition)
     b = batch.compile_batch([s])
     st, D = batch.new_state(b, 1)
-    # fill the state and the diagnostics with a real step (50 steps of the loop itself)
-    E.advance_serial(0, 50, b.n_steps, b.dt, b.n_sub, b.coeffs, b.params, b.plant, b.sensing,
-                     b.dists, b.delay, b.keys, st, D, False, np.zeros((1, 1, 3, 3)),
-                     np.zeros((1, 1, 3, 3)))
-    n = 200_000
+    rec = np.zeros((1, 1, n, 3))
+    # fill the state and the diagnostics with real steps of the loop itself
+    E.advance_serial(0, max(1, round(warm / b.dt)), b.n_steps, b.dt, b.n_sub, b.coeffs,
+                     b.params, b.plant, b.sensing, b.dists, b.delay, b.keys, st, D, False,
+                     rec, rec)
+    k = max(1000, calls * 3 // n)
     stages = {
         "controller step (FK, J⁻¹, references, sync law, diagnostics)":
-            lambda k: _controller(st, b.params, D, k),
-        "saturation stage": lambda k: _saturation(st, b.params, D, k),
+            lambda c: _controller(st, b.params, D, c),
+        "saturation stage": lambda c: _saturation(st, b.params, D, c),
         "metric signals + accumulators (FK of the true poses)":
-            lambda k: _metrics(st, b.params, D, k),
-        "plant (3 exact arcs, wheel limits, disturbances)":
-            lambda k: _plant(st, b.plant[0], b.dists[0], k),
-        "motion-capture model": lambda k: _capture(st, b.sensing[0], b.keys[0], k),
-        "desired trajectory (jets)": lambda k: _trajectory(b.coeffs[0], st, k),
+            lambda c: _metrics(st, b.params, D, c),
+        f"plant ({n} exact arcs, wheel limits, disturbances)":
+            lambda c: _plant(st, b.plant[0], b.dists[0], c),
+        "motion-capture model": lambda c: _capture(st, b.sensing[0], b.keys[0], c),
+        "desired trajectory (jets)": lambda c: _trajectory(b.coeffs[0], st, c),
     }
-    rows = [(name, median_ns(fn, n)) for name, fn in stages.items()]
+    rows = [(name, median_ns(fn, k)) for name, fn in stages.items()]
     sim.simulate([s], record=False)
     loop = statistics.median(
         (lambda t0: (sim.simulate([s] * 10, record=False, parallel=False, progress=False),
                      time.perf_counter() - t0)[1])(time.perf_counter()) for _ in range(5))
-    loop_ns = loop / (10 * b.n_steps) * 1e9
-    width = max(len(r[0]) for r in rows)
-    print(f"{'stage':<{width}}  ns per run-step  share")
-    for name, ns in rows:
-        print(f"{name:<{width}}  {ns:15.0f}  {100 * ns / loop_ns:4.0f} %")
-    print(f"{'sum of stages':<{width}}  {sum(r[1] for r in rows):15.0f}")
-    print(f"{'whole loop (engine, serial)':<{width}}  {loop_ns:15.0f}")
+    return rows, loop / (10 * b.n_steps) * 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=[3], help="robot counts")
+    ap.add_argument("--definition", default="auto", help="cluster definition (auto, frame…)")
+    ap.add_argument("--warm", type=float, default=1.0,
+                    help="seconds of the loop run before the stages are timed (default 1)")
+    args = ap.parse_args()
+    cols = {n: profile(n, args.definition, args.warm) for n in args.robots}
+    names = [name.replace(f"{args.robots[0]} exact", "n exact")
+             for name, _ in cols[args.robots[0]][0]]
+    width = max(len(x) for x in names)
+    print(f"{'stage (ns per run-step; share of the loop)':<{width}}"
+          + "".join(f"  {f'n = {n}':>14}" for n in cols))
+    for i, name in enumerate(names):
+        print(f"{name:<{width}}" + "".join(
+            f"  {rows[i][1]:8.0f} {100 * rows[i][1] / loop:3.0f} %"
+            for rows, loop in cols.values()))
+    print(f"{'sum of stages':<{width}}"
+          + "".join(f"  {sum(r[1] for r in rows):8.0f}      " for rows, _ in cols.values()))
+    print(f"{'whole loop (engine, serial)':<{width}}"
+          + "".join(f"  {loop:8.0f}      " for _, loop in cols.values()))
+    print(f"{'whole loop per robot':<{width}}"
+          + "".join(f"  {loop / n:8.0f}      " for n, (_, loop) in cols.items()))
 
 
 if __name__ == "__main__":

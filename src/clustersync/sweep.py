@@ -26,8 +26,19 @@ A sweep file (TOML)::
 
 Points are the grid's product (one empty point without a grid) × the random samples (one
 without). Any scenario field can be varied by its dotted path (``robots.initial_offset.1.0``
-moves robot 2's start in x). Every distinct value is validated against the scenario schema
-before anything runs, so a bad field fails in a second, naming it.
+moves robot 2's start in x), the formation's size, shape and coupling among them::
+
+    [grid]
+    "robots.count" = [3, 6, 10]            # one engine batch per count (batch_key)
+    "formation.radius" = [0.6, 0.9]        # also spacing, shape, half_angle, columns
+    "controller.coupling.weight" = [0.0, 0.3]   # with controller.coupling.kind = "graph"
+
+Every distinct value, then every point, is validated against the scenario schema before
+anything runs, so a bad field fails in a second, naming the varied field and its value
+(``formation.radius = 0.1`` that brings robots closer than 0.3 m), or the whole point when
+only the combination is wrong. A varied field whose values give identical runs of the base
+(a coupling weight without ``kind = "graph"``; a formation parameter on the 3-robot triangle
+without ``formation.shape``) is reported in :attr:`SweepSpec.notes`.
 
 Runs are simulated in chunks with metrics only (no trajectories), so memory is bounded by
 the chunk size. Each finished chunk is written to ``chunks/chunk-NNNNNN.parquet`` at once;
