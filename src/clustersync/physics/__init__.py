@@ -20,7 +20,9 @@ The model (:func:`build_mjcf`), one world for all robots of a run
     torque within ±``physics.torque_limit``, target within ± the wheel speed limit
     ``v_max / wheel_radius`` when ``actuation.limits``). Elliptic friction cones with
     ``physics.impratio``, the implicit-in-velocity integrator, step ``physics.timestep``.
-    Chassis boxes collide with each other and with the floor. Each wheel joint carries the
+    Every robot–robot pair collides (chassis boxes with each other and with the other
+    robots' wheels and casters; wheels and casters with each other), for any number of
+    robots in the world, and the chassis with the floor. Each wheel joint carries the
     gear motor's reflected rotor inertia ``physics.wheel_armature``: without it a 30 g
     sphere wheel under a kv = 3 servo stick-slips on the floor (wheel speeds spiking to
     40 rad/s against a 6.7 rad/s limit). The wheel–ground contact is stiffened to

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import colorsys
 import math
 
 import numpy as np
@@ -32,6 +33,20 @@ WHEEL_WIDTH = 0.018  # m, visual only
 
 _COLORS = ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74),
            (1.0, 0.5, 0.05), (0.55, 0.34, 0.29))
+
+#: Collision bits: wheels and casters are contype 1 (they touch the floor and every other
+#: robot's geoms), chassis boxes contype 2; conaffinity 3 on the chassis and the floor makes
+#: every robot–robot pair collide (chassis–chassis, wheel or caster–chassis, wheel–wheel).
+#: MuJoCo skips a body's own geoms and its parent–child pairs, so a robot never hits itself.
+CHASSIS_CONTYPE, CHASSIS_CONAFFINITY = 2, 3
+
+
+def _color(i: int) -> tuple[float, float, float]:
+    """Chassis colour of robot i (1-based): the six of the table, then hues spaced by the
+    golden angle (distinct for any n)."""
+    if i <= len(_COLORS):
+        return _COLORS[i - 1]
+    return colorsys.hsv_to_rgb((0.618033988749895 * i) % 1.0, 0.65, 0.85)
 
 
 def check_model(robot: RobotParams, physics: PhysicsSpec, dt: float | None = None) -> None:
@@ -141,7 +156,7 @@ def build_mjcf(robot: RobotParams, poses: np.ndarray, physics: PhysicsSpec | Non
     fr = f'friction="{ph.friction:g} 0 0"'
     bodies, acts, marks = [], [], []
     for i, (x, y, q) in enumerate(poses, start=1):
-        rgba = "{:.3g} {:.3g} {:.3g} 1".format(*_COLORS[(i - 1) % len(_COLORS)])
+        rgba = "{:.3g} {:.3g} {:.3g} 1".format(*_color(i))
         wheels = []
         for side, sy in (("right", -1.0), ("left", 1.0)):
             wheels.append(f"""
@@ -164,7 +179,8 @@ def build_mjcf(robot: RobotParams, poses: np.ndarray, physics: PhysicsSpec | Non
       <inertial pos="{com[0]:g} {com[1]:g} {com[2]:g}" mass="{m_ch:g}"
                 diaginertia="{ixx:g} {iyy:g} {izz:g}"/>
       <geom name="chassis{i}" type="box" size="{L / 2:g} {W / 2:g} {hz:g}"
-            pos="{xb:g} 0 {zb:g}" contype="2" conaffinity="2" condim="3" rgba="{rgba}"/>
+            pos="{xb:g} 0 {zb:g}" contype="{CHASSIS_CONTYPE}"
+            conaffinity="{CHASSIS_CONAFFINITY}" condim="3" rgba="{rgba}"/>
       <geom type="box" size="{0.12 * L:g} {0.1 * W:g} 0.001" pos="{xb + 0.32 * L:g} 0 {zb + hz:g}"
             contype="0" conaffinity="0" mass="0" rgba="1 1 1 1"/>
       <geom name="caster{i}" type="sphere" size="{rc:g}" pos="{-CASTER_BACK * L:g} 0 {rc - r:g}"
