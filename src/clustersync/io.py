@@ -56,8 +56,9 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
         ``{"scenario", "seed", "clustersync_version", "git_commit", "duration", "dt",
         "robots", "definition", "metrics": {...}}`` (``robots``: the robot count n,
         ``definition``: the cluster definition, ``"triangle"``, ``"pair"`` or ``"frame"``,
-        which names the shape variables of the time series); non-finite metrics (e.g. an unsettled settling time) are None,
-        ``converged`` and ``diverged`` are booleans (JSON true / false).
+        which names the shape variables of the time series); non-finite metrics (e.g. an
+        unsettled settling time) are None, ``converged`` and ``diverged`` are booleans
+        (JSON true / false).
     """
     from ._version import __version__
 

@@ -169,6 +169,9 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
                 label=None if many else f"robot {i + 1}", gid=f"path_{i + 1}")
         ax.plot(P[0, i, 0], P[0, i, 1], robot_marker(i), color=col, ms=5 if n <= 10 else 4,
                 mfc="white")
+    if many:  # legend entries for the line styles; the robots are numbered on the plot
+        ax.plot([], [], "-", color="0.3", lw=1.4, label=f"{n} robot paths (numbered at the end)")
+        ax.plot([], [], "--", color="0.3", lw=0.9, alpha=0.6, label="desired paths")
     ax.plot(cd[:, 0], cd[:, 1], ":", color="0.4", lw=1.0, label="desired centroid")
     step = max(1, round(every / result.dt))
     for k in range(0, len(result.t), step):
@@ -193,9 +196,6 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
                           "alpha": 0.85},
                     arrowprops={"arrowstyle": "-|>", "color": col, "lw": 1.5,
                                 "shrinkA": 0, "shrinkB": 0})
-    if many:
-        ax.plot([], [], "-", color="0.3", lw=1.4, label=f"{n} robot paths (numbered at the end)")
-        ax.plot([], [], "--", color="0.3", lw=0.9, alpha=0.6, label="desired paths")
     ax.plot([], [], "-", color="0.2", lw=0.8, label="formation (actual)")
     ax.plot([], [], "--", color="0.5", lw=0.8, label="formation (desired)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -203,11 +203,11 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
     ax.set_ylabel("y (m)")
     ax.set_title(f"{result.scenarios[run].name}: paths (formation every {every:g} s)")
     ax.grid(alpha=0.3)
-    if many:  # outside: inside, any corner of a large formation's view covers a robot
-        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=3,
-                   fontsize=7, frameon=False)
+    if n > 3:  # outside: inside, any corner of a formation's view covers some path
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center",
+                   ncol=3 if many else 4, fontsize=7, frameon=False)
     else:
-        ax.legend(fontsize=8, loc="best", ncol=2 if n > 4 else 1)
+        ax.legend(fontsize=8, loc="best")
     return fig
 
 
@@ -245,8 +245,9 @@ def _robot_panel(ax, t: np.ndarray, values: np.ndarray, symbol: str, unit: str,
         return False
     s = robot_summary(t, values)
     w = s["worst"]
-    # the band 0 … max holds every robot; it also pins the axis at 0 (a sticky edge)
-    ax.fill_between(t, 0.0, s["max"], color="0.9", lw=0)
+    # the band 0 … max holds every robot; its sticky edge keeps the axis from going below 0
+    band = ax.fill_between(t, 0.0, s["max"], color="0.9", lw=0)
+    band.sticky_edges.y[:] = [0.0]
     ax.plot(t, s["max"], color="0.15", lw=1.0, label=f"max over {n} robots", gid="summary_max")
     ax.plot(t, s["worst_curve"], color=robot_color(w), lw=1.6, alpha=0.9,
             label=f"{worst_word}: robot {w + 1}", gid="summary_worst")
