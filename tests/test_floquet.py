@@ -328,3 +328,109 @@ def test_explicit_graph_s_g_follows_its_eigenvalues():
     np.testing.assert_allclose(res.S_G_eigenvalues, lam)
     assert res.rate_continuous == pytest.approx(
         F.common_heading_rates(1.0, lam, 3, OMEGA_S1).min(), rel=1e-6)
+
+
+# ---------------------------------------------------------------- six robots
+
+#: A hexagon of radius 0.6 m on the S1 circle (the shipped hex6 without its coupling).
+HEX = dict(robots__count=6, formation__shape="polygon", formation__radius=0.6)
+RING = dict(controller__coupling__kind="graph", controller__coupling__topology="ring",
+            controller__coupling__weight=0.3)
+HEX_TOML = """name = "hex6-test"
+duration = 150.0
+[robots]
+count = 6
+[trajectory]
+preset = "S1"
+[formation]
+shape = "polygon"
+radius = 0.6
+[controller]
+mode = "B"
+[controller.coupling]
+kind = "graph"
+topology = "ring"
+weight = 0.3
+"""
+
+
+def test_hexagon_ring_follows_the_ring_spectrum_and_lemma_1():
+    s = sc("s1", controller__mode="B", **HEX, **RING)
+    res = F.floquet_certificate(s.trajectory_object(), s.controller.gains(6), 6, DT)
+    ring = np.sort(1.0 - 0.6 * np.cos(2 * math.pi * np.arange(6) / 6))  # 0.4 … 1.6
+    np.testing.assert_allclose(res.S_G_eigenvalues, ring, atol=1e-12)
+    assert res.n == 6 and res.multipliers.shape == (12,) and res.verdict == "PASS"
+    # a translating polygon keeps one common heading: the Lemma-1 closed form holds
+    assert res.common_heading and res.omega_d == pytest.approx(OMEGA_S1)
+    rates = F.common_heading_rates(1.0, ring, 6, OMEGA_S1)
+    np.testing.assert_allclose(res.mode_rates, rates, rtol=1e-9)
+    assert res.rate_continuous == pytest.approx(rates.min(), rel=1e-6)
+    assert res.time_constant == pytest.approx(30.0, abs=0.5)  # λ_min = 0.4: k λ/(2n) = 1/30
+    # the rate-optimal k of the ring is a maximum of the exact rate
+    assert 1.0 < res.k_opt < 1.5 and res.rate_opt > res.rate
+    for k in (0.8 * res.k_opt, 1.25 * res.k_opt):
+        other = F.floquet_certificate(s.trajectory_object(),
+                                      Gains(k=k, S_G=s.controller.gains(6).sync_matrix(6)),
+                                      6, DT, optimize=False)
+        assert other.rate < res.rate_opt
+
+
+def test_hexagon_paper_pattern_spec_gains_diverge_inside_the_papers_interval():
+    from clustersync.stability import certify_gains
+
+    traj = sc("s1", **HEX).trajectory_object()
+    spec = Gains(mu_bar=-0.3, beta_bar=-0.3)  # the paper pattern, unscaled, at n = 6
+    cert = certify_gains(spec, 6)
+    assert cert.in_paper_interval  # (70) generalized: (−0.6, 0) ∪ (0, 0.2)
+    assert not cert.condition("G2").satisfied  # S_G ≻ 0 needs β̄ > −β/5
+    res = F.floquet_certificate(traj, spec, 6, DT, optimize=False)
+    assert res.verdict == "FAIL" and res.rate < 0.0
+    ok = F.floquet_certificate(traj, Gains(mu_bar=-0.1, beta_bar=-0.1), 6, DT, optimize=False)
+    assert ok.verdict == "PASS"
+
+
+def test_rho_below_one_iff_s_g_positive_definite_on_a_rotating_hexagon():
+    # S2 rotates the formation, so the six reference headings differ (no Lemma 1); still
+    # V = eᵀ(S_G ⊗ I₂)e has V̇ = −(2k/n)‖N^½(S_G ⊗ I₂)e‖² ≤ 0, so ρ < 1 ⟺ S_G ≻ 0
+    traj = sc("s2", **HEX).trajectory_object()
+    rng = np.random.default_rng(6)
+    verdicts = []
+    for _ in range(8):
+        Q, _r = np.linalg.qr(rng.normal(size=(6, 6)))
+        lam = rng.uniform(0.1, 1.5, size=6) * np.where(rng.random(6) < 0.15, -1.0, 1.0)
+        S = (Q * lam) @ Q.T
+        res = F.floquet_certificate(traj, Gains(S_G=(S + S.T) / 2), 6, DT, optimize=False)
+        assert not res.common_heading
+        verdicts.append(res.rho < 1.0)
+        assert (res.rho < 1.0) == (lam.min() > 0)
+    assert any(verdicts) and not all(verdicts)
+
+
+def test_rate_matches_simulation_for_the_ring_hexagon():
+    from clustersync import simulate
+
+    s = sc("s1", controller__mode="B", duration=400.0, **HEX, **RING)
+    res = F.floquet_certificate(s.trajectory_object(), s.controller.gains(6), 6, DT,
+                                optimize=False)
+    r = simulate(s)
+    fitted = F.envelope_rate(r.t, _tracking_error(r), 60.0, 120.0, 400.0)
+    assert fitted == pytest.approx(res.rate, rel=0.05)  # measured −2.1 %
+
+
+def test_gains_prints_the_floquet_block_for_six_robots(tmp_path):
+    from conftest import cli
+
+    path = tmp_path / "hex6.toml"
+    path.write_text(HEX_TOML, encoding="utf-8")
+    rc, out, err = cli("gains", path)
+    assert rc == 0, err
+    assert "Floquet certificate (mode B, exact; formations §2.2): n = 6" in out
+    assert "verdict: PASS" in out and "rate-optimal k" in out
+    rc, out, _ = cli("gains", path, "--monodromy", "--json")
+    d = json.loads(out)
+    assert rc == 0 and d["floquet"]["n"] == 6 and len(d["floquet"]["multipliers"]) == 12
+    assert len(d["monodromy"]["state_names"]) == 18  # x, y, q of six robots in mode B
+    assert d["floquet"]["rho"] == pytest.approx(d["monodromy"]["rho"], rel=1e-4)
+    # the paper's unscaled pattern at n = 6 is indefinite: the exact test fails, exit 1
+    rc, out, _ = cli("gains", path, "--set", "controller.coupling.kind=paper")
+    assert rc == 1 and "verdict: FAIL" in out

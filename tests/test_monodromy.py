@@ -79,3 +79,36 @@ def test_numerical_monodromy_with_a_motor_lag_perturbs_the_wheels():
     assert num.state_names[-2:] == ("wheel_R_3", "wheel_L_3") and len(num.state_names) == 27
     plain = numerical_monodromy(sc("s1", controller__mode="A"), settle=120.0)
     assert num.rho == pytest.approx(plain.rho, rel=0.01)  # a 0.1 s lag barely matters
+
+
+# ---------------------------------------------------------------- six robots
+
+HEX_RING = dict(robots__count=6, formation__shape="polygon", formation__radius=0.6,
+                controller__coupling__kind="graph", controller__coupling__topology="ring",
+                controller__coupling__weight=0.3)
+
+
+def _exact_hexagon():
+    s = sc("s1", controller__mode="B", **HEX_RING)
+    return F.floquet_certificate(s.trajectory_object(), s.controller.gains(6), 6, DT,
+                                 optimize=False)
+
+
+def test_numerical_monodromy_of_a_hexagon_mode_b_is_the_exact_one():
+    num = numerical_monodromy(sc("s1", controller__mode="B", **HEX_RING))
+    exact = _exact_hexagon()
+    assert num.n == 6 and len(num.state_names) == 18 and num.state_names[-1] == "q_6"
+    for z in exact.multipliers:
+        assert np.abs(num.multipliers[:12] - z).min() < 1e-5 * max(1.0, abs(z)) + 1e-7
+    assert num.rho == pytest.approx(exact.rho, rel=1e-5)
+
+
+@pytest.mark.parametrize("mode", ["A", "C"])
+def test_numerical_monodromy_of_a_hexagon_modes_a_and_c(mode):
+    num = numerical_monodromy(sc("s1", controller__mode=mode, **HEX_RING))
+    assert len(num.state_names) == 7 * 6 and num.jacobian.shape == (42, 42)
+    assert {"ref_x_6", "ref_heading_6", "omega_filter_6"} <= set(num.state_names)
+    assert 0.0 < num.rho < 1.0 and num.marginal == () and num.orbit_residual < 1e-3
+    # measured: on the converged orbit the slowest mode is mode B's synchronization mode
+    # (mode C to round-off, the cascade of mode A within 0.1 % at n = 6, 1 % at n = 3)
+    assert num.rho == pytest.approx(_exact_hexagon().rho, rel=1e-6 if mode == "C" else 0.01)

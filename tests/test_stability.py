@@ -417,6 +417,23 @@ def test_uniform_s_g_interval_and_eigenvalues(n):
         (max(-beta / (n - 1), cert.paper_interval.lo), cert.paper_interval.hi))
 
 
+
+@pytest.mark.parametrize("n", [3, 4, 6, 10])
+def test_paper_interval_admits_an_indefinite_band_for_n_robots(n):
+    # (70) generalized starts at max(−(L−1)β, −(L+1)β/(n−1)) but S_G ≻ 0 needs β̄ > −β/(n−1):
+    # the band between them passes G5 and diverges (docs/results.md, the exact test)
+    L, beta = 2.0, 1.0
+    lo = max(-(L - 1) * beta, -(L + 1) * beta / (n - 1))
+    edge = -beta / (n - 1)
+    mid = certify_gains(paper_gains(beta=beta, beta_bar=0.5 * (lo + edge)), n, L)
+    assert mid.in_paper_interval and mid.condition("G5").satisfied is True
+    assert mid.condition("G2").satisfied is False and mid.verdict is False
+    assert mid.paper_interval_admits_unstable is True
+    inside = certify_gains(paper_gains(beta=beta, beta_bar=0.5 * edge), n, L)
+    assert inside.condition("G2").satisfied is True and inside.verdict is True
+    if n == 6:  # the spec's μ̄ = β̄ = −0.3, unscaled, lies in that band
+        assert lo < -0.3 <= edge and lo == pytest.approx(-0.6) and edge == pytest.approx(-0.2)
+
 @settings(max_examples=60)
 @given(n=st.integers(4, 12), mu=st.floats(-3, 3), mu_bar=st.floats(-2, 2),
        beta=st.floats(-3, 3), beta_bar=st.floats(-2, 2))
