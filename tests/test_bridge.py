@@ -433,18 +433,26 @@ def test_core_start_checks():
     core.offer_pose(0, *P[0], 0, 0)
     with pytest.raises(ClusterSyncError, match="no pose from robot2, robot3"):
         core.check_start()
-    # robots 2 and 3 swapped: clockwise while the scenario's start is counter-clockwise
+    # robots 2 and 3 swapped (clockwise while the scenario's start is counter-clockwise):
+    # the assignment test names them, with the signed or the paper's unsigned β
+    swapped = r"do not match their labels: robot3 is where robot2 should be, robot2 is " \
+              r"where robot3 should be"
     cw = P[[0, 2, 1]]
-    core = ControlCore(s)
-    for i in range(3):
-        core.offer_pose(i, *cw[i], 0, 0)
-    with pytest.raises(ClusterSyncError, match=r"clockwise order .* swapped"):
-        core.check_start()
-    unsigned = cs.with_overrides(s, {"controller.signed_beta": False})
-    core = ControlCore(unsigned)
-    for i in range(3):
-        core.offer_pose(i, *cw[i], 0, 0)
-    with pytest.raises(ClusterSyncError, match="signed_beta = false"):
+    for scen in (s, cs.with_overrides(s, {"controller.signed_beta": False})):
+        core = ControlCore(scen)
+        for i in range(3):
+            core.offer_pose(i, *cw[i], 0, 0)
+        with pytest.raises(ClusterSyncError, match=swapped):
+            core.check_start()
+    # a thin counter-clockwise start measured just clockwise matches its labels, but the
+    # unsigned β cannot describe it
+    thin = cs.with_overrides(s, {"controller.signed_beta": False, "robots.initial_poses": [
+        [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.03, 0.0]]})
+    core = ControlCore(thin)
+    for i, p in enumerate(thin.initial_poses() * [1.0, -1.0, 1.0]):
+        core.offer_pose(i, *p, 0, 0)
+    with pytest.raises(ClusterSyncError, match=r"clockwise order robot1 → robot2 → robot3 "
+                                               r"but controller.signed_beta = false"):
         core.check_start()
     # far-start: a clockwise start is the scenario's own, so accepted
     far = cs.load_scenario("far-start")
@@ -468,39 +476,44 @@ def test_core_start_checks():
 
 E2E_SECONDS = 40.0
 
+#: A hexagon of six robots on the S1 circle with a ring coupling graph.
+HEX6 = {"robots.count": 6, "formation.shape": "polygon", "formation.radius": 0.6,
+        "controller.coupling.kind": "graph", "controller.coupling.topology": "ring",
+        "controller.coupling.weight": 0.3}
 
-def _final_errors(c, c_d, e) -> dict[str, float]:
-    ec = np.asarray(c_d) - np.asarray(c)
+
+def _final_errors(c, c_d, e, definition: str) -> dict[str, float]:
+    """Tracking error (m), centroid error (m) and the norm of the shape error (m, rad)."""
+    ec = cs.cluster_error(np.asarray(c_d), np.asarray(c), definition=definition)
+    n = len(ec) // 3
     return {"tracking": float(np.sqrt(np.sum(np.asarray(e) ** 2))),
             "centroid": float(math.hypot(ec[0], ec[1])),
-            "shape": float(np.sqrt(ec[6] ** 2 + ec[7] ** 2
-                                   + cs.wrap_angle(ec[8]) ** 2))}
+            "shape": float(np.linalg.norm(ec[3 + n:]))}
 
 
-@pytest.mark.slow
-def test_end_to_end_matches_simulation(loopback, warm):
-    """Bridge + virtual robots (both in this process, separate participants) on S1 over DDS
-    on loopback, in lockstep on a stepped virtual clock, against the pure simulation.
+def lockstep_run(s: cs.Scenario, log: Recorder):
+    """Bridge + virtual robots (both in this process, separate participants) over DDS on
+    loopback, in lockstep on a stepped virtual clock, for ``s.duration`` seconds.
 
     Each period the virtual robots capture and publish the poses, the bridge waits for all
-    of them, steps and publishes the commands, and the virtual robots wait for those and
-    advance the plant: the same order as the simulation's loop, with every pose and
-    command crossing DDS. With no wall clock in the loop the result does not depend on the
-    machine's load (the real-time loop used to differ from the simulation by 1–2 periods of
-    delay, and once, under load, by 3.6 mm); the final errors agree to round-off.
+    of them, steps and publishes the commands, and the virtual robots wait for those (and
+    check them bit for bit against what the bridge sent) and advance the plant: the same
+    order as the simulation's loop, with every pose and command crossing DDS.
+
+    Returns
+    -------
+    ControlCore
+        The bridge's core (counters), after shutdown.
     """
     from clustersync.hardware.virtual import VirtualRobots
 
-    domain = dds_domain()
-    s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {"ros.domain_id": domain}),
-                      E2E_SECONDS)
+    domain = s.ros.domain_id
     now = [0]
-    log = Recorder()
     vr = VirtualRobots(s, participant=open_participant(domain), echo=None)
     bridge = Bridge(s, logger=log, echo=None, clock=lambda: now[0])
     core = bridge.core
     T_ns = core.period_ns
-    K = round(E2E_SECONDS * s.controller.rate_hz)
+    K = round(s.duration * s.controller.rate_hz)
     deadline = time.monotonic() + 20
     while not all(len(w.get_matched_subscriptions()) for w in vr._pose_writers.values()) \
             or not all(len(r.get_matched_publications()) for r in vr._cmd_readers.values()):
@@ -528,16 +541,36 @@ def test_end_to_end_matches_simulation(loopback, warm):
             vr.advance(k)
     finally:
         bridge.shutdown()
+    return core
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("over", [{}, HEX6], ids=["s1-3", "hex-6"])
+def test_end_to_end_matches_simulation(loopback, warm, over):
+    """:func:`lockstep_run` on S1 (three robots, and six in a hexagon with a ring coupling)
+    against the pure simulation. With no wall clock in the loop the result does not depend
+    on the machine's load (the real-time loop used to differ from the simulation by 1–2
+    periods of delay, and once, under load, by 3.6 mm); the final errors agree to
+    round-off, and the team converges: every error below a tenth of its start value,
+    tracking and shape below 0.03, the centroid within 1 cm.
+    """
+    s = with_duration(cs.with_overrides(cs.load_scenario("s1"), {
+        **over, "ros.domain_id": dds_domain()}), E2E_SECONDS)
+    n = s.robots.count
+    log = Recorder()
+    core = lockstep_run(s, log)
     assert log.closed
     c = core.counters
     assert c.watchdog_stops == c.singular_stops == c.rejected_jump == c.rejected_nonfinite == 0
-    assert c.jump_stops == 0 and c.periods == K + 1
+    assert c.jump_stops == 0 and c.periods == round(E2E_SECONDS * s.controller.rate_hz) + 1
+    assert c.poses_accepted == [c.periods] * n
     first, last = log.diags[0][1], log.diags[-1][1]
-    e0 = _final_errors(first.c, first.c_d, first.e)
-    eb = _final_errors(last.c, last.c_d, last.e)
+    assert last.e.shape == (n, 2)
+    e0 = _final_errors(first.c, first.c_d, first.e, s.definition)
+    eb = _final_errors(last.c, last.c_d, last.e, s.definition)
     sim = cs.simulate(s)
     d = sim.diagnostics
-    es = _final_errors(d.c[0, -1], d.c_d[0, -1], d.e[0, -1])
+    es = _final_errors(d.c[0, -1], d.c_d[0, -1], d.e[0, -1], s.definition)
     print("start", e0, "bridge", eb, "simulation", es)
     assert eb["shape"] < 0.1 * e0["shape"] and eb["centroid"] < 0.1 * e0["centroid"]
     assert eb["tracking"] < 0.03 and eb["shape"] < 0.03 and eb["centroid"] < 0.01
@@ -547,7 +580,8 @@ def test_end_to_end_matches_simulation(loopback, warm):
         assert abs(eb[k] - es[k]) <= 1e-9, (k, eb, es)
     v = np.array([x[2] for x in log.commands])
     assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= s.robot().v_max + 1e-12)
-    assert all(x[2] == 0.0 and x[3] == 0.0 for x in log.commands[-3:])
+    assert sorted({x[1] for x in log.commands}) == list(range(n))  # every robot commanded
+    assert all(x[2] == 0.0 and x[3] == 0.0 for x in log.commands[-n:])
 
 
 def _wait_line(stream, needle: str, timeout: float) -> str:
@@ -763,7 +797,7 @@ def test_startup_refuses_missing_robot(loopback, warm):
 
 
 @pytest.mark.slow
-def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
+def test_startup_refuses_swapped_start_with_unsigned_beta(loopback, warm):
     domain = dds_domain()
     P = cs.load_scenario("s1").initial_poses()[[0, 2, 1]]  # robots 2 and 3 swapped
     poses = json.dumps(P.tolist())
@@ -777,8 +811,9 @@ def test_startup_refuses_clockwise_start_with_unsigned_beta(loopback, warm):
     finally:
         stop_process(vr)
     assert r.returncode == 2, r.stderr
-    assert "clockwise order robot1 → robot2 → robot3" in r.stderr
-    assert "signed_beta = false" in r.stderr
+    line = [x for x in r.stderr.splitlines() if x.startswith("error:")]
+    assert len(line) == 1 and ("do not match their labels: robot3 is where robot2 should be, "
+                               "robot2 is where robot3 should be") in line[0], r.stderr
 
 
 @pytest.mark.slow

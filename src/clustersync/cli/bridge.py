@@ -206,8 +206,10 @@ def add_commands(sub) -> None:
                     "(std_msgs/Bool) publish zero Twists; a jumped pose stops the team until "
                     "it is consistent again (or an operator confirms it with an e-stop "
                     "cycle); Ctrl-C / SIGTERM stop every robot before exit. Refuses to start "
-                    "(exit 2) unless every robot is seen where its label says, in the "
-                    "scenario's order and chirality, within the operational limits.")
+                    "(exit 2) unless every robot is seen where its label says (a rigid fit "
+                    "to the scenario's start, then the optimal assignment must be the "
+                    "identity: swaps, cyclic relabels and mirror images are refused, for any "
+                    "number of robots), within the operational limits.")
     _network(b)
     b.add_argument("--dry-run", action="store_true",
                    help="compute and log the commands, publish nothing")

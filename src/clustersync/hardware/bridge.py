@@ -57,14 +57,15 @@ Control resumes, with the controller restarted at the current poses, only when n
 suspect (and no other stop holds). A robot suspect at start-up refuses the start.
 
 Start-up (:meth:`Bridge.wait_for_robots`) refuses to start, with a
-:class:`~clustersync.errors.ClusterSyncError` naming the problem, unless every robot's pose
-arrives within ``ros.startup_timeout``, the robots are in the scenario's order and
-chirality (a clockwise start is refused with ``controller.signed_beta = false``, and a
-start whose turning sense differs from the scenario's start, as two swapped namespaces give,
-is refused always), the measured robots match their labels
-(:func:`clustersync.hardware.labels.label_assignment` against the scenario's start: swaps,
-cyclic relabels and mirror images, for any n) and the measured start and the desired
-trajectory are within the operational limits.
+:class:`~clustersync.errors.ClusterSyncError` naming the problem and the robots, unless
+every robot's pose arrives within ``ros.startup_timeout``, the measured formation is not
+singular, the measured robots match their labels (the assignment test of spec
+``formations.md`` §3, :func:`clustersync.hardware.labels.label_assignment` against the
+scenario's start: a rigid fit without reflection, then the optimal assignment must be the
+identity by a margin; this refuses swaps, cyclic relabels and mirror images for any n), a
+triangle with the paper's unsigned β (``controller.signed_beta = false``) is in
+counter-clockwise order, and the measured start and the desired trajectory are within the
+operational limits.
 
 Logging: an optional ``logger`` (duck-typed; e.g. the rosbag2 writer of
 ``clustersync.hardware.bag``) gets ``pose(t_ns, robot_index, x, y, yaw)`` for every

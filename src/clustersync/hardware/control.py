@@ -16,13 +16,19 @@ from typing import ClassVar
 import numpy as np
 
 from ..controllers import ControllerState, controller_init, controller_step
-from ..errors import ClusterSyncError
+from ..errors import ChiralityError, ClusterSyncError
 from ..gains import n_position_vars
-from ..kinematics import check_operational_limits, cluster_forward, formation_conditioning
+from ..kinematics import (
+    check_operational_limits,
+    cluster_forward,
+    formation_conditioning,
+    pair_distances,
+    position_index,
+)
 from ..robots import saturate
 from ..scenario import Scenario
-from ..trajectories import eval_trajectory_kernel
-from .labels import label_assignment
+from ..trajectories import ClusterTrajectory, eval_trajectory_kernel
+from .labels import MARGIN, label_assignment
 
 __all__ = ["JUMP_HOLD_S", "JUMP_STEADY_M", "BridgeCounters", "ControlCore", "StepOutput"]
 
@@ -121,16 +127,26 @@ class StepOutput:
         self.events = events
 
 
-def _desired_cluster(traj, times: np.ndarray, n: int) -> np.ndarray:
-    """Full cluster vectors (φ = 0) of the desired trajectory at ``times``, for the limit
-    check (which looks at p, q, β_c or d only)."""
-    c = traj.evaluate(times)[0]
-    if n == 3:
-        full = np.zeros((len(times), 9))
-        full[:, :3], full[:, 6:] = c[:, :3], c[:, 3:]
-    else:
-        full = np.zeros((len(times), 6))
-        full[:, :3], full[:, 5] = c[:, :3], c[:, 3]
+def _desired_cluster(traj: ClusterTrajectory, times: np.ndarray) -> np.ndarray:
+    """Full cluster vectors of the desired trajectory at ``times``, for the limit check.
+
+    Parameters
+    ----------
+    traj : ClusterTrajectory
+        Desired trajectory of n robots (any cluster definition).
+    times : ndarray, shape (T,)
+        Times (s).
+
+    Returns
+    -------
+    ndarray, shape (T, 3n)
+        The 2n position variables of ``traj`` at their places
+        (:func:`~clustersync.kinematics.position_index`) and φ_i = 0, which the operational
+        limits do not look at.
+    """
+    n = traj.n_robots
+    full = np.zeros((len(times), 3 * n))
+    full[:, list(position_index(n))] = traj.evaluate(times)[0]
     return full
 
 
@@ -328,6 +344,15 @@ class ControlCore:
     def check_start(self, duration: float | None = None) -> None:
         """Refuse to start unless the measured start fits the scenario.
 
+        The checks, in order: every robot has a pose and none is suspect (jumped); the
+        measured formation is not singular (coincident robots, robot 1 on the centroid);
+        the robots match their labels (:meth:`_check_labels`, the assignment test of spec
+        ``formations.md`` §3, for every n: swaps, cyclic relabels and mirror images are
+        refused, naming the robots); with the paper's unsigned β
+        (``controller.signed_beta = false``, triangle) the robots are in counter-clockwise
+        order; the measured formation and the desired trajectory are within the
+        operational limits.
+
         Parameters
         ----------
         duration : float, optional
@@ -337,10 +362,8 @@ class ControlCore:
         Raises
         ------
         ClusterSyncError
-            A robot has no pose; the robots are in clockwise order with the unsigned β
-            (``controller.signed_beta = false``); their turning sense differs from the
-            scenario's start (swapped namespaces); the measured formation or the desired
-            trajectory is outside the operational limits.
+            The message starts with ``start-up:``, says which check failed, names the
+            robots involved and lists the measured poses.
         """
         s, n = self.scenario, self.n
         missing = self.missing()
@@ -356,60 +379,83 @@ class ControlCore:
         fmt = "; ".join(f"{self.names[i]} at ({P[i, 0]:.3f}, {P[i, 1]:.3f}) m, "
                         f"{math.degrees(P[i, 2]):.0f}°" for i in range(n))
         try:
-            c = cluster_forward(P)
+            cluster_forward(P, definition=s.definition)
         except ClusterSyncError as exc:
             raise ClusterSyncError(f"start-up: the measured formation is singular ({exc}); "
                                    f"measured {fmt}") from None
-        if n == 3:
-            beta = float(c[8])
-            expected = float(cluster_forward(s.initial_poses())[8])
-            order = " → ".join(self.names)
-            if beta < 0 and not s.controller.signed_beta:
-                raise ClusterSyncError(
-                    f"start-up: the robots are in clockwise order {order} (β_c = "
-                    f"{math.degrees(beta):.0f}°) but controller.signed_beta = false (the "
-                    "paper's unsigned β) only handles counter-clockwise formations; renumber "
-                    f"the robots (ros.namespaces) or set signed_beta = true; measured {fmt}")
-            if (beta < 0) != (expected < 0):
-                sense = ("clockwise", "counter-clockwise")
-                raise ClusterSyncError(
-                    f"start-up: the robots are in {sense[beta >= 0]} order {order} but the "
-                    f"scenario's start is {sense[expected >= 0]}; two robots are swapped "
-                    "(check ros.namespaces against the robots' positions) or "
-                    f"robots.initial_poses does not describe this start; measured {fmt}")
         self._check_labels(P, fmt)
+        try:
+            cluster_forward(P, definition=s.definition, signed_beta=s.controller.signed_beta)
+        except ChiralityError:
+            raise ClusterSyncError(
+                f"start-up: the robots are in clockwise order {' → '.join(self.names)} but "
+                "controller.signed_beta = false (the paper's unsigned β) only handles "
+                "counter-clockwise formations; renumber the robots (ros.namespaces) or set "
+                f"signed_beta = true; measured {fmt}") from None
         rep = formation_conditioning(P)
         if bool(rep.near_singular):
             raise ClusterSyncError(f"start-up: the measured formation is outside the "
-                                   f"operational limits ({'; '.join(rep.reasons())}); "
-                                   f"measured {fmt}")
+                                   f"operational limits ({'; '.join(rep.reasons())}; "
+                                   f"{self._closest(P)}); measured {fmt}")
         times = np.linspace(0.0, s.duration if duration is None else duration, 2001)
-        bad = check_operational_limits(_desired_cluster(self.trajectory, times, n),
-                                       name="desired trajectory")
+        bad = check_operational_limits(_desired_cluster(self.trajectory, times),
+                                       name="desired trajectory",
+                                       definition=self.trajectory.definition)
         if bad:
             raise ClusterSyncError(f"start-up: {'; '.join(bad)} (trajectory)")
 
+    def _closest(self, P: np.ndarray) -> str:
+        """The closest two robots of the formation P (n, 3), by name, for a message."""
+        d, (i, j) = pair_distances(P)
+        return f"closest: {self.names[int(i)]} and {self.names[int(j)]}, {float(d):.3f} m apart"
+
     def _check_labels(self, P: np.ndarray, fmt: str) -> None:
-        """Refuse unless the measured robots match their labels (spec formations.md §3)."""
+        """Refuse unless the measured robots match their labels (spec formations.md §3).
+
+        The measured start is fitted to the scenario's start by the best rotation and
+        translation (no reflection), and the optimal assignment between them
+        (:func:`~clustersync.hardware.labels.label_assignment`) must be the identity by
+        its margin. The message names the robots whose labels differ in the best (or the
+        competing) assignment, and says so when the measured start is the mirror image of
+        the scenario's.
+
+        Parameters
+        ----------
+        P : ndarray, shape (n, 3)
+            Measured start (x m, y m, heading rad).
+        fmt : str
+            The measured poses, for the message.
+
+        Raises
+        ------
+        ClusterSyncError
+            The labels do not match, or the match is ambiguous.
+        """
         ref = self.scenario.initial_poses()
         r = label_assignment(P, ref)
         if bool(r.ok):
             return
-        names = self.names
+        names, ident = self.names, np.arange(self.n)
+        mirrored = P.copy()
+        mirrored[:, 0] *= -1.0
+        mirrored[:, 2] = math.pi - mirrored[:, 2]
+        mirror = (" (the measured start is the mirror image of the scenario's start)"
+                  if bool(label_assignment(mirrored, ref).ok) else "")
         tail = (f"(best rigid fit of the measured start to the scenario's start, "
                 f"robots.initial_poses: residual {r.residual_identity:.3f} m as labelled, "
                 f"{r.residual_other:.3f} m relabelled; check ros.namespaces against the robots' "
                 f"positions, or robots.initial_poses); measured {fmt}")
-        sigma = r.best if not np.array_equal(r.best, np.arange(self.n)) else r.other
+        sigma = r.best if not np.array_equal(r.best, ident) else r.other
         moved = [i for i in range(self.n) if sigma[i] != i]
         where = ", ".join(f"{names[int(sigma[i])]} is where {names[i]} should be"
                           for i in moved)
-        if not np.array_equal(r.best, np.arange(self.n)):
+        if not np.array_equal(r.best, ident):
             raise ClusterSyncError(f"start-up: the measured robots do not match their labels"
-                                   f": {where} {tail}")
-        raise ClusterSyncError(f"start-up: ambiguous labels: the start fits nearly as well "
-                               f"if {where} (margin {r.residual_other - r.residual_identity:.3f} "
-                               f"m < {0.25 * r.scale:.3f} m) {tail}")
+                                   f"{mirror}: {where} {tail}")
+        raise ClusterSyncError(f"start-up: ambiguous labels{mirror}: the start fits nearly as "
+                               f"well if {where} (margin "
+                               f"{r.residual_other - r.residual_identity:.3f} m < "
+                               f"{MARGIN * r.scale:.3f} m) {tail}")
 
     def start(self) -> None:
         """Initialise the controller at the latest poses (call after :meth:`check_start`)."""
@@ -501,7 +547,7 @@ class ControlCore:
             try:
                 rep = formation_conditioning(self.poses)
                 near = bool(rep.near_singular)
-                why = "; ".join(rep.reasons()) if near else ""
+                why = "; ".join([*rep.reasons(), self._closest(self.poses)]) if near else ""
             except ClusterSyncError as exc:  # exactly singular (coincident, collinear)
                 near, why = True, str(exc)
             self._set("singular", near, wall_ns, f"singular: formation near-singular ({why})"

@@ -38,7 +38,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["LabelCheck", "assign", "assignment_cost", "label_assignment"]
+__all__ = ["HEADING_WEIGHT", "MARGIN", "LabelCheck", "assign", "assignment_cost",
+           "label_assignment"]
+
+#: Default weight w of the heading term (dimensionless).
+HEADING_WEIGHT = 0.25
+#: Default lead the identity needs over every other assignment, in √J, as a fraction of the
+#: formation scale ℓ (dimensionless).
+MARGIN = 0.25
 
 #: Rotations scanned for the best assignment (rad): a 1° grid.
 _ALPHAS = np.linspace(-np.pi, np.pi, 360, endpoint=False)
@@ -139,7 +146,7 @@ def _centred(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assignment_cost(measured: np.ndarray, reference: np.ndarray, sigma: np.ndarray,
-                    heading_weight: float = 0.25) -> np.ndarray:
+                    heading_weight: float = HEADING_WEIGHT) -> np.ndarray:
     """J(σ) after the best rigid alignment (see the module docstring), batched.
 
     Parameters
@@ -214,7 +221,8 @@ def _one(measured: np.ndarray, reference: np.ndarray, w: float, margin: float):
 
 
 def label_assignment(measured: np.ndarray, reference: np.ndarray, *,
-                     heading_weight: float = 0.25, margin: float = 0.25) -> LabelCheck:
+                     heading_weight: float = HEADING_WEIGHT, margin: float = MARGIN
+                     ) -> LabelCheck:
     """Check that measured robots match their labels (rigid alignment + Hungarian).
 
     Parameters
