@@ -471,7 +471,7 @@ def test_reproduce_quick_writes_the_report(reproduce_quick):
     html = (out / "report.html").read_text(encoding="utf-8")
     assert html.startswith("<!DOCTYPE html>")
     n_tables = len(re.findall(r"^\|(---\|)+$", md, re.M))
-    assert n_tables == 2
+    assert n_tables == 4  # robustness (n = 3, n = 6), shipped n-robot scenarios, all runs
     assert html.count("<table>") == n_tables
     results = pd.read_csv(out / "results.csv")
     assert len(results) > 30

@@ -339,6 +339,7 @@ CLAIM_SECTIONS = (
     "### Straight lines (ω_d = 0): the limitation of Lemma 1",
     "### Appendix B: the gain conditions",
     "### Other cases",
+    "## Formations of n robots",
     "## All runs",
 )
 
@@ -420,6 +421,47 @@ def test_report_numbers_come_from_the_runs(report):
     cert = certify_gains(ctrl.gains(3))
     assert f"S_G has eigenvalue {cert.S_G_eigenvalues[0]:.2f} < 0" in md
     assert "The certificate says FAIL" in md
+
+
+def test_report_uncoupled_variant_drops_every_coupling():
+    """The uncoupled baseline of a graph coupling keeps only S_G's diagonal (setting
+    μ̄ = β̄ = 0 alone would leave the ring coupled)."""
+    from clustersync.report import _variant
+
+    hexa = load_scenario("hex6")
+    coupled = _variant(hexa, "A", True, None).gains().sync_matrix(6)
+    ring = np.eye(6) - 0.3 * (np.roll(np.eye(6), 1, axis=1) + np.roll(np.eye(6), -1, axis=1))
+    np.testing.assert_allclose(coupled, ring)
+    np.testing.assert_array_equal(_variant(hexa, "B", False, None).gains().sync_matrix(6),
+                                  np.eye(6))
+    # the paper pattern: μ̄ = β̄ = 0, as before
+    g = _variant(load_scenario("s1"), "A", False, None).gains()
+    assert (g.mu_bar, g.beta_bar) == (0.0, 0.0)
+    np.testing.assert_array_equal(g.sync_matrix(3), np.eye(3))
+
+
+@pytest.mark.slow  # the session's reproduce --quick (~60 s)
+def test_report_formations_of_n_robots(report):
+    from clustersync.report import FORMATIONS
+
+    md, csv = report["md"], report["csv"]
+    section = md[md.index("## Formations of n robots"):md.index("## All runs")]
+    (_, perturbed), (h2, shipped) = md_tables(section)
+    assert [r[0] for r in perturbed] == ["hex6+kick"] * 2 + ["hex6+blocked"] * 2
+    assert [r[0] for r in shipped] == list(FORMATIONS)
+    for row in shipped:
+        sel = csv[(csv["scenario"] == row[0])]
+        assert len(sel) == 1, row[0]
+        assert row[h2.index("n")] == str(sel["robots"].iloc[0])
+        assert row[h2.index("tracking_final")] == f"{sel['tracking_final'].iloc[0]:.3g}"
+    assert csv.loc[csv["case"] == "ring10", "robots"].tolist() == [10]
+    m = re.search(r"errors differ by at most (\S+) and the tracking errors by at most (\S+) m",
+                  section)
+    assert m and float(m.group(1)) < 1e-9 and float(m.group(2)) < 1e-9  # to round-off
+    for fig in ("hex6_kick_A_paths", "ring10_A_paths", "ring10_A_tracking_errors",
+                "overlay_hex6_kick", "overlay_hex6_blocked"):
+        assert f"figures/{fig}.png" in section
+        assert_png(report["out"] / "figures" / f"{fig}.png")
 
 
 @pytest.mark.slow  # the session's reproduce --quick (~60 s)

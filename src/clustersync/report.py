@@ -1,11 +1,14 @@
 """``clustersync reproduce``: the paper's claims checked in simulation, as one report page.
 
 Runs S1–S6 × joining modes A/B × synchronized/uncoupled gains, plus the blocked-robot,
-noisy-motion-capture, far clockwise start and indefinite-S_G cases, in one batch; then
-writes ``report.md`` and ``report.html`` (same content) with figures and a table, and,
+noisy-motion-capture, far clockwise start and indefinite-S_G cases; then the formations of
+n robots: the six-robot ring-coupled hexagon (``hex6``) kicked and blocked as S6 and
+``blocked`` are, synchronized against uncoupled, and every shipped n-robot scenario once.
+It writes ``report.md`` and ``report.html`` (same content) with figures and tables, and,
 with ``docs``, ``results.md`` beside a ``figures/`` folder. The S1–S6 mode-A synchronized
 cases are also run on the MuJoCo plant (:mod:`clustersync.physics`): the physics column.
-Every number in the text is computed from these runs; nothing is typed in.
+Runs are simulated in batches of one duration, robot count and cluster definition. Every
+number in the text is computed from these runs; nothing is typed in.
 """
 
 from __future__ import annotations
@@ -24,6 +27,11 @@ from .stability import certify_gains
 
 MATRIX = ("s1", "s2", "s3", "s4", "s5", "s6")
 EXTRAS = ("blocked", "noisy-mocap")
+#: The n-robot perturbation cases: (case name, formation scenario, the shipped 3-robot
+#: scenario whose disturbance and duration it takes).
+PERTURBED_N = (("hex6+kick", "hex6", "s6"), ("hex6+blocked", "hex6", "blocked"))
+#: The shipped n-robot scenarios, each run once as shipped (synchronized).
+FORMATIONS = ("square4", "pentagon5", "hex6", "wedge7", "morph6", "ring10", "s1-frame")
 
 
 @dataclass(frozen=True)
@@ -36,11 +44,21 @@ class Case:
     spec: Scenario
 
 
+def _uncoupled(s: Scenario):
+    """The controller of ``s`` with every coupling 0: μ̄ = β̄ = 0, and for an explicit S_G
+    (a ``graph`` or ``matrix`` coupling) its diagonal only, as :meth:`Gains.uncoupled`."""
+    c = replace(s.controller, mu_bar=0.0, beta_bar=0.0)
+    S = s.gains().uncoupled().S_G
+    if S is None:
+        return c
+    diag = tuple(tuple(float(v) for v in row) for row in np.asarray(S))
+    return replace(c, coupling=replace(c.coupling, kind="matrix", matrix=diag))
+
+
 def _variant(s: Scenario, mode: str, coupled: bool, duration: float | None,
              name: str | None = None, **ctrl) -> Scenario:
-    c = s.controller
-    c = replace(c, mode=mode, **ctrl) if coupled else replace(c, mode=mode, mu_bar=0.0,
-                                                              beta_bar=0.0, **ctrl)
+    c = s.controller if coupled else _uncoupled(s)
+    c = replace(c, mode=mode, **ctrl)
     tag = name or f"{s.name}-{mode}-{'sync' if coupled else 'uncoupled'}"
     out = replace(s, name=tag, controller=c)
     return out if duration is None else with_duration(out, duration)
@@ -75,6 +93,21 @@ def cases(quick: bool = False) -> list[Case]:
                                  mu_bar=-0.6, beta_bar=-0.6)))
     for mode in ("C", "classic"):
         out.append(Case("s1", mode, "sync", _variant(s1, mode, True, dur)))
+    for case, formation, like in PERTURBED_N:
+        base = load_scenario(like)
+        s = replace(load_scenario(formation), name=case, duration=base.duration,
+                    disturbances=base.disturbances)
+        for mode in ("A", "B"):
+            for coupled in (True, False):
+                out.append(Case(case, mode, "sync" if coupled else "uncoupled",
+                                _variant(s, mode, coupled, dur)))
+    for name in FORMATIONS:
+        s = load_scenario(name)
+        out.append(Case(name, s.controller.mode, "sync",
+                        _variant(s, s.controller.mode, True, dur, name=name)))
+    # s1-frame beside s1 in mode B: the frame definition must give the same robots
+    out.append(Case("s1-frame", "B", "sync", _variant(load_scenario("s1-frame"), "B", True,
+                                                      dur)))
     return out
 
 
@@ -85,8 +118,17 @@ def _find(cs: list[Case], scenario: str, mode: str, coupling: str = "sync") -> i
     raise KeyError((scenario, mode, coupling))
 
 
+def _batches(cs: list[Case], which) -> list[list[int]]:
+    """Indices of ``which`` grouped by duration, robot count and cluster definition: one
+    simulated batch each."""
+    key = {i: (cs[i].spec.duration, cs[i].spec.robots.count, cs[i].spec.definition)
+           for i in which}
+    return [[i for i in key if key[i] == k] for k in sorted(set(key.values()))]
+
+
 class CaseResults:
-    """Results of the report's cases, simulated in batches of equal duration.
+    """Results of the report's cases, simulated in batches of one duration, robot count and
+    cluster definition.
 
     Parameters
     ----------
@@ -100,8 +142,7 @@ class CaseResults:
 
         self.cases = cs
         self.where: list[tuple[object, int]] = [None] * len(cs)  # type: ignore[list-item]
-        for dur in sorted({c.spec.duration for c in cs}):
-            idx = [i for i, c in enumerate(cs) if c.spec.duration == dur]
+        for idx in _batches(cs, range(len(cs))):
             res = simulate([cs[i].spec for i in idx], progress=progress)
             for j, i in enumerate(idx):
                 self.where[i] = (res, j)
@@ -142,8 +183,7 @@ def physics_results(cs: list[Case], progress: bool | None = None
     simulate_physics(with_duration(warm, MIN_STEPS * warm.controller.dt), record=False,
                      progress=False)  # compile
     t0 = time.perf_counter()
-    for dur in sorted({cs[i].spec.duration for i in idx}):
-        group = [i for i in idx if cs[i].spec.duration == dur]
+    for group in _batches(cs, idx):
         res = simulate_physics([replace(cs[i].spec, plant="mujoco") for i in group],
                                record=False, progress=progress)
         out |= dict(zip(group, res.metrics, strict=True))
@@ -276,6 +316,117 @@ class Doc:
                 f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
 
 
+def _robustness(doc: Doc, cs: list[Case], R: CaseResults, figdir: Path,
+                names: tuple[str, ...]) -> tuple[int, int]:
+    """The synchronized-vs-uncoupled table and overlay figures of perturbed cases.
+
+    Returns (cases where synchronization lowers the shape IAE, cases).
+    """
+    from .plotting import plot_overlay, save_figures
+
+    M = R.metrics
+    rows = []
+    for name in names:
+        for mode in ("A", "B"):
+            a, b = M[_find(cs, name, mode, "sync")], M[_find(cs, name, mode, "uncoupled")]
+            gain = 100 * (b["shape_iae"] - a["shape_iae"]) / b["shape_iae"]
+            rows.append([name, mode, _f(a["shape_iae"]), _f(b["shape_iae"]), f"{gain:+.1f} %",
+                         _f(a["centroid_iae"]), _f(b["centroid_iae"]),
+                         _f(a["tracking_settling_time"], 4), _f(b["tracking_settling_time"], 4)])
+    doc.table(["scenario", "mode", "shape IAE sync", "shape IAE uncoupled",
+               "sync reduces shape IAE by", "centroid IAE sync", "centroid IAE uncoupled",
+               "tracking settles (s) sync", "tracking settles (s) uncoupled"], rows)
+    for name in names:
+        ov = plot_overlay([(f"{m} {cp}", *R[_find(cs, name, m, cp)])
+                           for m in ("A", "B") for cp in ("sync", "uncoupled")])
+        stem = "overlay_" + name.replace("+", "_")
+        save_figures({stem: ov}, figdir, ("png",))
+        doc.fig(f"figures/{stem}.png", f"{name}: error norms, modes A/B, synchronized vs "
+                "uncoupled")
+    return sum(r[4].startswith("+") for r in rows), len(rows)
+
+
+def _verdict(better: int, total: int) -> str:
+    return ("supported" if better == total else "not supported" if not better
+            else "only partly supported: the effect is modest and its sign depends on the "
+            "disturbance and on which error one cares about")
+
+
+def _coupling_text(s: Scenario) -> str:
+    """How S_G is built, in a few words (``"ring graph, w = 0.3"``, ``"paper"``)."""
+    c = s.controller.coupling
+    if c.kind != "graph":
+        return c.kind
+    w = f"{c.weight:g}" if isinstance(c.weight, float) else "/".join(f"{v:g}" for v in c.weight)
+    return f"{'edge-list' if c.edges else c.topology} graph, w = {w}"
+
+
+def _disturbance_text(s: Scenario) -> str:
+    """The first disturbance of ``s`` in words (a kick or a blocked robot)."""
+    d = s.disturbances[0]
+    if d.kind == "kick":
+        return f"robot {d.robot} displaced by ({d.dx:g}, {d.dy:g}) m at t = {d.time:g} s"
+    return f"robot {d.robot} held still from t = {d.start:g} s to {d.end:g} s"
+
+
+def _shipped(cs: list[Case], name: str) -> int:
+    """The case of a shipped n-robot scenario run as shipped."""
+    return next(i for i, c in enumerate(cs) if c.scenario == name and c.spec.name == name)
+
+
+def _formations(doc: Doc, cs: list[Case], R: CaseResults, figdir: Path) -> None:
+    """The section on formations of n robots."""
+    from .plotting import figures, save_figures
+
+    M = R.metrics
+    doc.h(2, "Formations of n robots")
+    hexa = cs[_find(cs, PERTURBED_N[0][0], "A")].spec
+    doc.p(f"The robustness question again, with {hexa.robots.count} robots: `hex6`, a "
+          f"{hexa.formation.shape} of radius {hexa.formation.radius:g} m on the "
+          f"{hexa.trajectory.preset} trajectory in the {hexa.definition} cluster definition, "
+          f"S_G = diag(σ) − W of a {_coupling_text(hexa)}; 'uncoupled' keeps only the "
+          "diagonal of S_G. The disturbances: "
+          + "; ".join(f"{case}: {_disturbance_text(load_scenario(like))}"
+                      for case, _, like in PERTURBED_N) + ".")
+    better, total = _robustness(doc, cs, R, figdir, tuple(c for c, _, _ in PERTURBED_N))
+    doc.p(f"With {hexa.robots.count} robots, synchronization lowers the integrated shape "
+          f"error in {better} of {total} perturbation cases: the claim of increased robustness is "
+          f"{_verdict(better, total)}.")
+    rows = []
+    for name in FORMATIONS:
+        i = _shipped(cs, name)
+        sp, m = cs[i].spec, M[i]
+        shape = sp.formation.shape or ("positions" if sp.formation.positions else "default")
+        rows.append([name, str(sp.robots.count), sp.definition, shape,
+                     sp.trajectory.preset or "custom", cs[i].mode, _coupling_text(sp),
+                     f"{sp.controller.k:g}", _f(m["tracking_final"]), _f(m["shape_final"]),
+                     _f(m["tracking_settling_time"], 4), "yes" if m["converged"] else "no"])
+    doc.p("Every shipped n-robot scenario, as shipped (synchronized):")
+    doc.table(["scenario", "n", "definition", "formation", "trajectory", "mode", "coupling",
+               "k (1/s)", "tracking_final", "shape_final", "tracking settles (s)",
+               "converged"], rows)
+    (ra, ja), (rb, jb) = R[_find(cs, "s1", "B")], R[_find(cs, "s1-frame", "B")]
+    da, db = ra.diagnostics, rb.diagnostics
+    d_cluster = float(np.abs(da.e_c[ja][:, :3] - db.e_c[jb][:, :3]).max())  # x_c, y_c, θ_c
+    d_track = float(np.abs(da.e[ja] - db.e[jb]).max())
+    doc.p("The frame definition describes the paper's triangle with other shape variables. "
+          "S1 in mode B, triangle against frame: the centroid and θ_c errors differ by at "
+          f"most {d_cluster:.2g} and the tracking errors by at most {d_track:.2g} m over the "
+          "whole run.")
+    for i, kinds in ((_find(cs, PERTURBED_N[0][0], "A"), ("paths",)),
+                     (_shipped(cs, "ring10"), ("paths", "tracking_errors"))):
+        c = cs[i]
+        res, j = R[i]
+        for kind, fig in figures(res, run=j, kinds=list(kinds)).items():
+            stem = f"{c.scenario.replace('+', '_')}_{c.mode}_{kind}"
+            save_figures({stem: fig}, figdir, ("png",))
+            what = ("the formation polygon every 15 s" if kind == "paths" else
+                    f"{c.spec.robots.count} robots: the maximum and median over the robots "
+                    "and the worst one")
+            doc.fig(f"figures/{stem}.png", f"{c.scenario}, mode {c.mode}, synchronized: "
+                    f"{kind.replace('_', ' ')} ({what})")
+
+
 def _f(x: float, digits: int = 3) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "–"
@@ -357,31 +508,12 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
           "heading transient included; the theory predicts no rise once q_i = q_d.")
 
     doc.h(3, "Robustness to perturbations: does synchronization help?")
-    rows = []
-    for name in ("s6", "blocked"):
-        for mode in ("A", "B"):
-            a, b = M[_find(cs, name, mode, "sync")], M[_find(cs, name, mode, "uncoupled")]
-            gain = 100 * (b["shape_iae"] - a["shape_iae"]) / b["shape_iae"]
-            rows.append([name, mode, _f(a["shape_iae"]), _f(b["shape_iae"]), f"{gain:+.1f} %",
-                         _f(a["centroid_iae"]), _f(b["centroid_iae"]),
-                         _f(a["tracking_settling_time"], 4), _f(b["tracking_settling_time"], 4)])
-    doc.table(["scenario", "mode", "shape IAE sync", "shape IAE uncoupled",
-               "sync reduces shape IAE by", "centroid IAE sync", "centroid IAE uncoupled",
-               "tracking settles (s) sync", "tracking settles (s) uncoupled"], rows)
-    better = [r for r in rows if r[4].startswith("+")]
-    verdict = ("supported" if len(better) == len(rows) else "not supported" if not better
-               else "only partly supported: the effect is modest and its sign depends on the "
-               "disturbance and on which error one cares about")
-    doc.p(f"Synchronization (μ̄ = β̄ = −0.3) lowers the integrated shape error in {len(better)} "
-          f"of {len(rows)} perturbation cases. The coupling drags the neighbours of a "
+    better, total = _robustness(doc, cs, R, figdir, ("s6", "blocked"))
+    doc.p(f"Synchronization (μ̄ = β̄ = −0.3) lowers the integrated shape error in {better} "
+          f"of {total} perturbation cases. The coupling drags the neighbours of a "
           "displaced robot along with it, which keeps the shape but moves the centroid; the "
-          f"table shows the trade. The paper's claim of increased robustness is {verdict}.")
-    for name in ("s6", "blocked"):
-        ov = plot_overlay([(f"{m} {cp}", *R[_find(cs, name, m, cp)])
-                           for m in ("A", "B") for cp in ("sync", "uncoupled")])
-        save_figures({f"overlay_{name}": ov}, figdir, ("png",))
-        doc.fig(f"figures/overlay_{name}.png",
-                f"{name}: error norms, modes A/B, synchronized vs uncoupled")
+          "table shows the trade. The paper's claim of increased robustness is "
+          f"{_verdict(better, total)}.")
 
     doc.h(3, "Straight lines (ω_d = 0): the limitation of Lemma 1")
     a5, b5 = _find(cs, "s5", "A"), _find(cs, "s5", "B")
@@ -467,6 +599,8 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
           f"{100 * rel:.1f} %.")
     doc.ul(items)
 
+    _formations(doc, cs, R, figdir)
+
     # ---------------- table
     doc.h(2, "All runs")
     cols = ["tracking_final", "sync_final", "centroid_final", "orientation_final",
@@ -480,6 +614,7 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
     table.insert(1, "mode", [c.mode for c in cs])
     table.insert(2, "coupling", [c.coupling for c in cs])
     table.insert(1, "case", [c.scenario for c in cs])
+    table.insert(2, "robots", [c.spec.robots.count for c in cs])
     for k in PHYSICS_COLS:  # NaN where not run under MuJoCo
         table[f"mujoco_{k}"] = [PH[i][k] if i in PH else math.nan for i in range(len(cs))]
     table.to_csv(out / "results.csv", index=False)
@@ -489,8 +624,8 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
             return ""
         return ("yes" if PH[i][k] else "no") if k == "converged" else _f(PH[i][k])
 
-    doc.table(["case", "mode", "coupling", *cols, *[f"MuJoCo {k}" for k in PHYSICS_COLS]],
-              [[c.scenario, c.mode, c.coupling,
+    doc.table(["case", "n", "mode", "coupling", *cols, *[f"MuJoCo {k}" for k in PHYSICS_COLS]],
+              [[c.scenario, str(c.spec.robots.count), c.mode, c.coupling,
                 *[("yes" if M[i][k] else "no") if k == "converged" else _f(M[i][k])
                   for k in cols], *[phys(i, k) for k in PHYSICS_COLS]]
                for i, c in enumerate(cs)])
