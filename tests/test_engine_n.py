@@ -101,3 +101,33 @@ def test_controller_step_takes_leading_batch_axes_for_n_robots():
     for idx in np.ndindex(4, 2):
         one = controller_step(P[idx], cd, controller_init(P[idx], cfg), cfg)
         np.testing.assert_array_equal(one.commands, res.commands[idx])
+
+
+def test_default_start_offsets_shrink_so_a_tight_formation_starts_apart():
+    from clustersync.kinematics import pair_distances
+
+    s = sc("s1", robots__count=7, formation__shape="wedge", formation__spacing=0.45)
+    start = s.initial_poses()
+    assert float(pair_distances(start)[0]) >= 0.3
+    nominal = robot_references(s.trajectory_object(), 0.0).positions
+    assert 0 < np.abs(start[:, :2] - nominal).max() < 0.2  # offset, but less than the default
+
+
+def test_a_start_closer_than_the_operational_minimum_is_refused_naming_the_robots():
+    from clustersync.scenario import ScenarioError
+
+    poses = [[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+    with pytest.raises(ScenarioError, match=r"robots\.initial_poses: robots 1 and 2 start "
+                                            r"0\.25 m apart"):
+        sc("s1", robots__count=4, robots__initial_poses=poses)
+
+
+def test_the_frame_definition_is_used_for_the_conditioning_report_at_n3():
+    from clustersync.kinematics import formation_conditioning
+
+    line = np.array([[-0.5, 0.0, 0.0], [0.0, 0.01, 0.0], [0.5, 0.0, 0.0]])
+    tri = formation_conditioning(line)  # the triangle is near-singular when collinear
+    frame = formation_conditioning(line, definition="frame")
+    assert bool(tri.near_singular) and "beta_c" in tri.margins
+    assert not bool(frame.near_singular) and set(frame.margins) == {"min_pair", "d_1",
+                                                                    "condition"}

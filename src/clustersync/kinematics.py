@@ -942,7 +942,8 @@ class ConditioningReport:
 
 
 def formation_conditioning(
-    poses: np.ndarray, limits: OperationalLimits | None = None
+    poses: np.ndarray, limits: OperationalLimits | None = None, *,
+    definition: str | None = None,
 ) -> ConditioningReport:
     """Report how close formations are to the cluster-space singularities (spec §2.6).
 
@@ -952,22 +953,24 @@ def formation_conditioning(
         Robot poses (m, m, rad).
     limits : OperationalLimits, optional
         Thresholds; defaults to :class:`OperationalLimits()`.
+    definition : {"triangle", "pair", "frame"}, optional
+        Cluster definition; the default as in :func:`cluster_forward`.
 
     Returns
     -------
     ConditioningReport
         Distances, |sin β_c|, the robot-1-to-midpoint distance, cond(J) and signed margins;
-        ``near_singular`` flags formations outside the limits. For n ≥ 4 (``frame``) the
-        checks are the closest pair (``min_pair``) and robot 1's distance to the centroid
-        (``d_1``).
+        ``near_singular`` flags formations outside the limits. For the ``frame`` definition
+        the checks are the closest pair (``min_pair``) and robot 1's distance to the
+        centroid (``d_1``).
     """
     lim = limits or OperationalLimits()
-    c = cluster_forward(poses)
-    J = cluster_jacobian(poses)
+    c = cluster_forward(poses, definition=definition)
+    J = cluster_jacobian(poses, definition=definition)
     cond = np.linalg.cond(J)
     batch = c.shape[:-1]
     n = c.shape[-1] // 3
-    if n >= 4:
+    if definition_code(n, definition) == DEF_FRAME:
         closest, _ = pair_distances(np.asarray(poses, dtype=np.float64))
         sides = {"min_pair": closest}
         sinb = median = None

@@ -171,6 +171,7 @@ class ControlCore:
     def __init__(self, scenario: Scenario, logger=None, names=None) -> None:
         self.scenario = scenario
         self.n = n = scenario.robots.count
+        self.definition = scenario.definition
         self.config = scenario.controller_config()
         self.robot = scenario.robot()
         self.trajectory = scenario.trajectory_object()
@@ -392,7 +393,7 @@ class ControlCore:
                 "controller.signed_beta = false (the paper's unsigned β) only handles "
                 "counter-clockwise formations; renumber the robots (ros.namespaces) or set "
                 f"signed_beta = true; measured {fmt}") from None
-        rep = formation_conditioning(P)
+        rep = formation_conditioning(P, definition=self.definition)
         if bool(rep.near_singular):
             raise ClusterSyncError(f"start-up: the measured formation is outside the "
                                    f"operational limits ({'; '.join(rep.reasons())}; "
@@ -475,7 +476,7 @@ class ControlCore:
         try:
             res = controller_step(self.poses, self._jets, self.state, self.config)
             saturate(res.commands, self.robot, self.sat_mode)
-            formation_conditioning(self.poses)
+            formation_conditioning(self.poses, definition=self.definition)
         except ClusterSyncError:  # a singular formation: step() will stop the team
             pass
 
@@ -487,7 +488,7 @@ class ControlCore:
         eval_trajectory_kernel(self._coeffs, 0.0, self._jets[0], self._jets[1], self._jets[2])
         res = controller_step(P, self._jets, state, self.config)
         saturate(res.commands, self.robot, self.sat_mode)
-        formation_conditioning(P)
+        formation_conditioning(P, definition=self.definition)
 
     # -- one period -----------------------------------------------------------------------
 
@@ -545,7 +546,7 @@ class ControlCore:
             "consistent again", events)
         if not stale and not jumped:
             try:
-                rep = formation_conditioning(self.poses)
+                rep = formation_conditioning(self.poses, definition=self.definition)
                 near = bool(rep.near_singular)
                 why = "; ".join([*rep.reasons(), self._closest(self.poses)]) if near else ""
             except ClusterSyncError as exc:  # exactly singular (coincident, collinear)

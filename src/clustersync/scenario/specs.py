@@ -25,7 +25,8 @@ from ..gains import (
     Gains,
     n_position_vars,
 )
-from ..kinematics import cluster_forward, shape_names
+from ..formations import MIN_DISTANCE
+from ..kinematics import cluster_forward, pair_distances, shape_names
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 from ._schema import (
@@ -995,9 +996,9 @@ class Scenario(_Spec):
                                 "formation (trajectory beta_c < 0); use signed_beta = true",
                                 "controller.signed_beta")
         start = "robots.initial_poses" if self.robots.initial_poses else "robots.initial_offset"
+        poses = self._start(traj)
         try:
-            cluster_forward(self._start(traj), signed_beta=c.signed_beta,
-                            definition=traj.definition)
+            cluster_forward(poses, signed_beta=c.signed_beta, definition=traj.definition)
         except ChiralityError:
             raise ScenarioError("false (the paper's unsigned β) refuses a clockwise start "
                                 "(robots in clockwise order 1→2→3 at t = 0); use signed_beta "
@@ -1006,6 +1007,7 @@ class Scenario(_Spec):
         except SingularFormationError as exc:
             detail = str(exc).partition(": ")[2].replace(" at batch index ()", "")
             raise ScenarioError(f"the start is singular: {detail}", start) from None
+        self._check_start_spacing(poses, start)
 
     def robot(self) -> RobotParams:
         """The robot model.
@@ -1075,7 +1077,24 @@ class Scenario(_Spec):
             return np.array(rob.initial_poses, dtype=np.float64)
         ref = robot_references(traj, 0.0)
         poses = np.column_stack([ref.positions, ref.heading])
-        offset = rob.initial_offset or default_offsets(rob.count)
-        poses += np.array(offset)
+        if rob.initial_offset is not None:
+            poses += np.array(rob.initial_offset)
+        else:  # the default offsets, shrunk if a tight formation would start too close
+            offset = np.array(default_offsets(rob.count))
+            for scale in (1.0, 0.5, 0.25, 0.0):
+                trial = poses[:, :2] + scale * offset[:, :2]
+                if float(pair_distances(trial)[0]) >= MIN_DISTANCE or scale == 0.0:
+                    break
+            poses[:, :2] = trial
+            poses[:, 2] += offset[:, 2]
         poses[:, 2] = wrap_angle(poses[:, 2])
         return poses
+
+    def _check_start_spacing(self, start: np.ndarray, where: str) -> None:
+        """Refuse a start with two robots closer than the operational minimum (0.3 m)."""
+        dist, pair = pair_distances(start)
+        if float(dist) < MIN_DISTANCE:
+            i, j = (int(v) + 1 for v in pair)
+            raise ScenarioError(f"robots {i} and {j} start {float(dist):.3g} m apart, closer "
+                                f"than the operational minimum {MIN_DISTANCE:g} m (bodies "
+                                "0.21 m wide; the bridge refuses such a start)", where)
