@@ -16,6 +16,7 @@ from ..angles import wrap_angle
 from ..controllers import MODES, ControllerConfig
 from ..defaults import DEFAULTS as _D
 from ..errors import ChiralityError, SingularFormationError
+from ..formations import MIN_DISTANCE
 from ..gains import (
     CLUSTER_GAIN_MAX,
     K_MAX,
@@ -25,7 +26,6 @@ from ..gains import (
     Gains,
     n_position_vars,
 )
-from ..formations import MIN_DISTANCE
 from ..kinematics import cluster_forward, pair_distances, shape_names
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
