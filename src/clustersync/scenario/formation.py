@@ -430,8 +430,9 @@ class CouplingSpec(_Spec):
     Raises
     ------
     ScenarioError
-        A field out of range; the matrix size against the robot count is checked by
-        :meth:`sync_matrix`.
+        A field out of range, a matrix that is not square or not symmetric (the row or the
+        entry named), or an edge that is a self-loop or repeats another; the sizes against
+        the robot count are checked by :meth:`sync_matrix`.
     """
 
     kind: str = _field("auto", partial(_choice, options=COUPLINGS))
