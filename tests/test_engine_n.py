@@ -131,3 +131,20 @@ def test_the_frame_definition_is_used_for_the_conditioning_report_at_n3():
     assert bool(tri.near_singular) and "beta_c" in tri.margins
     assert not bool(frame.near_singular) and set(frame.margins) == {"min_pair", "d_1",
                                                                     "condition"}
+
+
+def test_a_morph_that_starts_after_the_run_is_refused():
+    from clustersync.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"formation\.morph\.0\.at: expected a time in "
+                                            r"\[0, 40\) s"):
+        _team(6, formation__morph=[{"at": 50.0, "duration": 5.0, "shape": "polygon",
+                                    "radius": 1.2}])
+
+
+def test_explicit_sync_matrix_errors_name_the_robots():
+    S = np.eye(4)
+    S[0, 2] = 0.5
+    with pytest.raises(cs.errors.RangeError, match=r"S_G\[0, 2\] = 0\.5 but S_G\[2, 0\] = 0 "
+                                                   r"\(robots 1 and 3\)"):
+        cs.Gains(S_G=S)

@@ -223,14 +223,14 @@ def _as_matrix(value) -> tuple[tuple[float, ...], ...]:
     if not np.all(np.isfinite(S)):
         raise RangeError("S_G: entries must be finite")
     if np.any(np.abs(S) > SYNC_ENTRY_MAX):
-        i, j = np.unravel_index(int(np.argmax(np.abs(S))), S.shape)
-        raise RangeError(f"S_G[{i}, {j}]: expected a value in [{-SYNC_ENTRY_MAX:g}, "
-                         f"{SYNC_ENTRY_MAX:g}], got {S[i, j]!r}")
+        i, j = (int(v) for v in np.unravel_index(int(np.argmax(np.abs(S))), S.shape))
+        raise RangeError(f"S_G[{i}, {j}] (robots {i + 1} and {j + 1}): expected a value in "
+                         f"[{-SYNC_ENTRY_MAX:g}, {SYNC_ENTRY_MAX:g}], got {float(S[i, j]):g}")
     asym = np.abs(S - S.T)
     if np.any(asym > 1e-12 * max(1.0, float(np.abs(S).max()))):
-        i, j = np.unravel_index(int(np.argmax(asym)), S.shape)
-        raise RangeError(f"S_G: must be symmetric; S_G[{i}, {j}] = {S[i, j]!r} but "
-                         f"S_G[{j}, {i}] = {S[j, i]!r}")
+        i, j = (int(v) for v in np.unravel_index(int(np.argmax(asym)), S.shape))
+        raise RangeError(f"S_G: must be symmetric; S_G[{i}, {j}] = {float(S[i, j]):g} but "
+                         f"S_G[{j}, {i}] = {float(S[j, i]):g} (robots {i + 1} and {j + 1})")
     S = 0.5 * (S + S.T)
     return tuple(tuple(float(x) for x in row) for row in S)
 

@@ -987,6 +987,11 @@ class Scenario(_Spec):
                                 f"(controller.rate_hz = {c.rate_hz:g} Hz), got "
                                 f"{self.actuation.command_delay:g} s; commands take effect at "
                                 "control instants", "actuation.command_delay")
+        for i, step in enumerate(self.formation.morph):
+            if step.at >= self.duration:
+                raise ScenarioError(f"expected a time in [0, {self.duration:g}) s (duration), "
+                                    f"got {step.at:g} s: the morph would start after the run "
+                                    "ends", f"formation.morph.{i}.at")
         traj = self.trajectory_object()
         for i, dist in enumerate(self.disturbances):
             with _at(f"disturbances.{i}"):
