@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from matplotlib.colors import to_hex, to_rgb
 
-from clustersync.errors import ShapeError
+from clustersync.errors import RangeError, ShapeError
 from clustersync.formations import preset_positions
 from clustersync.io import write_run
 from clustersync.kinematics import cluster_names
@@ -216,8 +216,17 @@ def test_robot_summary_by_hand():
     # ∫|x| dt (trapezoid): robot 1: 2.5, robot 2: 2.0, robot 3: 2.75
     assert s["worst"] == 2
     np.testing.assert_array_equal(s["worst_curve"], [0.5, 0.5, 4.0])
+    # by peak: robot 3 (4.0), whose curve is the same
+    assert robot_summary(t, x, by="peak")["worst"] == 2
+    # ties: equal peaks go to the larger integral, equal both to the lowest index
+    y = np.array([[3.0, 0.0, 3.0], [0.0, 3.0, 3.0], [0.0, 0.0, 0.0]])
+    assert robot_summary(t, y, by="peak")["worst"] == 2
+    assert robot_summary(t, y[:, :2], by="peak")["worst"] == 1  # 1.5 + 1.5 > 1.5
+    assert robot_summary(t, np.ones((3, 4)))["worst"] == 0
     with pytest.raises(ShapeError, match="values"):
         robot_summary(t, x[:2])
+    with pytest.raises(RangeError, match="by"):
+        robot_summary(t, x, by="mean")
 
 
 PER_ROBOT = {
@@ -243,13 +252,18 @@ def test_per_robot_panels_become_a_summary_above_six(runs, plot):
         np.testing.assert_array_equal(_by_gid(ax, "summary_max").get_ydata(), mag.max(axis=1))
         np.testing.assert_array_equal(_by_gid(ax, "summary_median").get_ydata(),
                                       np.median(mag, axis=1))
-        # the worst robot: the largest integral of |x|, computed here by the rectangle rule
-        worst = int(np.argmax(mag.sum(axis=0)))
+        # the worst robot: of an error, the largest integral of |x| (here by the rectangle
+        # rule); of a command, the highest peak, ties to the larger integral
+        if plot in (plot_velocities, plot_wheel_speeds):
+            word, peak = "peak", mag.max(axis=0)
+            tied = np.flatnonzero(peak == peak.max())
+            worst = int(tied[np.argmax(mag[:, tied].sum(axis=0))])
+        else:
+            word, worst = "worst", int(np.argmax(mag.sum(axis=0)))
         w = _by_gid(ax, "summary_worst")
         np.testing.assert_array_equal(w.get_ydata(), mag[:, worst])
         assert to_hex(w.get_color()) == ROBOT_COLORS[worst]
         labels = [t.get_text() for t in ax.get_legend().get_texts()]
-        word = "largest" if plot in (plot_velocities, plot_wheel_speeds) else "worst"
         assert f"{word}: robot {worst + 1}" in labels
         assert "max over 10 robots" in labels and "median" in labels
         assert ax.get_ylim()[0] == 0.0  # magnitudes

@@ -230,12 +230,13 @@ def _disturbance_marks(result: SimulationResult, run: int, axes) -> None:
 
 
 def _robot_panel(ax, t: np.ndarray, values: np.ndarray, symbol: str, unit: str,
-                 worst_word: str = "worst") -> bool:
+                 commands: bool = False) -> bool:
     """One curve per robot, or past six robots the summary; returns whether summarised.
 
     The summary draws max_i |x_i| (gid ``summary_max``), the worst robot's |x_i| in its
-    colour (``summary_worst``, labelled ``"<worst_word>: robot k"``) and median_i |x_i|
-    (``summary_median``).
+    colour (``summary_worst``) and median_i |x_i| (``summary_median``). The worst robot
+    of an error has the largest ∫|x_i| dt (``"worst: robot k"``); of a command, the largest
+    peak |x_i| (``"peak: robot k"``), the one nearest its limit.
     """
     n = values.shape[1]
     if not summarised(n):
@@ -243,14 +244,14 @@ def _robot_panel(ax, t: np.ndarray, values: np.ndarray, symbol: str, unit: str,
             ax.plot(t, values[:, i], color=robot_color(i), lw=1.2, label=f"robot {i + 1}")
         ax.set_ylabel(f"{symbol} ({unit})")
         return False
-    s = robot_summary(t, values)
+    s = robot_summary(t, values, by="peak" if commands else "integral")
     w = s["worst"]
     # the band 0 … max holds every robot; its sticky edge keeps the axis from going below 0
     band = ax.fill_between(t, 0.0, s["max"], color="0.9", lw=0)
     band.sticky_edges.y[:] = [0.0]
     ax.plot(t, s["max"], color="0.15", lw=1.0, label=f"max over {n} robots", gid="summary_max")
     ax.plot(t, s["worst_curve"], color=robot_color(w), lw=1.6, alpha=0.9,
-            label=f"{worst_word}: robot {w + 1}", gid="summary_worst")
+            label=f"{'peak' if commands else 'worst'}: robot {w + 1}", gid="summary_worst")
     ax.plot(t, s["median"], color="0.45", lw=1.0, ls="--", label="median",
             gid="summary_median")
     ax.set_ylabel(f"|{symbol}| ({unit})")
@@ -325,13 +326,13 @@ def plot_cluster_errors(result: SimulationResult, run: int = 0) -> Figure:
 
 
 def _per_robot(result: SimulationResult, run: int, arrays, symbols, unit, title,
-               worst_word: str = "worst") -> tuple[Figure, bool]:
+               commands: bool = False) -> tuple[Figure, bool]:
     t = result.t
     n = result.n_robots
     fig, ax = _figure(len(arrays), 1, size=(7.0, 2.2 * len(arrays) + 0.6))
     summary = False
     for r, (arr, sym) in enumerate(zip(arrays, symbols, strict=True)):
-        summary = _robot_panel(ax[r, 0], t, arr, sym, unit[r], worst_word)
+        summary = _robot_panel(ax[r, 0], t, arr, sym, unit[r], commands)
     if not summary:
         ax[0, 0].legend(fontsize=8, ncol=3)
     _time_axes(ax)
@@ -399,7 +400,8 @@ def _limit_lines(fig: Figure, summary: bool, limits, text: str, **kw) -> None:
     for ax, lim in zip(fig.axes, limits, strict=True):
         for sgn in (1,) if summary else (1, -1):
             ax.axhline(sgn * lim, color="k", ls="--", lw=0.8, **kw)
-        ax.text(0.99, 0.02, text.format(lim), transform=ax.transAxes, ha="right", fontsize=7)
+        label = text.format(lim).replace("±", "" if summary else "±")
+        ax.text(0.99, 0.02, label, transform=ax.transAxes, ha="right", fontsize=7)
 
 
 def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
@@ -417,7 +419,7 @@ def plot_velocities(result: SimulationResult, run: int = 0) -> Figure:
     _check(result, run)
     D = result.diagnostics
     fig, summary = _per_robot(result, run, [D.v[run], D.omega[run]], ["$v_i$", r"$\omega_i$"],
-                              ["m/s", "rad/s"], "velocity commands", worst_word="largest")
+                              ["m/s", "rad/s"], "velocity commands", commands=True)
     robot = result.scenarios[run].robot()
     _limit_lines(fig, summary, (robot.v_max, robot.omega_max), "limit ±{:g}")
     return fig
@@ -438,13 +440,13 @@ def plot_wheel_speeds(result: SimulationResult, run: int = 0) -> Figure:
     -------
     Figure
         Two panels (right, left wheel), rad/s, one curve per robot (past six robots: the
-        max and median of |ω| and the robot with the largest ∫|ω| dt), dashed limit lines.
+        max and median of |ω| and the robot with the highest peak |ω|), dashed limit lines.
     """
     _check(result, run)
     W = result.diagnostics.wheels[run]  # (T, n, 2): (ω_R, ω_L) of the sent commands
     fig, summary = _per_robot(result, run, [W[..., 0], W[..., 1]],
                               [r"$\omega_{R,i}$", r"$\omega_{L,i}$"], ["rad/s", "rad/s"],
-                              "wheel speeds (commanded)", worst_word="largest")
+                              "wheel speeds (commanded)", commands=True)
     lim = result.scenarios[run].robot().wheel_speed_max
     _limit_lines(fig, summary, (lim, lim), "limit ±{:.3g} rad/s", gid="wheel_speed_limit")
     return fig

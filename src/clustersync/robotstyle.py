@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ShapeError
+from .errors import RangeError, ShapeError
 
 #: One colour per robot (hex sRGB), robot 1 first. Robots 1–3 keep the paper figures'
 #: blue, red, green; 4–9 are the rest of matplotlib's tab10 without its grey (grey draws
@@ -166,7 +166,7 @@ def closed_outline(points, order=None) -> np.ndarray:
     return np.take_along_axis(P, o[..., None], axis=-2)
 
 
-def robot_summary(t, values) -> dict[str, np.ndarray | int]:
+def robot_summary(t, values, by: str = "integral") -> dict[str, np.ndarray | int]:
     """Summary of one per-robot signal: max and median of |x| over the robots, the worst robot.
 
     Parameters
@@ -175,19 +175,27 @@ def robot_summary(t, values) -> dict[str, np.ndarray | int]:
         Time (s).
     values : array_like, shape (T, n)
         The signal of each robot (any unit).
+    by : {"integral", "peak"}
+        What makes a robot the worst: the largest ∫|x_i| dt (for errors) or the largest
+        peak max_t |x_i| (for commands, where the limit matters); ties go to the other
+        criterion, then to the lowest index.
 
     Returns
     -------
     dict
         ``max`` and ``median``: ndarray (T,), max_i |x_i(t)| and median_i |x_i(t)|;
-        ``worst``: int, the 0-based robot with the largest ∫|x_i| dt (ties: the lowest
-        index); ``worst_curve``: ndarray (T,), that robot's |x_i(t)|.
+        ``worst``: int, the 0-based worst robot; ``worst_curve``: ndarray (T,), its
+        |x_i(t)|.
     """
     t = np.asarray(t, dtype=np.float64)
     x = np.abs(np.asarray(values, dtype=np.float64))
     if x.ndim != 2 or x.shape[0] != t.shape[0]:
         raise ShapeError(f"values: expected shape ({t.shape[0]}, n), got {x.shape}")
-    integral = (np.trapezoid(x, t, axis=0) if t.shape[0] > 1 else x[0])
-    worst = int(np.argmax(integral))
+    if by not in ("integral", "peak"):
+        raise RangeError(f"by: expected 'integral' or 'peak', got {by!r}")
+    integral = np.trapezoid(x, t, axis=0) if t.shape[0] > 1 else x[0]
+    peak = x.max(axis=0)
+    keys = (integral, peak) if by == "integral" else (peak, integral)
+    worst = int(np.lexsort((np.arange(x.shape[1]), -keys[1], -keys[0]))[0])
     return {"max": x.max(axis=1), "median": np.median(x, axis=1), "worst": worst,
             "worst_curve": x[:, worst]}
