@@ -445,3 +445,39 @@ def test_mujoco_render_of_six_robots_paints_them(runs):
         pytest.skip(str(exc))
     assert len(frames) == len(range(0, len(res.t), round(4.0 / res.dt)))
     assert all(f.shape == (120, 120, 3) for f in frames)
+
+
+# ---------------------------------------------------------------------------------------
+# the gain map for n robots
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6, 10])
+def test_gain_map_region_is_where_the_paper_S_G_is_positive_definite(n):
+    from clustersync.gains import paper_sync_matrix
+    from clustersync.plotting import _paper_pd_region
+
+    axis = np.linspace(-1.3, 1.3, 27)
+    for mu, beta in ((1.0, 1.0), (0.7, 1.2)):
+        region = _paper_pd_region(axis[:, None], axis[None, :], mu, beta, n)
+        eig = np.array([[np.linalg.eigvalsh(paper_sync_matrix(n, mu, a, beta, b)).min()
+                         for b in axis] for a in axis])
+        sure = np.abs(eig) > 1e-9  # grid points on the boundary are left out
+        np.testing.assert_array_equal(region[sure], eig[sure] > 0)
+
+
+def test_gain_map_of_six_robots_draws_the_generalized_interval():
+    from matplotlib.patches import Rectangle
+
+    from clustersync.plotting import plot_gain_map
+
+    axis = np.linspace(-1.0, 1.0, 5)
+    conv = np.zeros((5, 5), bool)
+    fig = plot_gain_map(axis, axis, conv, n=6)
+    (rect,) = [p for p in fig.axes[0].patches if isinstance(p, Rectangle)
+               and not p.get_fill()]
+    # β̄ ∈ (max(−(L−1)β, −(L+1)β/(n−1)), (L−1)β/(n−1)) = (−0.6, 0.2) for L = 2, β = 1
+    assert rect.get_x() == pytest.approx(-0.6) and rect.get_width() == pytest.approx(0.8)
+    assert fig.axes[0].get_title().endswith("n = 6)")
+    (rect3,) = [p for p in plot_gain_map(axis, axis, conv).axes[0].patches
+                if isinstance(p, Rectangle) and not p.get_fill()]
+    assert (rect3.get_x(), rect3.get_width()) == pytest.approx((-1.0, 1.5))  # (70)

@@ -582,9 +582,27 @@ def plot_overlay(runs: Sequence[tuple[str, SimulationResult, int]],
     return fig
 
 
+def _paper_pd_region(mu_bar, beta_bar, mu: float, beta_g: float, n: int) -> np.ndarray:
+    """Where the paper-pattern S_G of n robots is positive definite, from its eigenvalues:
+    β − β̄ (n − 2 times) and those of [[μ, μ̄√(n−1)], [μ̄√(n−1), β + (n−2)β̄]]; for n = 2,
+    β ± β̄."""
+    if n == 2:
+        return np.broadcast_to(beta_g - np.abs(beta_bar) > 0, np.broadcast(mu_bar,
+                                                                            beta_bar).shape)
+    return ((mu > 0) & (beta_g - beta_bar > 0)
+            & (mu * (beta_g + (n - 2) * beta_bar) - (n - 1) * mu_bar**2 > 0))
+
+
 def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarray,
-                  beta_g: float = 1.0, mu: float = 1.0, L: float = 2.0) -> Figure:
+                  beta_g: float = 1.0, mu: float = 1.0, L: float = 2.0, *,
+                  n: int = 3) -> Figure:
     """The (μ̄, β̄) plane: the paper's interval (70), the true S_G ≻ 0 region, simulations.
+
+    For n robots and the paper's S_G pattern (formations spec §2): S_G ≻ 0 where μ > 0,
+    β − β̄ > 0 and μ(β + (n − 2)β̄) − (n − 1)μ̄² > 0 (n ≥ 3; for n = 2, whose S_G is
+    [[β, β̄], [β̄, β]], where |β̄| < β); the interval (70) generalized
+    is β̄ ∈ (max(−(L−1)β, −(L+1)β/(n−1)), (L−1)β/(n−1)), drawn for μ̄ as well. For n = 3
+    these are the paper's.
 
     Parameters
     ----------
@@ -596,25 +614,32 @@ def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarra
         Diagonal S_G gains used.
     L : float
         The paper's scaling factor for the printed interval.
+    n : int
+        Robot count.
 
     Returns
     -------
     Figure
     """
+    from matplotlib.patches import Rectangle
+
+    from .gains import check_robot_count
+
+    n = check_robot_count(n)
     fig, ax = _figure(size=(6.4, 6.0))
     ax = ax[0, 0]
     mb = np.linspace(min(mu_bar.min(), -1.2 * beta_g), max(mu_bar.max(), 1.2 * beta_g), 301)
     bb = np.linspace(min(beta_bar.min(), -1.2 * beta_g), max(beta_bar.max(), 1.2 * beta_g), 301)
     MB, BB = np.meshgrid(mb, bb, indexing="ij")
-    det = (beta_g - BB) * (mu * (beta_g + BB) - 2 * MB**2)
-    pd_region = (mu > 0) & (mu * beta_g - MB**2 > 0) & (det > 0)
+    pd_region = _paper_pd_region(MB, BB, mu, beta_g, n)
     ax.contourf(MB, BB, pd_region.astype(float), levels=[0.5, 1.5], colors=["#c7e9c0"],
                 alpha=0.8)
     ax.contour(MB, BB, pd_region.astype(float), levels=[0.5], colors=["#238b45"],
                linewidths=1.2)
-    lo, hi = -(L - 1) * beta_g, (L - 1) * beta_g / 2
-    ax.add_patch(__import__("matplotlib.patches", fromlist=["Rectangle"]).Rectangle(
-        (lo, lo), hi - lo, hi - lo, fill=False, ec="#08519c", lw=1.5, ls="--"))
+    lo = max(-(L - 1) * beta_g, -(L + 1) * beta_g / (n - 1))
+    hi = (L - 1) * beta_g / (n - 1)
+    ax.add_patch(Rectangle((lo, lo), hi - lo, hi - lo, fill=False, ec="#08519c", lw=1.5,
+                           ls="--"))
     A, C = np.meshgrid(mu_bar, beta_bar, indexing="ij")
     ok = np.asarray(converged, bool)
     ax.scatter(A[ok], C[ok], marker="o", s=18, c="#238b45", label="simulated: converged")
@@ -625,7 +650,8 @@ def plot_gain_map(mu_bar: np.ndarray, beta_bar: np.ndarray, converged: np.ndarra
     ax.axvline(0, color="0.6", lw=0.6)
     ax.set_xlabel(r"$\bar\mu$")
     ax.set_ylabel(r"$\bar\beta$")
-    ax.set_title(rf"gain map ($\mu$ = {mu:g}, $\beta$ = {beta_g:g})")
+    ax.set_title(rf"gain map ($\mu$ = {mu:g}, $\beta$ = {beta_g:g}"
+                 + ("" if n == 3 else f", n = {n}") + ")")
     ax.grid(alpha=0.3)
     # below the axes: inside, any corner covers grid points (the grid spans the plot)
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2,
