@@ -358,14 +358,21 @@ def test_triangle_cluster_errors_keep_p_q_beta(runs):
 # files
 
 
-@pytest.mark.parametrize("name", [pytest.param("frame3", marks=pytest.mark.slow),  # ~5 s each
-                                  pytest.param("n10", marks=pytest.mark.slow), "n20"])
-def test_every_figure_of_n_robots_saves(runs, name, tmp_path):
-    res = runs[name]
-    written = save_figures(figures(res), tmp_path, ("png", "svg"), dpi=60)
-    assert set(written) == {f"{k}.{f}" for k in FIGURE_KINDS for f in ("png", "svg")}
+def _saves(res, kinds, directory):
+    written = save_figures(figures(res, kinds=kinds), directory, ("png", "svg"), dpi=60)
+    assert set(written) == {f"{k}.{f}" for k in kinds for f in ("png", "svg")}
     for nm, p in written.items():
         (assert_png(p, min_bytes=5_000) if nm.endswith(".png") else assert_svg(p))
+
+
+def test_figures_of_20_robots_save(runs, tmp_path):
+    _saves(runs["n20"], ["paths", "cluster_errors", "wheel_speeds"], tmp_path)
+
+
+@pytest.mark.slow  # ~5 s each: every figure as PNG and SVG
+@pytest.mark.parametrize("name", ["frame3", "n10", "n20"])
+def test_every_figure_of_n_robots_saves(runs, name, tmp_path):
+    _saves(runs[name], list(FIGURE_KINDS), tmp_path)
 
 
 def test_write_run_names_the_count_and_definition(runs, tmp_path):
