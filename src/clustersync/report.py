@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import html
 import math
+import re
 import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -637,6 +638,38 @@ def reproduce(out: Path, docs: Path | None = None, quick: bool = False,
         (docs / "figures").mkdir(parents=True, exist_ok=True)
         for f in figdir.glob("*.png"):
             shutil.copy2(f, docs / "figures" / f.name)
-        (docs / "results.md").write_text(doc.markdown(), encoding="utf-8")
-        written.append(docs / "results.md")
+        target = docs / "results.md"
+        old = target.read_text(encoding="utf-8") if target.exists() else ""
+        target.write_text(keep_generated_blocks(doc.markdown(), old), encoding="utf-8")
+        written.append(target)
     return written
+
+
+#: A block another generator owns inside results.md: ``<!-- NAME: begin … -->`` … ``<!-- NAME:
+#: end -->`` (e.g. ``benchmarks/coupling_n6.py``, ``benchmarks/floquet_map.py``).
+_BLOCK = re.compile(r"<!-- (\S+): begin.*?-->.*?<!-- \1: end -->", re.S)
+
+
+def keep_generated_blocks(markdown: str, previous: str) -> str:
+    """The new report with the other generators' marked blocks of the previous one kept.
+
+    ``clustersync reproduce`` rewrites ``results.md``; sections that other scripts generate
+    (each says which command regenerates it) are carried over unchanged, in their order, after
+    the report's own content.
+
+    Parameters
+    ----------
+    markdown : str
+        The new report.
+    previous : str
+        The file it replaces ("" if none).
+
+    Returns
+    -------
+    str
+    """
+    blocks = [m.group(0) for m in _BLOCK.finditer(previous)
+              if m.group(0) not in markdown]
+    if not blocks:
+        return markdown
+    return markdown.rstrip("\n") + "\n\n" + "\n\n".join(blocks) + "\n"
