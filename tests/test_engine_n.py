@@ -148,3 +148,15 @@ def test_explicit_sync_matrix_errors_name_the_robots():
     with pytest.raises(cs.errors.RangeError, match=r"S_G\[0, 2\] = 0\.5 but S_G\[2, 0\] = 0 "
                                                    r"\(robots 1 and 3\)"):
         cs.Gains(S_G=S)
+
+
+def test_the_gain_map_grid_sets_unscaled_entries_for_n_robots():
+    from clustersync.gainmap import gain_grid
+
+    base = _team(6)
+    mu_bar, beta_bar, scen = gain_grid(base, points=3)
+    S = scen[-1].gains().sync_matrix(6)  # μ̄ = β̄ = 1.1 β, not scaled by 2/(n − 1)
+    assert S[0, 1] == pytest.approx(mu_bar[-1]) and S[1, 2] == pytest.approx(beta_bar[-1])
+    ring = _team(6, controller__coupling__kind="graph")
+    with pytest.raises(cs.errors.RangeError, match="paper's S_G pattern"):
+        gain_grid(ring, points=3)

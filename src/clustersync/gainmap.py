@@ -24,7 +24,8 @@ def gain_grid(base: Scenario, points: int = 13, span: float = 1.1
     Parameters
     ----------
     base : Scenario
-        Supplies everything but the couplings.
+        Supplies everything but the couplings; its coupling must be the paper pattern
+        (``auto`` or ``paper``), whose μ̄, β̄ the grid sets as they are (unscaled).
     points : int
         Grid points per axis, ≥ 2.
     span : float
@@ -41,10 +42,16 @@ def gain_grid(base: Scenario, points: int = 13, span: float = 1.1
         raise RangeError(f"points: expected an integer >= 2, got {points!r}")
     if not span > 0:
         raise RangeError(f"span: expected a value > 0, got {span!r}")
-    b = base.controller.beta_g
+    c = base.controller
+    if c.coupling.kind in ("graph", "matrix"):
+        raise RangeError(f"controller.coupling.kind: the (μ̄, β̄) map needs the paper's S_G "
+                         f"pattern, got kind = {c.coupling.kind!r} (S_G given in full)")
+    b = c.beta_g
     axis = np.linspace(-span * b, span * b, int(points))
+    # the axes are S_G's entries as they are: no 2/(n − 1) scaling of the auto coupling
+    paper = replace(c, coupling=replace(c.coupling, kind="paper"))
     scen = [replace(base, name=f"{base.name}-mu_bar{i}-beta_bar{j}",
-                    controller=replace(base.controller, mu_bar=float(mb), beta_bar=float(bb)),
+                    controller=replace(paper, mu_bar=float(mb), beta_bar=float(bb)),
                     outputs=replace(base.outputs, figures=False))
             for i, mb in enumerate(axis) for j, bb in enumerate(axis)]
     return axis, axis.copy(), scen
@@ -89,7 +96,7 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     conv = np.array([m.converged for m in result.metrics]).reshape(len(mu_bar), -1)
     rows = []
     for s, m in zip(scen, result.metrics, strict=True):
-        cert = certify_gains(s.controller.gains(s.robots.count), n=s.robots.count, L=s.controller.L)
+        cert = certify_gains(s.gains(), n=s.robots.count, L=s.controller.L)
         rows.append({"mu_bar": s.controller.mu_bar, "beta_bar": s.controller.beta_bar,
                      "S_G_positive_definite": bool(cert.condition("G2").satisfied),
                      "in_paper_interval": bool(cert.in_paper_interval),
@@ -100,7 +107,8 @@ def gain_map(base: Scenario, out: str | Path, points: int = 13, duration: float 
     outdir.mkdir(parents=True, exist_ok=True)
     table.to_csv(outdir / "gain_map.csv", index=False)
     c = base.controller
-    fig = plot_gain_map(mu_bar, beta_bar, conv, beta_g=c.beta_g, mu=c.mu, L=c.L)
+    fig = plot_gain_map(mu_bar, beta_bar, conv, beta_g=c.beta_g, mu=c.mu, L=c.L,
+                        n=base.robots.count)
     written = save_figures({"gain_map": fig}, outdir, ("png", "svg"))
 
     def count(mask):
