@@ -8,7 +8,8 @@ the state of an S1 run (ideal sensing; the scenario of ``benchmarks/scale.py``: 
 for 3 robots, a polygon for more) after ``--warm`` seconds of the loop itself, and the full
 loop is timed with the same scenario; the stages add up to the loop. numba cannot attribute
 samples inside JIT code to source lines, so this stage-by-stage timing stands in for a
-profiler. Medians of 5.
+profiler. Medians of 5, in CPU time of the thread (``time.thread_time``), which other
+processes on a shared machine disturb less than the wall clock.
 """
 
 from __future__ import annotations
@@ -72,9 +73,9 @@ def median_ns(fn, n: int) -> float:
     fn(10)
     times = []
     for _ in range(5):
-        t = time.perf_counter()
+        t = time.thread_time()
         fn(n)
-        times.append(time.perf_counter() - t)
+        times.append(time.thread_time() - t)
     return statistics.median(times) / n * 1e9
 
 
@@ -105,7 +106,7 @@ def profile(n: int, definition: str = "auto", warm: float = 1.0, calls: int = 20
     sim.simulate([s], record=False)
     loop = statistics.median(
         (lambda t0: (sim.simulate([s] * 10, record=False, parallel=False, progress=False),
-                     time.perf_counter() - t0)[1])(time.perf_counter()) for _ in range(5))
+                     time.thread_time() - t0)[1])(time.thread_time()) for _ in range(5))
     return rows, loop / (10 * b.n_steps) * 1e9
 
 
