@@ -224,7 +224,7 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
     "clustersync.hardware.virtual.VirtualRobots.summary": (
         "no Returns (or Yields) section",
     ),
-    "clustersync.kinematics.ConditioningReport.reasons": (
+    "clustersync.conditioning.ConditioningReport.reasons": (
         "no Returns (or Yields) section",
     ),
     "clustersync.kinematics.as_cluster_positions": (

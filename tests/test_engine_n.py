@@ -104,7 +104,7 @@ def test_controller_step_takes_leading_batch_axes_for_n_robots():
 
 
 def test_default_start_offsets_shrink_so_a_tight_formation_starts_apart():
-    from clustersync.kinematics import pair_distances
+    from clustersync.conditioning import pair_distances
 
     s = sc("s1", robots__count=7, formation__shape="wedge", formation__spacing=0.45)
     start = s.initial_poses()
@@ -123,7 +123,7 @@ def test_a_start_closer_than_the_operational_minimum_is_refused_naming_the_robot
 
 
 def test_the_frame_definition_is_used_for_the_conditioning_report_at_n3():
-    from clustersync.kinematics import formation_conditioning
+    from clustersync.conditioning import formation_conditioning
 
     line = np.array([[-0.5, 0.0, 0.0], [0.0, 0.01, 0.0], [0.5, 0.0, 0.0]])
     tri = formation_conditioning(line)  # the triangle is near-singular when collinear

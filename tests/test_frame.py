@@ -15,6 +15,7 @@ import pytest
 import clustersync as cs
 from clustersync import formations as F
 from clustersync import kinematics as K
+from clustersync.conditioning import pair_distances
 from clustersync.errors import RangeError, ShapeError, SingularFormationError
 from clustersync.gains import graph_edges, graph_sync_matrix, paper_sync_matrix
 from clustersync.trajectories import ClusterTrajectory, Signal, blend, robot_references
@@ -235,7 +236,7 @@ def test_presets_keep_robots_apart_and_robot_one_off_the_centroid(shape, n):
     xy = F.check_formation(F.preset_positions(shape, n))
     assert xy.shape == (n, 2)
     np.testing.assert_allclose(xy.mean(axis=0), 0.0, atol=1e-12)
-    dist, _ = K.pair_distances(xy)
+    dist, _ = pair_distances(xy)
     assert dist >= 0.5 - 1e-9 or shape == "wedge"  # neighbours 0.5 m apart by default
     th, s = F.formation_shape(xy)
     P = K.cluster_inverse(np.concatenate([[0.0, 0.0, th], np.zeros(n), s]))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 
+import clustersync.conditioning as C
 import clustersync.kinematics as K
 from clustersync.angles import wrap_angle
 from clustersync.errors import ChiralityError, RangeError, ShapeError, SingularFormationError
@@ -207,34 +208,34 @@ def test_conditioning_report_matches_spec_numbers():
     conds = []
     for b in (1.0, math.pi - 0.3, math.pi - 0.01):
         P = K.cluster_inverse([0, 0, 0.3, 0, 0, 0, 0.5, 0.6, b])
-        conds.append(float(K.formation_conditioning(P).condition))
+        conds.append(float(C.formation_conditioning(P).condition))
     assert conds[0] == pytest.approx(10.8, abs=0.2)
     assert conds[1] == pytest.approx(133, abs=1)
     assert conds[2] == pytest.approx(214, abs=1)
-    good = K.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.5, 0.5, 1.0]))
+    good = C.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.5, 0.5, 1.0]))
     assert not good.near_singular and good.reasons() == []
-    bad = K.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.5, 0.6, 3.1]))
+    bad = C.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.5, 0.6, 3.1]))
     assert bad.near_singular
     assert any("beta_c" in r for r in bad.reasons())
-    tiny = K.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.1, 0.5, 1.0]))
+    tiny = C.formation_conditioning(K.cluster_inverse([0, 0, 0, 0, 0, 0, 0.1, 0.5, 1.0]))
     assert tiny.margins["p"] < 0 and tiny.near_singular
 
 
 def test_operational_limits_of_desired_formation():
     ok = np.array([0, 0, 0, 0, 0, 0, 0.5, 0.5, math.pi / 3])
-    assert K.check_operational_limits(ok) == []
+    assert C.check_operational_limits(ok) == []
     close = ok.copy()
     close[6] = 0.2
-    assert any("p = 0.2" in v for v in K.check_operational_limits(close))
+    assert any("p = 0.2" in v for v in C.check_operational_limits(close))
     flat = ok.copy()
     flat[8] = 0.2
-    assert any("beta_c" in v for v in K.check_operational_limits(flat))
-    assert K.check_operational_limits([0, 0, 0, 0, 0, 0.1]) != []  # pair 0.2 m apart
+    assert any("beta_c" in v for v in C.check_operational_limits(flat))
+    assert C.check_operational_limits([0, 0, 0, 0, 0, 0.1]) != []  # pair 0.2 m apart
     for bad, field in ((0.0, "p"), (-0.5, "p")):
         c = ok.copy()
         c[6] = bad
         with pytest.raises(RangeError, match=field):
-            K.check_operational_limits(c)
+            C.check_operational_limits(c)
 
 
 def test_cluster_error_wraps_angles():

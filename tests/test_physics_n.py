@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from clustersync.angles import wrap_angle
-from clustersync.kinematics import pair_distances, position_index
+from clustersync.conditioning import pair_distances
+from clustersync.kinematics import position_index
 from clustersync.physics import PhysicsWorld, build_mjcf
 from clustersync.physics.model import BOX_BACK, CASTER_RADIUS
 from clustersync.robots import BURGER

@@ -41,6 +41,12 @@ from typing import Any
 
 from ._version import __version__ as __version__
 from .angles import angle_difference, wrap_angle
+from .conditioning import (
+    ConditioningReport,
+    OperationalLimits,
+    check_operational_limits,
+    formation_conditioning,
+)
 from .controllers import (
     ControllerConfig,
     ControllerState,
@@ -60,15 +66,11 @@ from .errors import (
 from .gains import Gains
 from .io import write_run
 from .kinematics import (
-    ConditioningReport,
-    OperationalLimits,
-    check_operational_limits,
     cluster_error,
     cluster_forward,
     cluster_inverse,
     cluster_jacobian,
     cluster_jacobian_inverse,
-    formation_conditioning,
     robot_positions_jet,
 )
 from .metrics import Metrics

@@ -817,7 +817,7 @@ def controller_step(
     Notes
     -----
     Poses are not checked for singular formations here (a controller must keep running);
-    :func:`clustersync.kinematics.formation_conditioning` reports them.
+    :func:`clustersync.conditioning.formation_conditioning` reports them.
     """
     cfgs = _configs(config)
     n = cfgs[0].n

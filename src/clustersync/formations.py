@@ -31,15 +31,10 @@ import numpy as np
 
 from ._validate import as_float_array, positive, require_finite
 from .angles import wrap_angle
+from .conditioning import pair_distances
 from .errors import RangeError, ShapeError
 from .gains import check_robot_count
-from .kinematics import (
-    DEFINITIONS,
-    cluster_forward,
-    definition_code,
-    pair_distances,
-    position_index,
-)
+from .kinematics import DEFINITIONS, cluster_forward, definition_code, position_index
 from .trajectories import ClusterTrajectory, Signal, SignalLike, blend, robot_references
 
 __all__ = [

@@ -37,15 +37,10 @@ import numpy as np
 
 from ._jit import kernel
 from ._validate import as_float_array, finite, positive, require_finite
+from .conditioning import OperationalLimits, check_operational_limits
 from .errors import RangeError, ShapeError
 from .gains import Gains
-from .kinematics import (
-    POSITION_INDEX,
-    OperationalLimits,
-    check_operational_limits,
-    robot_positions_jet,
-    shape_names,
-)
+from .kinematics import POSITION_INDEX, robot_positions_jet, shape_names
 from .robots import BURGER, RobotParams
 
 __all__ = [
@@ -911,7 +906,7 @@ def check_feasibility(traj: ClusterTrajectory, duration: float,
     v_min : float
         Minimum desired speed (m/s), > 0.
     limits : OperationalLimits, optional
-        Formation limits; defaults to :class:`~clustersync.kinematics.OperationalLimits()`.
+        Formation limits; defaults to :class:`~clustersync.conditioning.OperationalLimits()`.
     speed_fraction : float
         Allowed peak desired speed as a fraction of v_max, in (0, 1]; 0.8 is the spec's
         margin (§2.7), a scenario's reference clamp is ``controller.ref_speed_fraction``.

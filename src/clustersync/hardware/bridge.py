@@ -24,7 +24,7 @@ from the current poses while the trajectory clock keeps running):
 * **bad poses** — NaN/inf poses are rejected and counted; they do not refresh the watchdog;
 * **jumps** — see *The jump rule* below: a robot whose pose jumps stops the team until its
   pose is consistent again;
-* **singular formation** — :func:`clustersync.kinematics.formation_conditioning` reports the
+* **singular formation** — :func:`clustersync.conditioning.formation_conditioning` reports the
   measured formation near-singular (outside the operational limits);
 * **e-stop** — ``std_msgs/Bool`` true on ``ros.estop_topic`` stops until false arrives;
 * **shutdown** — :meth:`Bridge.shutdown` (called on SIGINT/SIGTERM and on any error)

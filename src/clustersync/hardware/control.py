@@ -15,16 +15,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..conditioning import check_operational_limits, formation_conditioning, pair_distances
 from ..controllers import ControllerState, controller_init, controller_step
 from ..errors import ChiralityError, ClusterSyncError
 from ..gains import n_position_vars
-from ..kinematics import (
-    check_operational_limits,
-    cluster_forward,
-    formation_conditioning,
-    pair_distances,
-    position_index,
-)
+from ..kinematics import cluster_forward, position_index
 from ..robots import saturate
 from ..scenario import Scenario
 from ..trajectories import ClusterTrajectory, eval_trajectory_kernel

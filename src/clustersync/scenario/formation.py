@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..conditioning import pair_distances
 from ..errors import ClusterSyncError, RangeError
 from ..formations import (
     MIN_D1,
@@ -31,7 +32,7 @@ from ..gains import (
     graph_sync_matrix,
     paper_sync_matrix,
 )
-from ..kinematics import DEFINITIONS, default_definition, pair_distances
+from ..kinematics import DEFINITIONS, default_definition
 from ..trajectories import ClusterTrajectory, robot_references
 from ._schema import (
     ScenarioError,

@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..angles import wrap_angle
+from ..conditioning import pair_distances
 from ..controllers import MODES, ControllerConfig
 from ..defaults import DEFAULTS as _D
 from ..errors import ChiralityError, SingularFormationError
@@ -26,7 +27,7 @@ from ..gains import (
     Gains,
     n_position_vars,
 )
-from ..kinematics import cluster_forward, pair_distances, shape_names
+from ..kinematics import cluster_forward, shape_names
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 from ._schema import (
