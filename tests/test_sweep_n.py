@@ -233,28 +233,32 @@ def test_a_value_valid_only_with_another_field_is_accepted():
 
 def test_a_value_wrong_on_its_own_is_named_as_such_among_other_fields():
     with pytest.raises(SweepError) as info:
-        parse_sweep(sweep(grid={"robots.count": [4, 6], "controller.coupling.weight": [0.3,
-                                                                                      -1.0]}))
+        parse_sweep(sweep({"controller.coupling.kind": "graph"},
+                          grid={"robots.count": [4, 6],
+                                "controller.coupling.weight": [0.3, -1.0]}))
     assert info.value.field == "controller.coupling.weight"
     assert info.value.source == "sweep value controller.coupling.weight = -1.0"
 
 
+def test_a_graph_setting_without_a_graph_coupling_is_refused_not_ignored():
+    # without kind = "graph" the weight would not be used and the rows would repeat
+    with pytest.raises(SweepError) as info:
+        parse_sweep(sweep(SIX, {"controller.coupling.weight": [0.0, 0.3]}))
+    assert info.value.field == "controller.coupling.weight"
+    assert "only used with kind = 'graph'" in str(info.value)
+
+
 def test_a_field_that_changes_nothing_is_noted(tmp_path):
-    # without kind = "graph" the weight is not used: the rows would repeat
-    spec = parse_sweep(sweep(SIX, {"controller.coupling.weight": [0.0, 0.3]}))
-    (note,) = spec.notes
-    assert note.startswith("controller.coupling.weight: its values give identical runs")
-    assert "kind = 'graph'" in note and "'auto'" in note
-    # a 3-robot base keeps the trajectory's triangle: the radius is not used either
+    # a 3-robot base keeps the trajectory's triangle: the radius is not used
     (note,) = parse_sweep(sweep(grid={"formation.radius": [0.5, 0.7]})).notes
     assert note.startswith("formation.radius:") and "set formation.shape" in note
     # the CLI prints the note before it runs
     path = write(tmp_path, 'name = "w"\nbase = "s1"\n[overrides]\nduration = 3.0\n'
-                 '"robots.count" = 6\n[grid]\n"controller.coupling.weight" = [0.0, 0.3]\n')
-    assert "note: controller.coupling.weight" in describe(load_sweep(path))
+                 '[grid]\n"formation.radius" = [0.5, 0.7]\n')
+    assert "note: formation.radius" in describe(load_sweep(path))
     rc, out, err = cli("sweep", path, "--out", tmp_path / "out", "--workers", "1",
                        "--no-progress")
     assert rc == 0, err
-    assert "note: controller.coupling.weight: its values give identical runs" in out
+    assert "note: formation.radius: its values give identical runs" in out
     table = pd.read_parquet(tmp_path / "out" / "results.parquet")
     assert table.tracking_iae.nunique() == 1  # what the note warned about

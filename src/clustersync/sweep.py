@@ -37,8 +37,8 @@ Every distinct value, then every point, is validated against the scenario schema
 anything runs, so a bad field fails in a second, naming the varied field and its value
 (``formation.radius = 0.1`` that brings robots closer than 0.3 m), or the whole point when
 only the combination is wrong. A varied field whose values give identical runs of the base
-(a coupling weight without ``kind = "graph"``; a formation parameter on the 3-robot triangle
-without ``formation.shape``) is reported in :attr:`SweepSpec.notes`.
+(a formation parameter on the 3-robot triangle without ``formation.shape``) is reported in
+:attr:`SweepSpec.notes`.
 
 Runs are simulated in chunks with metrics only (no trajectories), so memory is bounded by
 the chunk size. Each finished chunk is written to ``chunks/chunk-NNNNNN.parquet`` at once;
@@ -104,8 +104,8 @@ class SweepSpec:
         Fields with list or table values, stored as JSON text in the results.
     notes : tuple of str
         Warnings found while validating: a varied field whose values give identical runs of
-        the base scenario (e.g. a coupling weight without ``controller.coupling.kind =
-        "graph"``); :func:`describe` prints them.
+        the base scenario (e.g. a formation parameter on the 3-robot triangle without
+        ``formation.shape``); :func:`describe` prints them.
     """
 
     name: str
@@ -456,11 +456,8 @@ def _same_inputs(a: list[Any], b: list[Any]) -> bool:
 
 
 def _no_effect_hint(base: Scenario, field: str) -> str:
-    """Why a field may do nothing on this base (the two usual cases), or ''."""
-    kind = base.controller.coupling.kind
-    if field.startswith("controller.coupling.") and kind != "graph" and field.split(".")[2] in (
-            "weight", "sigma", "topology", "edges"):
-        return f" (it is used only with controller.coupling.kind = 'graph'; the base has {kind!r})"
+    """Why a field may do nothing on this base (the usual case), or ''. (A graph setting
+    without ``kind = "graph"`` never gets here: the scenario refuses it.)"""
     if (field.startswith("formation.") and base.robots.count <= 3
             and base.formation.shape in (None, "trajectory") and base.formation.positions is None):
         return (" (with 2 or 3 robots and no formation.shape the formation is the trajectory's "

@@ -371,6 +371,10 @@ def _theta_of(xy: np.ndarray) -> float:
     return math.atan2(u[0], u[1])
 
 
+#: Defaults of a ``kind = "graph"`` coupling: a ring with w = 0.3 and σ = 1 (S_G's eigenvalues
+#: 1 − 0.6 cos(2πk/n) ∈ [0.4, 1.6], the n = 3 paper matrix's range).
+DEFAULT_TOPOLOGY, DEFAULT_WEIGHT, DEFAULT_SIGMA = "ring", 0.3, 1.0
+
 #: Coupling kinds of ``[controller.coupling]``.
 COUPLINGS = ("auto", "paper", "graph", "matrix")
 
@@ -437,10 +441,12 @@ class CouplingSpec(_Spec):
     """
 
     kind: str = _field("auto", partial(_choice, options=COUPLINGS))
-    topology: str = _field("ring", partial(_choice, options=GRAPH_TOPOLOGIES))
+    topology: str | None = _field(None, _optional(partial(_choice, options=GRAPH_TOPOLOGIES)))
     edges: tuple[tuple[int, int], ...] = _field((), _edges)
-    weight: float | tuple[float, ...] = _field(0.3, partial(_number_or_numbers, rng=_WEIGHT))
-    sigma: float | tuple[float, ...] = _field(1.0, partial(_number_or_numbers, rng=_SIGMA))
+    weight: float | tuple[float, ...] | None = _field(
+        None, _optional(partial(_number_or_numbers, rng=_WEIGHT)))
+    sigma: float | tuple[float, ...] | None = _field(
+        None, _optional(partial(_number_or_numbers, rng=_SIGMA)))
     matrix: tuple[tuple[float, ...], ...] | None = _field(None, _optional(_matrix))
 
     def _check(self) -> None:
@@ -451,6 +457,12 @@ class CouplingSpec(_Spec):
                                 f"{self.kind!r})", "matrix")
         if self.matrix is not None:
             _check_square_symmetric(self.matrix)
+        if self.kind != "graph":  # a graph setting would be ignored: say so, do not drop it
+            for name in ("topology", "edges", "weight", "sigma"):
+                if getattr(self, name) not in (None, ()):
+                    raise ScenarioError(f"only used with kind = 'graph', got kind = "
+                                        f"{self.kind!r}; set kind = 'graph' or drop {name}",
+                                        name)
         for e, (i, j) in enumerate(self.edges):
             if i == j:
                 raise ScenarioError(f"a robot cannot be coupled to itself, got [{i}, {j}]",
@@ -498,15 +510,18 @@ class CouplingSpec(_Spec):
                 if max(pair) > n:
                     raise ScenarioError(f"expected robots in 1..{n} (robots.count = {n}), got "
                                         f"{list(pair)}", f"edges.{e}")
+            topology = self.topology or DEFAULT_TOPOLOGY
+            weight = DEFAULT_WEIGHT if self.weight is None else self.weight
+            sigma = DEFAULT_SIGMA if self.sigma is None else self.sigma
             if self.edges:
                 edges, n_edges, what = self.edges, len(self.edges), "one per edge in edges"
             else:
-                edges, what = self.topology, f"one per edge of the {n}-robot {self.topology}"
-                n_edges = len(graph_edges(n, self.topology))
-            _check_count(self.weight, n_edges, "weight", what)
-            _check_count(self.sigma, n, "sigma", f"one per robot, robots.count = {n}")
+                edges, what = topology, f"one per edge of the {n}-robot {topology}"
+                n_edges = len(graph_edges(n, topology))
+            _check_count(weight, n_edges, "weight", what)
+            _check_count(sigma, n, "sigma", f"one per robot, robots.count = {n}")
             with _translated(""):
-                return graph_sync_matrix(n, self.sigma, edges, self.weight)
+                return graph_sync_matrix(n, sigma, edges, weight)
 
 
 def _check_count(value: float | tuple[float, ...], size: int, name: str, what: str) -> None:

@@ -1033,12 +1033,17 @@ class Scenario(_Spec):
         -------
         ClusterTrajectory
         """
+        cached = self.__dict__.get("_trajectory")  # built once: validation, lowering, start
+        if cached is not None:
+            return cached
         n = self.robots.count
         dfn = self.formation.resolved_definition(n)
         shape_given = any(v in self.trajectory.variables for v in shape_names(n, dfn)) and (
             n > 3 or dfn == "frame")
         base = self.trajectory.build(n, dfn if shape_given else None)
-        return self.formation.build(base, n, shape_given)
+        traj = self.formation.build(base, n, shape_given)
+        object.__setattr__(self, "_trajectory", traj)  # frozen, so the cache never goes stale
+        return traj
 
     def gains(self) -> Gains:
         """The controller gains for ``robots.count`` robots (S_G as the coupling builds it).
