@@ -39,7 +39,7 @@ from clustersync import scenario
 from clustersync.errors import ClusterSyncError
 from clustersync.metrics import GROUPS, THRESHOLDS
 from clustersync.scenario import _schema as kit
-from clustersync.scenario import formation, specs
+from clustersync.scenario import disturbances, formation, specs
 
 #: Probability that a present field is drawn wrong.
 P_BAD = 0.02
@@ -158,7 +158,7 @@ class Generator:
             for v in r.sample(names, r.randint(0, 2)):
                 out[v] = self.table(specs.SignalSpec, ctx)
             return out
-        if check is specs._disturbances:
+        if check is disturbances._disturbances:
             return [self.disturbance(ctx) for _ in range(r.randint(0, 3))]
         if check is formation._pairs:  # a polygon, sometimes squeezed below 0.3 m
             rho = r.choice([0.6, 1.0, 0.1])
@@ -224,8 +224,8 @@ class Generator:
 
     def disturbance(self, ctx: dict[str, Any]) -> dict[str, Any]:
         r = self.r
-        kind = r.choice(list(specs._DISTURBANCES))
-        t = self.table(specs._DISTURBANCES[kind], ctx)
+        kind = r.choice(list(disturbances._DISTURBANCES))
+        t = self.table(disturbances._DISTURBANCES[kind], ctx)
         dur = ctx.get("duration", 10.0)
         if "robot" in t and isinstance(t["robot"], int) and r.random() > self.p_bad:
             t["robot"] = r.randint(1, ctx["n"])

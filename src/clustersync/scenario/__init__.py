@@ -46,6 +46,7 @@ from __future__ import annotations
 from ._schema import (
     ScenarioError,
 )
+from .disturbances import BlockSpec, KickSpec, SlipSpec, VelocitySpec
 from .files import (
     default_scenario,
     dump_scenario,
@@ -54,6 +55,7 @@ from .files import (
     scenario_from_dict,
     scenario_to_dict,
 )
+from .formation import CouplingSpec, FormationSpec, MorphSpec, ShapeSpec
 from .overrides import (
     parse_override,
     with_duration,
@@ -64,9 +66,7 @@ from .specs import (
     MIN_STEPS,
     PAIR_HALF_DISTANCE,
     ActuationSpec,
-    BlockSpec,
     ControllerSpec,
-    KickSpec,
     OutputsSpec,
     PhysicsSpec,
     RobotsSpec,
@@ -74,9 +74,7 @@ from .specs import (
     Scenario,
     SensingSpec,
     SignalSpec,
-    SlipSpec,
     TrajectorySpec,
-    VelocitySpec,
 )
 
 __all__ = [
@@ -86,7 +84,10 @@ __all__ = [
     "ActuationSpec",
     "BlockSpec",
     "ControllerSpec",
+    "CouplingSpec",
+    "FormationSpec",
     "KickSpec",
+    "MorphSpec",
     "OutputsSpec",
     "PhysicsSpec",
     "RobotsSpec",
@@ -94,6 +95,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "SensingSpec",
+    "ShapeSpec",
     "SignalSpec",
     "SlipSpec",
     "TrajectorySpec",

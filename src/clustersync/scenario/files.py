@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from ._schema import ScenarioError, _build, _suggest
-from .specs import KickSpec, Scenario
+from .disturbances import KickSpec
+from .specs import Scenario
 
 _SCENARIO_DIR = "scenarios"
 

@@ -214,7 +214,8 @@ class MorphSpec(ShapeSpec):
 
     Notes
     -----
-    The formation reached is given by the :class:`ShapeSpec` fields (``shape`` or
+    The formation reached is given by the :class:`ShapeSpec` fields ``shape``,
+    ``positions``, ``radius``, ``spacing``, ``half_angle`` and ``columns`` (``shape`` or
     ``positions`` required; ``shape = "trajectory"`` is not allowed here).
 
     Raises
@@ -259,7 +260,8 @@ class FormationSpec(ShapeSpec):
 
     Notes
     -----
-    The formation at t = 0 is given by the :class:`ShapeSpec` fields.
+    The formation at t = 0 is given by the :class:`ShapeSpec` fields ``shape``,
+    ``positions``, ``radius``, ``spacing``, ``half_angle`` and ``columns``.
 
     Raises
     ------
