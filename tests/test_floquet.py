@@ -432,5 +432,8 @@ def test_gains_prints_the_floquet_block_for_six_robots(tmp_path):
     assert len(d["monodromy"]["state_names"]) == 18  # x, y, q of six robots in mode B
     assert d["floquet"]["rho"] == pytest.approx(d["monodromy"]["rho"], rel=1e-4)
     # the paper's unscaled pattern at n = 6 is indefinite: the exact test fails, exit 1
-    rc, out, _ = cli("gains", path, "--set", "controller.coupling.kind=paper")
-    assert rc == 1 and "verdict: FAIL" in out
+    paper = tmp_path / "hex6-paper.toml"
+    paper.write_text(HEX_TOML.split("[controller.coupling]")[0]
+                     + '[controller.coupling]\nkind = "paper"\n', encoding="utf-8")
+    rc, out, err = cli("gains", paper)
+    assert rc == 1 and "verdict: FAIL" in out, err
