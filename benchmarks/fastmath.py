@@ -2,7 +2,7 @@
 
     python benchmarks/fastmath.py --accuracy 1e8      # max ulp error per domain band, 10⁸ each
     python benchmarks/fastmath.py --speed             # ns per element, libm vs ours, asm evidence
-    python benchmarks/fastmath.py --fresh-vs-cached 3 # one kernel, freshly compiled vs from cache
+    python benchmarks/fastmath.py --fresh-vs-cached 3 [--burn 1]  # fresh compile vs from cache
 
 Accuracy: against libm in 80-bit ``long double`` (``sinl``, ``cosl``, ``atan2l``; 11 bits more
 than float64 and their own exact range reduction), in chunks of 10⁶, per band of arguments.
@@ -14,13 +14,21 @@ and a unicycle step with a heading error (one sincos, two atan2, one more sincos
 Times are the minimum over ``--repeat`` blocks of per-thread CPU time (``time.thread_time``;
 other processes on a shared machine disturb it less than the wall clock). The vectorisation
 evidence is read from the machine code (``inspect_asm``): packed double instructions on ymm
-(4 lanes) or zmm (8 lanes) registers, and any call left to libm.
+(4 lanes) or zmm (8 lanes) registers, and any call left to libm. The LLVM IR alone is no
+evidence: LLVM "vectorises" a libm loop too, into ``@llvm.sin.v4f64``, which the backend
+then expands into four scalar calls to ``sin`` per vector (no packed arithmetic in the asm).
+The row "math.sin past 1.65e6" is the fallback a huge-argument branch would need: LLVM
+if-converts it and calls libm on every lane, so it costs more than libm alone.
 
 Fresh vs cached: each round clears a numba cache directory, runs a child process that
 compiles the step kernel (``cache=True``) and times it in-process, then two children that
-load it from the cache and time it the same way. Each child also reports wall time, CPU
-time, its load average and the alignment of its arrays, and the parent compares the object
-code numba wrote against the object code the cached children loaded.
+load it from the cache and time it the same way: a serial kernel (CPU and wall time) and a
+``parallel=True`` one (prange over chunks; wall and the CPU time of all threads). Each child
+also reports its load average and the alignment of its arrays; the parent prints the hashes
+of numba's cache objects (the cached children load the bytes the fresh child wrote).
+``--burn K`` starts K busy-loop processes during the rounds: the contention of a shared
+machine, which is what moves these figures (the serial CPU time stays, the wall times and
+above all the parallel kernel's, whose barrier waits for a descheduled thread, do not).
 """
 
 from __future__ import annotations
@@ -165,10 +173,15 @@ def _loops():
                 s[i], c[i] = f(x[i])
         return loop
 
+    @njit(inline="always")
+    def sin_fallback(x):  # the alternative to NaN past the exact domain: libm for huge |x|
+        return math.sin(x) if abs(x) > F.TRIG_EXACT_LIMIT else F.fsin(x)
+
     names = {"fsincos": F.fsincos, "fatan2": F.fatan2, "lsincos": _libm_sincos,
              "latan2": math.atan2}
     return {
         "sin": (unary(math.sin), unary(F.fsin), 2),
+        "sin, math.sin past 1.65e6 (no argument is)": (unary(math.sin), unary(sin_fallback), 2),
         "cos": (unary(math.cos), unary(F.fcos), 2),
         "sincos": (pair(_libm_sincos), pair(F.fsincos), 3),
         "atan2": (binary(math.atan2), binary(F.fatan2), 3),
@@ -275,20 +288,25 @@ def _child(mode: str, n: int, repeat: int, inner: int) -> None:
     fm_child.step_par(*arrays, 0.02, 2048)
     first = time.perf_counter() - t0
     cpu, wall = time_kernel(fm_child.step, arrays, repeat, inner)
-    par_wall = min(_wall_par(fm_child.step_par, arrays, inner) for _ in range(repeat))
+    par = min(_time_par(fm_child.step_par, arrays, inner) for _ in range(repeat))
+    import numba
+
     print(json.dumps({
         "mode": mode, "compile_or_load_s": first, "cpu_ns": cpu, "wall_ns": wall,
-        "par_wall_ns": par_wall, "loadavg": os.getloadavg()[0],
+        "par_wall_ns": par[0], "par_cpu_ns": par[1], "loadavg": os.getloadavg()[0],
+        "threads": numba.get_num_threads(), "layer": numba.threading_layer(),
         "align64": [int(a.ctypes.data % 64) for a in arrays],
         "cached": bool(fm_child.step.stats.cache_hits),
     }))
 
 
-def _wall_par(fn, arrays, inner):
-    w0 = time.perf_counter_ns()
+def _time_par(fn, arrays, inner):
+    """(wall, CPU of all threads) ns per run of the parallel kernel."""
+    w0, c0 = time.perf_counter_ns(), time.process_time_ns()
     for _ in range(inner):
         fn(*arrays, 0.02, 2048)
-    return (time.perf_counter_ns() - w0) / inner / arrays[0].size
+    n = inner * arrays[0].size
+    return (time.perf_counter_ns() - w0) / n, (time.process_time_ns() - c0) / n
 
 
 def _object_hashes(cache: Path) -> dict[str, str]:
@@ -296,7 +314,7 @@ def _object_hashes(cache: Path) -> dict[str, str]:
             for p in sorted(cache.rglob("*.nbc"))}
 
 
-def fresh_vs_cached(rounds: int, n: int, repeat: int, inner: int) -> None:
+def fresh_vs_cached(rounds: int, n: int, repeat: int, inner: int, burn: int = 0) -> None:
     work = Path(tempfile.mkdtemp(prefix="fastmath-fvc-"))
     (work / "fm_child.py").write_text(_CHILD.format(step=_step_source("fsincos", "fatan2")))
     env = {**os.environ, "FASTMATH_CHILD_DIR": str(work), "NUMBA_CACHE_DIR": str(work / "nb")}
@@ -305,8 +323,14 @@ def fresh_vs_cached(rounds: int, n: int, repeat: int, inner: int) -> None:
     print(f"fresh vs cached: {rounds} rounds, {n} runs, serial kernel min over {repeat} blocks "
           f"(CPU and wall), parallel kernel (prange over chunks of 2048) wall\n")
     print("| round | mode | compile/load s | serial CPU ns/run | serial wall ns/run | "
-          "parallel wall ns/run | loadavg | array offsets mod 64 B | cache objects |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "parallel wall ns/run | parallel CPU ns/run (all threads) | loadavg | "
+          "array offsets mod 64 B | cache objects |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    # ``burn`` busy processes compete for the cores, as other work on a shared machine does
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burn)]
+    if burn:
+        print(f"(with {burn} busy-loop process{'es' if burn > 1 else ''} competing for the "
+              f"{os.cpu_count()} cores)\n")
     try:
         for r in range(rounds):
             shutil.rmtree(work / "nb", ignore_errors=True)
@@ -318,9 +342,13 @@ def fresh_vs_cached(rounds: int, n: int, repeat: int, inner: int) -> None:
                 hashes = ",".join(sorted(set(_object_hashes(work / "nb").values())))
                 print(f"| {r} | {mode}{'' if d['cached'] == (mode == 'cached') else ' (!)'} | "
                       f"{d['compile_or_load_s']:.1f} | {d['cpu_ns']:.2f} | {d['wall_ns']:.2f} | "
-                      f"{d['par_wall_ns']:.2f} | {d['loadavg']:.2f} | "
+                      f"{d['par_wall_ns']:.2f} | {d['par_cpu_ns']:.2f} "
+                      f"({d['threads']} threads, {d['layer']}) | {d['loadavg']:.2f} | "
                       f"{sorted(set(d['align64']))} | {hashes} |", flush=True)
     finally:
+        for b in burners:
+            b.kill()
+            b.wait()
         shutil.rmtree(work, ignore_errors=True)
 
 
@@ -329,6 +357,8 @@ def main() -> None:
     ap.add_argument("--accuracy", type=float, metavar="N", help="arguments per band (1e8)")
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--fresh-vs-cached", type=int, metavar="ROUNDS")
+    ap.add_argument("--burn", type=int, default=0, metavar="K",
+                    help="with --fresh-vs-cached: K busy processes compete for the cores")
     ap.add_argument("--runs", type=int, default=10_000)
     ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--inner", type=int, default=50)
@@ -346,7 +376,7 @@ def main() -> None:
         accuracy(int(a.accuracy), a.seed)
         print()
     if a.fresh_vs_cached:
-        fresh_vs_cached(a.fresh_vs_cached, a.runs, a.repeat, a.inner)
+        fresh_vs_cached(a.fresh_vs_cached, a.runs, a.repeat, a.inner, a.burn)
 
 
 if __name__ == "__main__":
