@@ -29,9 +29,10 @@ message names the argument, the expected shape or range, and the value received.
 
 Layers (imports point down only; ``lint-imports`` checks the contract in pyproject.toml)
 -------------------------------------------------------------------------------------
-cli → outputs (io, plotting, render, report, gainmap, sweep) and hardware, as siblings →
-drivers (sim, physics) → batch and results → engine → scenario → core math (stability,
-metrics, controllers, trajectories; kinematics, robots, gains; angles; _jit, errors). This
+cli → outputs (io, plotting, robotstyle, render, report, gainmap, sweep) and hardware, as
+siblings → drivers (sim, physics, monodromy) → batch and results → engine → scenario →
+core math (floquet → ltv → period; stability, metrics, controllers, formations,
+trajectories; conditioning; kinematics, frame, robots, gains; angles; _jit, errors). This
 top-level module re-exports the public API of all of them and is imported by none.
 """
 

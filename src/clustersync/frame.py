@@ -25,6 +25,28 @@ from .angles import wrap
 
 
 @kernel(inline="always")
+def centroid(X):
+    """Mean of the robots' positions (x_c, y_c) (m) of one formation X (n, ≥ 2).
+
+    Parameters
+    ----------
+    X : ndarray, shape (n, ≥ 2)
+        Robot positions (m) in the first two columns.
+
+    Returns
+    -------
+    (float, float)
+    """
+    n = X.shape[0]
+    xc = 0.0
+    yc = 0.0
+    for i in range(n):
+        xc += X[i, 0]
+        yc += X[i, 1]
+    return xc / n, yc / n
+
+
+@kernel(inline="always")
 def frame_fk_kernel(X, out):
     """Position cluster variables of one formation.
 
@@ -36,13 +58,7 @@ def frame_fk_kernel(X, out):
         Receives (x_c, y_c, θ_c, d_1, a_2, b_2, …) (m, rad).
     """
     n = X.shape[0]
-    xc = 0.0
-    yc = 0.0
-    for i in range(n):
-        xc += X[i, 0]
-        yc += X[i, 1]
-    xc /= n
-    yc /= n
+    xc, yc = centroid(X)
     ux, uy = X[0, 0] - xc, X[0, 1] - yc
     d1 = math.hypot(ux, uy)
     st, ct = ux / d1, uy / d1  # sin θ_c, cos θ_c without a trig call
@@ -195,13 +211,7 @@ def frame_jacobian_kernel(P, out):
     """
     n = P.shape[0]
     out[:, :] = 0.0
-    xc = 0.0
-    yc = 0.0
-    for i in range(n):
-        xc += P[i, 0]
-        yc += P[i, 1]
-    xc /= n
-    yc /= n
+    xc, yc = centroid(P)
     ux, uy = P[0, 0] - xc, P[0, 1] - yc
     d2 = ux * ux + uy * uy
     d1 = math.sqrt(d2)
