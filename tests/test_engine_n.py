@@ -160,3 +160,13 @@ def test_the_gain_map_grid_sets_unscaled_entries_for_n_robots():
     ring = _team(6, controller__coupling__kind="graph")
     with pytest.raises(cs.errors.RangeError, match="paper's S_G pattern"):
         gain_grid(ring, points=3)
+
+
+def test_a_shorter_run_drops_the_morphs_it_no_longer_reaches():
+    from clustersync.scenario import load_scenario, with_duration
+
+    base = load_scenario("morph6")
+    assert len(base.formation.morph) == 2
+    short = with_duration(base, 40.0)
+    assert [m.at for m in short.formation.morph] == [base.formation.morph[0].at]
+    assert short.duration == 40.0

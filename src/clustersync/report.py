@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import THRESHOLDS, Metrics
-from .scenario import MIN_STEPS, Scenario, load_scenario, with_duration
+from .scenario import MIN_STEPS, CouplingSpec, Scenario, load_scenario, with_duration
+from .scenario.formation import DEFAULT_TOPOLOGY, DEFAULT_WEIGHT
 from .stability import certify_gains
 
 MATRIX = ("s1", "s2", "s3", "s4", "s5", "s6")
@@ -53,7 +54,7 @@ def _uncoupled(s: Scenario):
     if S is None:
         return c
     diag = tuple(tuple(float(v) for v in row) for row in np.asarray(S))
-    return replace(c, coupling=replace(c.coupling, kind="matrix", matrix=diag))
+    return replace(c, coupling=CouplingSpec(kind="matrix", matrix=diag))
 
 
 def _variant(s: Scenario, mode: str, coupled: bool, duration: float | None,
@@ -358,8 +359,9 @@ def _coupling_text(s: Scenario) -> str:
     c = s.controller.coupling
     if c.kind != "graph":
         return c.kind
-    w = f"{c.weight:g}" if isinstance(c.weight, float) else "/".join(f"{v:g}" for v in c.weight)
-    return f"{'edge-list' if c.edges else c.topology} graph, w = {w}"
+    weight = DEFAULT_WEIGHT if c.weight is None else c.weight
+    w = f"{weight:g}" if isinstance(weight, float) else "/".join(f"{v:g}" for v in weight)
+    return f"{'edge-list' if c.edges else c.topology or DEFAULT_TOPOLOGY} graph, w = {w}"
 
 
 def _disturbance_text(s: Scenario) -> str:

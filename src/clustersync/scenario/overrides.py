@@ -137,7 +137,8 @@ def _set_path(data: dict[str, Any], path: str, value: object) -> None:
 
 
 def with_duration(s: Scenario, duration: float) -> Scenario:
-    """The scenario run for ``duration`` seconds, without the disturbances that no longer fit.
+    """The scenario run for ``duration`` seconds, without the disturbances and formation
+    morphs that no longer fit (those that would start at or after the new end).
 
     Parameters
     ----------
@@ -151,7 +152,9 @@ def with_duration(s: Scenario, duration: float) -> Scenario:
     """
     keep = tuple(d for d in s.disturbances
                  if max(getattr(d, "time", 0.0), getattr(d, "end", 0.0)) <= duration)
-    return replace(s, duration=float(duration), disturbances=keep)
+    morph = tuple(m for m in s.formation.morph if m.at < duration)
+    return replace(s, duration=float(duration), disturbances=keep,
+                   formation=replace(s.formation, morph=morph))
 
 
 def with_overrides(s: Scenario, overrides: Mapping[str, object]) -> Scenario:
