@@ -54,11 +54,14 @@ For a periodic reference in mode B the exact test is the Floquet certificate of
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
+from ._format import fmt as _f
+from ._format import frozen
+from ._format import plain as _plain
 from ._validate import positive
 from .errors import RangeError
 from .gains import Gains, check_robot_count
@@ -93,11 +96,6 @@ _TITLE = {
     "G7": "the reference keeps turning (Lemma 1)",
     "G8": "sampled data: 0 < T·k·λ_max(S_G)/n < 2, 0 < T·k_qi < 2",
 }
-
-
-def _f(x: float) -> str:
-    """Format a number compactly for reasons and summaries."""
-    return f"{x:.4g}"
 
 
 def _fl(values: np.ndarray) -> str:
@@ -325,26 +323,7 @@ def _paper_eigenvalues(gains: Gains, n: int, L: float) -> np.ndarray:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.setflags(write=False)
-    return a
-
-
-def _plain(value: Any) -> Any:
-    """Convert to JSON-serialisable plain Python types."""
-    if value is None or isinstance(value, bool | int | str):
-        return value
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, float | np.floating | np.integer):
-        return value.item() if isinstance(value, np.generic) else value
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
-    raise TypeError(f"cannot convert {type(value).__name__} to a plain type")
+    return frozen(a, np.float64)
 
 
 @dataclass(frozen=True, eq=False)
