@@ -350,7 +350,7 @@ def _robustness(doc: Doc, cs: list[Case], R: CaseResults, figdir: Path,
 
 def _verdict(better: int, total: int) -> str:
     return ("supported" if better == total else "not supported" if not better
-            else "only partly supported: the effect is modest and its sign depends on the "
+            else "only partly supported; the effect is modest, and its sign depends on the "
             "disturbance and on which error one cares about")
 
 
@@ -393,8 +393,8 @@ def _formations(doc: Doc, cs: list[Case], R: CaseResults, figdir: Path) -> None:
                       for case, _, like in PERTURBED_N) + ".")
     better, total = _robustness(doc, cs, R, figdir, tuple(c for c, _, _ in PERTURBED_N))
     doc.p(f"With {hexa.robots.count} robots, synchronization lowers the integrated shape "
-          f"error in {better} of {total} perturbation cases: the claim of increased robustness is "
-          f"{_verdict(better, total)}.")
+          f"error in {better} of {total} perturbation cases. The claim of increased robustness "
+          f"is {_verdict(better, total)}.")
     rows = []
     for name in FORMATIONS:
         i = _shipped(cs, name)
