@@ -65,8 +65,32 @@ def test_progress_bar_counts_kernels(cache_dir):
     assert "1/1 kernels" in final and "done" in final  # total shrinks to what compiled
 
 
+_LEAF = None  # the kernel _plus_one_of_leaf calls (set per test)
+
+
+def _plus_one_of_leaf(x):
+    return _LEAF(x) + 1.0
+
+
+@pytest.mark.parametrize(("inline", "alone"), [("always", True), ("numba", False)])
+def test_llvm_inlined_kernels_compile_alone_and_numba_inlined_ones_inside_callers(
+        cache_dir, monkeypatch, inline, alone):
+    leaf = _jit.kernel(inline=inline)(_twice)
+    assert leaf.targetoptions.get("forceinline", False) == alone
+    monkeypatch.setitem(globals(), "_LEAF", leaf)
+    caller = _jit.kernel(_plus_one_of_leaf)
+    assert caller.targetoptions["forceinline"] is False  # stated: never inherited
+    with _jit.compile_notice(progress=False, stream=io.StringIO()) as compiled:
+        assert caller(2.0) == 5.0
+    names = ["test_compile_notice._plus_one_of_leaf"]
+    assert compiled == (["test_compile_notice._twice", *names] if alone else names)
+    # an LLVM-inlined kernel has its own cache entry, which the next process loads
+    assert bool(list(cache_dir.rglob("*_twice-*.nbi"))) == alone
+    assert _jit.is_cached(_jit.kernel(inline=inline)(_twice))
+
+
 def test_inline_kernels_and_numba_internals_are_not_counted(cache_dir):
-    inline = _jit.kernel(inline="always")(_twice)
+    inline = _jit.kernel(inline="numba")(_twice)
     assert _jit.is_cached(inline)  # never compiled alone
     plain = numba.njit(cache=True)(lambda x: x + 1.0)  # not a package kernel
     out = io.StringIO()
@@ -89,7 +113,8 @@ def test_engine_kernels_are_found_by_the_walk():
     from clustersync.sim import simulate
 
     names = {_jit._name(d) for d in _jit._reachable([simulate, default_scenario])}
-    assert {"engine.advance_serial", "engine.run_steps", "controllers._init_batch"} <= names
+    assert {"engine.run_steps", "controllers.step_kernel", "controllers._init_batch"} <= names
+    assert "engine.sense_and_control" in names  # reached, never compiled alone (inline="numba")
     assert "engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
 
 

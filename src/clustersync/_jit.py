@@ -5,7 +5,15 @@
 drops a branch from every division (the controller step runs 1.5× faster); inputs are
 validated at the public edges, so kernels never see the singular cases.
 
-A cold cache (first run of an install, or after a source change) means ~45 s of
+Inlining. ``inline="always"`` asks LLVM to inline the kernel (numba's ``forceinline``):
+numba compiles and caches it once, alone, and its callers link its optimized IR. numba's own
+``inline="always"`` (here ``inline="numba"``) instead pastes the callee's IR into every call
+site and types it again there, nested: with the whole closed loop inlined that way the
+engine took 200 s to compile (docs/performance.md, "Cold start"), and every edit paid it
+again. ``inline="numba"`` is kept for the engine's thin stage wrappers, whose own bodies are
+small and whose callees are compiled kernels.
+
+A cold cache (first run of an install, or after a source change) means ~20 s of
 compiling: :func:`clustersync.sim.warm_up` detects it (:func:`cold_kernels`) and says so
 with a progress bar (:func:`compile_notice`).
 """
@@ -67,13 +75,20 @@ def kernel(fn=None, **options):
     fn : callable, optional
         The function (when used without arguments).
     **options
-        Extra numba options (``inline="always"``, ``parallel=True``).
+        Extra numba options (``parallel=True``, ...), and ``inline``: ``"always"`` for
+        LLVM's inlining (the kernel is compiled once, alone), ``"numba"`` for numba's (its
+        IR is pasted into each caller; for thin wrappers only).
 
     Returns
     -------
     numba dispatcher, or a decorator
     """
     opts = {"cache": True, "error_model": "numpy", **options}
+    inline = opts.pop("inline", "never")
+    if inline == "numba":
+        opts["inline"] = "always"
+    else:  # explicit, so that no kernel inherits it from the caller it is compiled for
+        opts["forceinline"] = inline == "always"
     if fn is not None:
         return _register(njit(**opts)(fn))
     decorate = njit(**opts)
@@ -81,11 +96,11 @@ def kernel(fn=None, **options):
 
 
 # ---------------------------------------------------------------------------------------
-# the first-run compile notice: a cold cache costs ~45 s of silence otherwise
+# the first-run compile notice: a cold cache costs ~20 s of silence otherwise
 
 KERNELS: list[Dispatcher] = []  # every dispatcher made by :func:`kernel`, in import order
 _KERNEL_IDS: set[int] = set()  # their ids: tells our compiles from numba's internal ones
-COMPILE_ESTIMATE = "about 45 s"  # measured: 45–52 s for the engine on a 2-core machine
+COMPILE_ESTIMATE = "about 20 s"  # measured: 18–26 s for `clustersync run` on 2 cores
 NOTICE = "compiling the numba kernels once for this install ({estimate})"
 
 
@@ -100,7 +115,7 @@ def _name(disp: Dispatcher) -> str:
 
 
 def _compiled_alone(disp: Dispatcher) -> bool:
-    """False for ``inline="always"`` kernels: numba inlines them, never compiles them alone."""
+    """False for ``inline="numba"`` kernels: numba inlines them, never compiles them alone."""
     return disp.targetoptions.get("inline", "never") != "always"
 
 

@@ -26,11 +26,18 @@ physics; the virtual robots and the bag replay call :func:`kick_due` and
 :func:`account_step`. A kick, a motor lag or a command delay therefore means one thing in
 every driver.
 
-:func:`advance_serial` / :func:`advance_parallel` step every run of a batch from control
-step ``k0`` to ``k1``; all loop state lives in explicit arrays (:class:`EngineState`) so long
-runs can be advanced in chunks (progress bars, checkpoints). They are compiled from the same
-Python source: serially, and with ``parallel=True`` where ``prange`` spreads runs over cores.
-Runs never interact, so a batch of B runs equals B single runs bit for bit.
+:func:`run_steps` steps runs of a batch from control step ``k0`` to ``k1``;
+:func:`advance_serial` calls it once for all the runs, :func:`advance_parallel` once per run
+under ``prange`` (runs spread over cores). All loop state lives in explicit arrays
+(:class:`EngineState`) so long runs can be advanced in chunks (progress bars, checkpoints).
+Runs never interact and every path runs the same compiled :func:`run_steps`, so a batch of B
+runs equals B single runs bit for bit, whatever the thread count.
+
+Compilation (:mod:`clustersync._jit`): the stage kernels here are inlined by numba into
+:func:`run_steps` (``inline="numba"``, thin wrappers); the math they call (controller step,
+kinematics, trajectories, angles) by LLVM (``inline="always"``), each compiled and cached
+once on its own. Inside :func:`run_steps` the arrays are borrowed views without reference
+counts (:func:`_borrowed`).
 
 Layer: engine, above the core math and the scenario package (it imports the core only);
 the batch lowering (:mod:`clustersync.batch`) builds its tables.
@@ -43,11 +50,13 @@ the chunking or the executor.
 from __future__ import annotations
 
 import math
-import types
 from typing import NamedTuple
 
 import numpy as np
 from numba import prange
+from numba.core import cgutils
+from numba.core import types as nbtypes
+from numba.extending import intrinsic
 
 from . import metrics as M
 from ._jit import kernel
@@ -115,6 +124,35 @@ class EngineState(NamedTuple):
     acc: np.ndarray
 
 
+def _detach(context, builder, ty, value):
+    """``value`` (of numba type ``ty``) with every array's meminfo and parent set to NULL."""
+    if isinstance(ty, nbtypes.Array):
+        ary = context.make_array(ty)(context, builder, value=value)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    if isinstance(ty, nbtypes.BaseTuple):  # NamedTuples of arrays (EngineState, ...)
+        for i, member in enumerate(ty):
+            item = _detach(context, builder, member, builder.extract_value(value, i))
+            value = builder.insert_value(value, item, i)
+    return value
+
+
+@intrinsic
+def _borrowed(typingctx, x):
+    """``x`` (an array, or a tuple of arrays and tuples) as borrowed views (kernel only).
+
+    The same data, shapes and strides, without a reference count: meminfo NULL, as numba's
+    parallel gufuncs pass arrays to their bodies. A counted array costs an atomic increment
+    and decrement for every view, NamedTuple attribute and call argument taken from it (NRT
+    skips both for NULL). Only for arrays someone else keeps alive while the views are used
+    (the arguments of the calling kernel); never return a borrowed view to Python.
+    """
+    def codegen(context, builder, signature, args):
+        return _detach(context, builder, x, args[0])
+    return x(x), codegen
+
+
 @kernel(inline="always")
 def _mix(z):
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -164,7 +202,7 @@ def kick_due(dist, t, dt):
     return int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def apply_kicks(poses, b, t, dt, dists):
     """Displace the robots of run ``b`` kicked at the control step at ``t`` (stage 1).
 
@@ -249,7 +287,7 @@ def _pose_at(st, b, i, tau, h, sub_now):
     return x + rec[H_VX] * dtau, y + rec[H_VY] * dtau, wrap(q + rec[H_WA] * dtau)
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def capture(st, b, k, dt, h, n_sub, sensing, key):
     """Process every motion-capture sample available at control step ``k`` (stage 2).
 
@@ -294,7 +332,7 @@ def capture(st, b, k, dt, h, n_sub, sensing, key):
         st.next_capture[b] = j + 1
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def control_step(b, t, coeffs, P, st, D, d, ws):
     """The desired trajectory at ``t`` and one controller step on the measured poses (stage 3).
 
@@ -319,7 +357,8 @@ def control_step(b, t, coeffs, P, st, D, d, ws):
     """
     eval_trajectory_kernel(coeffs, t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
     step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
-    st.ctrl[b, :] = st.ctrl_next[b, :]
+    for j in range(st.ctrl.shape[1]):
+        st.ctrl[b, j] = st.ctrl_next[b, j]
 
 
 @kernel(inline="always")
@@ -369,7 +408,7 @@ def _signals(b, d, poses, D, P, out, ws):
     return 0.5 * tr
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
     """The step's metric signals, added to the run's accumulator (stage 5).
 
@@ -398,7 +437,7 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
         The run's accumulator.
     """
     V = _signals(b, d, poses, D, P, sig, ws)
-    sat = False
+    sat = D.saturated[d, 0]  # not the literal False: that types (and compiles) update twice
     wpk = 0.0
     for i in range(poses.shape[1]):
         sat = sat or D.saturated[d, i]
@@ -406,7 +445,7 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
     M.update(acc, t, dt, sig, sat, wpk, V)
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
                       rec_poses, rec_measured, sig, ws):
     """Stages 2–5 of control step ``k`` of run ``b``: what every plant shares.
@@ -452,8 +491,10 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
     saturate_step(b, P, st.cmd, D, d)
     account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b])
     if record:
-        rec_poses[b, k] = st.poses[b]
-        rec_measured[b, k] = st.measured[b]
+        for i in range(st.poses.shape[1]):
+            for c in range(3):
+                rec_poses[b, k, i, c] = st.poses[b, i, c]
+                rec_measured[b, k, i, c] = st.measured[b, i, c]
     return d
 
 
@@ -543,7 +584,7 @@ def motor_lag_decay(h, lag):
     return math.exp(-h / lag) if lag > 0 else 0.0
 
 
-@kernel(inline="always")
+@kernel(inline="numba")
 def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
     """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 6).
 
@@ -606,35 +647,34 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
 
 
 @kernel
-def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, key,
-              st, D, record, rec_poses, rec_measured, sig, ws):
-    """Advance run ``b`` of the kinematic plant from control step ``k0`` to ``k1``.
+def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
+              keys, st, D, record, rec_poses, rec_measured, sig, ws):
+    """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
 
     Each step is stages 1–6 (module notes): kicks, :func:`sense_and_control`, and
-    :func:`plant_step` (except after the last step).
+    :func:`plant_step` (except after the last step). Runs one after another, each over its
+    steps; a run's result never depends on the others.
 
     Parameters
     ----------
-    b, k0, k1, n_steps : int
-        Run, first step, end step (exclusive) and the run's number of steps.
+    b0, b1 : int
+        First run and end run (exclusive).
+    k0, k1, n_steps : int
+        First step, end step (exclusive) and the runs' number of steps.
     dt : float
         Control period (s).
-    n_sub : int
-        Plant substeps per control step.
-    coeffs : ndarray, shape (m, W)
-        The run's desired-trajectory coefficients.
+    n_sub : ndarray of int64, shape (B,)
+        Plant substeps per control step of each run.
+    coeffs : ndarray, shape (B, m, W)
+        Desired-trajectory coefficients.
     P : ControllerParams
         Controller configuration(s).
-    plant : ndarray, shape (PLANT_COLS,)
-        The run's plant parameters.
-    sensing : ndarray, shape (SENSING_COLS,)
-        The run's sensing parameters.
-    dists : ndarray, shape (R, DIST_COLS)
-        The run's disturbance table.
-    delay : int
-        Command delay in control steps.
-    key : uint64
-        The run's random key.
+    plant, sensing, dists : ndarray
+        Per-run plant, sensing and disturbance tables, shapes (B, ...).
+    delay : ndarray of int64, shape (B,)
+        Command delay of each run (control steps).
+    keys : ndarray of uint64, shape (B,)
+        Random keys.
     st : EngineState
         Loop state.
     D : Diagnostics
@@ -648,17 +688,22 @@ def run_steps(b, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, d
     ws : Workspace
         Controller scratch arrays.
     """
-    for k in range(k0, k1):
-        apply_kicks(st.poses, b, k * dt, dt, dists)
-        sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
-                          rec_poses, rec_measured, sig, ws)
-        if k < n_steps - 1:
-            plant_step(st, b, k, dt, n_sub, plant, dists, delay)
+    # The caller holds every argument for the whole call, so the loop can use borrowed views
+    # (no reference count): a counted array costs two atomic operations per view, NamedTuple
+    # member or call argument, which made the step 2× slower (docs/performance.md).
+    n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D, rec_poses, rec_measured, \
+        sig, ws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D,
+                             rec_poses, rec_measured, sig, ws))
+    for b in range(b0, b1):
+        for k in range(k0, k1):
+            apply_kicks(st.poses, b, k * dt, dt, dists[b])
+            sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
+                              st, D, record, rec_poses, rec_measured, sig, ws)
+            if k < n_steps - 1:
+                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b])
 
 
-def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
-                st, D, record, rec_poses, rec_measured):
-    """Advance every run of a batch from control step ``k0`` to ``k1`` (:func:`run_steps`).
+_ADVANCE_PARAMETERS = """
 
     Parameters
     ----------
@@ -687,25 +732,37 @@ def _advance_py(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, de
     rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
         Recorded true and measured poses.
     """
-    # the prange body only calls compiled helpers: parfor transforms nothing inside them
+
+
+def _advance_doc(summary: str):
+    """Give an advance function ``summary`` and the parameters both share."""
+    def document(func):
+        func.__doc__ = summary + _ADVANCE_PARAMETERS
+        return func
+    return document
+
+
+@_advance_doc("""Advance every run of a batch from control step ``k0`` to ``k1`` on one core.
+
+    One compiled call of :func:`run_steps` over all the runs.""")
+def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
+                   st, D, record, rec_poses, rec_measured):
+    run_steps(0, st.poses.shape[0], k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing,
+              dists, delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
+              make_workspace(st.poses.shape[1]))
+
+
+@kernel(parallel=True)
+@_advance_doc("""Advance every run of a batch from control step ``k0`` to ``k1``, runs spread
+    over the CPU cores.
+
+    ``prange`` over the runs, each one call of :func:`run_steps` (the same compiled code as
+    :func:`advance_serial`), so a batch's results do not depend on the thread count.""")
+def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
+                     keys, st, D, record, rec_poses, rec_measured):
+    # the prange body only calls run_steps: parfor transforms nothing inside it
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
-        run_steps(b, k0, k1, n_steps, dt, n_sub[b], coeffs[b], P, plant[b], sensing[b],
-                   dists[b], delay[b], keys[b], st, D, record, rec_poses, rec_measured,
-                   np.empty(6), make_workspace(st.poses.shape[1]))
-
-
-def _renamed(func, name: str):
-    """The same function under another name: numba's on-disk cache keys entries by the
-    function's qualified name and signature, not by the compile flags, so the serial and
-    the parallel build of one source need distinct names or they overwrite each other."""
-    f = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__,
-                           func.__closure__)
-    f.__qualname__ = name
-    f.__module__ = func.__module__
-    return f
-
-
-#: The loop compiled for one core, and with runs spread over cores by ``prange``.
-advance_serial = kernel(_renamed(_advance_py, "advance_serial"))
-advance_parallel = kernel(_renamed(_advance_py, "advance_parallel"), parallel=True)
+        run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                  delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
+                  make_workspace(st.poses.shape[1]))

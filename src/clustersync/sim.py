@@ -57,11 +57,11 @@ def simulate_stepwise(scenarios: Scenario | Sequence[Scenario],
     rec_p, rec_m = np.zeros((B, T, batch.n, 3)), np.zeros((B, T, batch.n, 3))
     sig = np.empty(6)
     ws = make_workspace(batch.n)
+    args = (batch.n_sub, batch.coeffs, batch.params, batch.plant, batch.sensing, batch.dists,
+            batch.delay, batch.keys, st, D, True, rec_p, rec_m, sig, ws)
     for b in range(B):
-        args = (batch.n_sub[b], batch.coeffs[b], batch.params, batch.plant[b],
-                batch.sensing[b], batch.dists[b], batch.delay[b], batch.keys[b])
         for k in range(T):
-            E.run_steps(b, k, k + 1, T, batch.dt, *args, st, D, True, rec_p, rec_m, sig, ws)
+            E.run_steps(b, b + 1, k, k + 1, T, batch.dt, *args)
     return _result(batch, st, D, True, rec_p, rec_m)
 
 
@@ -209,7 +209,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     numba's index files (milliseconds) and prints nothing. A cold one — first run, a new
     numba or Python, or a changed package source (:func:`_invalidate_stale_cache`) —
     prints one line and a progress bar while a few steps of ``scenario`` are simulated,
-    which compiles every kernel its full run needs (~45 s).
+    which compiles every kernel its full run needs (~20 s).
 
     Parameters
     ----------
