@@ -292,6 +292,7 @@ def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, expor
         assert (v is None and got["metrics"][k] is None) or abs(got["metrics"][k] - v) < 1e-9
 
 
+@pytest.mark.slow
 def test_run_bag_option_exports(sim, tmp_path):
     """``clustersync run --bag DIR``: the option and the export cmd_run calls."""
     import argparse
