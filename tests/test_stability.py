@@ -459,8 +459,10 @@ def test_explicit_graph_s_g_falls_back_to_q3():
     g = Gains(S_G=S)
     cert = certify_gains(g, 6, omega_peak=0.01, dt=0.02)
     assert cert.coupling == "matrix" and cert.paper_eigenvalues is None
-    assert cert.condition("G4").satisfied is False
+    assert cert.condition("G4").satisfied is None  # not applicable (–), not failed (✗)
+    assert cert.condition("G4").mark == "–"
     assert "explicit S_G" in cert.condition("G4").detail
+    assert "and an explicit S_G is not of that form" in cert.summary()
     assert cert.condition("G5").satisfied is cert.condition("G3").satisfied
     assert cert.condition("G2").satisfied is True  # diagonally dominant
     assert cert.verdict is cert.condition("G3").satisfied

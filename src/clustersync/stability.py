@@ -616,7 +616,8 @@ def certify_gains(
     why_not = mismatch + ([] if b > 0 else [f"β = {_f(b)} ≤ 0"])
     paper_applies = not why_not
     head = f"ω̄ = Lkβ/(2n) = {_f(omega_bar)} rad/s with L = {_f(L)} ∈ (1, 3]"
-    g4 = Condition("G4", paper_applies, head + (
+    # an explicit S_G has no μ, μ̄, β, β̄ to parametrise: G4 is not applicable, not failed
+    g4 = Condition("G4", None if explicit else paper_applies, head + (
         "; the closed forms (66)–(70) apply" if paper_applies else
         "; " + ", ".join(why_not) + ": (66)–(70) do not apply, G5 falls back to Q3 ≻ 0"
     ))
@@ -698,11 +699,10 @@ def certify_gains(
         reasons.append("S_G ≻ 0 but outside the paper's interval: its upper bound is "
                        "conservative (spec §4: β̄ = 0.9β converges, slowly)")
     if not paper_applies:
-        what = ("an explicit S_G is not of that form" if explicit else
-                "these gains do not meet")
-        reasons.append(f"choice beyond the paper: (66)–(70) assume μ = β and μ̄ = β̄, which "
-                       f"{what}, so G5 is judged on Q3 ≻ 0 (63) evaluated "
-                       "numerically instead of the printed interval (70)")
+        what = ("the paper's S_G with μ = β and μ̄ = β̄, and an explicit S_G is not of that "
+                "form" if explicit else "μ = β and μ̄ = β̄, which these gains do not meet")
+        reasons.append(f"choice beyond the paper: (66)–(70) assume {what}, so G5 is judged on "
+                       "Q3 ≻ 0 (63) evaluated numerically instead of the printed interval (70)")
     if g7.satisfied is False:
         what = ("fails in mode B: the lateral error is undamped there (spec S5); use mode A "
                 "or a turning reference" if g7_required else
