@@ -326,6 +326,28 @@ def test_killed_sweep_resumes_without_losing_or_repeating_runs(tmp_path):
     assert_same_rows(table, rows(fresh.table))
 
 
+def test_the_progress_bar_of_a_resumed_sweep_starts_at_the_runs_on_disk(tmp_path,
+                                                                        monkeypatch):
+    import tqdm.auto
+
+    spec = parse_sweep({"name": "bar", "base": "s1", "seeds": 5, "chunk_size": 2,
+                        "overrides": {"duration": 0.5}})  # 5 runs: chunks of 2, 2, 1
+    out = tmp_path / "out"
+    run_sweep(spec, out, workers=1, progress=False, figures=False)
+    (out / "chunks" / "chunk-000001.parquet").unlink()  # 2 runs to redo
+    bars = []
+
+    class Bar(tqdm.auto.tqdm):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw | {"disable": True})
+            bars.append((kw["total"], kw["initial"]))
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", Bar)
+    res = run_sweep(spec, out, workers=1, progress=True, figures=False)
+    assert (res.ran, res.skipped) == (1, 2)
+    assert bars == [(5, 3)]
+
+
 def test_a_changed_sweep_is_refused_in_the_same_out(tmp_path):
     first = write(tmp_path, TINY + '[grid]\n"controller.k" = [1.0]\n', "first.toml")
     out = tmp_path / "out"

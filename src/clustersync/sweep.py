@@ -745,9 +745,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=spec.n_runs, initial=done and sum(
-            len(chunk_runs(spec, c)) for c in range(spec.n_chunks) if c not in set(todo)),
-            unit="run", desc=f"sweep {spec.name}", smoothing=0.1)
+        # runs already on disk (one pass over the chunks to do: a resumed 1e6-run sweep
+        # has thousands of chunks)
+        initial = spec.n_runs - sum(len(chunk_runs(spec, c)) for c in todo)
+        bar = tqdm(total=spec.n_runs, initial=initial, unit="run", desc=f"sweep {spec.name}",
+                   smoothing=0.1)
     for chunk, cols in _executor_iter(spec, todo, nw, scheduler, dask_local):
         _write_chunk(out, chunk, cols)
         if bar is not None:
