@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 import numba
+import numpy as np
 import pytest
 
 from clustersync import _jit
@@ -87,6 +88,18 @@ def test_llvm_inlined_kernels_compile_alone_and_numba_inlined_ones_inside_caller
     # an LLVM-inlined kernel has its own cache entry, which the next process loads
     assert bool(list(cache_dir.rglob("*_twice-*.nbi"))) == alone
     assert _jit.is_cached(_jit.kernel(inline=inline)(_twice))
+
+
+def test_llvm_inlined_kernel_called_from_python_runs_a_twin_with_an_entry_point(cache_dir):
+    leaf = _jit.kernel(inline="always")(_twice)
+    assert leaf.targetoptions["no_cpython_wrapper"]  # its callers never need one
+    with _jit.compile_notice(progress=False, stream=io.StringIO()) as compiled:
+        assert leaf(2.0) == 4.0 and leaf(np.float64(3.5)) == 7.0
+    assert compiled == ["test_compile_notice._twice__py"]
+    assert not leaf.overloads  # the entry-point-less build itself was never compiled
+    # cached apart from the inlined build (numba keys entries by name, not by flags)
+    assert list(cache_dir.rglob("*_twice__py-*.nbi"))
+    assert not list(cache_dir.rglob("*_twice-*.nbi"))
 
 
 def test_inline_kernels_and_numba_internals_are_not_counted(cache_dir):

@@ -6,14 +6,16 @@ drops a branch from every division (the controller step runs 1.5× faster); inpu
 validated at the public edges, so kernels never see the singular cases.
 
 Inlining. ``inline="always"`` asks LLVM to inline the kernel (numba's ``forceinline``):
-numba compiles and caches it once, alone, and its callers link its optimized IR. numba's own
+numba compiles and caches it once, alone, and its callers link its optimized IR. It is built
+without the CPython and cfunc entry points, which no caller uses and which cost a fifth of
+the compile; a call from Python runs a twin that has them (:class:`_Inlined`). numba's own
 ``inline="always"`` (here ``inline="numba"``) instead pastes the callee's IR into every call
 site and types it again there, nested: with the whole closed loop inlined that way the
 engine took 200 s to compile (docs/performance.md, "Cold start"), and every edit paid it
 again. ``inline="numba"`` is kept for the engine's thin stage wrappers, whose own bodies are
 small and whose callees are compiled kernels.
 
-A cold cache (first run of an install, or after a source change) means ~20 s of
+A cold cache (first run of an install, or after a source change) means ~15 s of
 compiling: :func:`clustersync.sim.warm_up` detects it (:func:`cold_kernels`) and says so
 with a progress bar (:func:`compile_notice`).
 """
@@ -32,6 +34,7 @@ from typing import TYPE_CHECKING, TextIO
 from numba import njit
 from numba.core import event as ev
 from numba.core.dispatcher import Dispatcher
+from numba.core.registry import CPUDispatcher
 
 if TYPE_CHECKING:  # pragma: no cover
     pass
@@ -89,18 +92,58 @@ def kernel(fn=None, **options):
         opts["inline"] = "always"
     else:  # explicit, so that no kernel inherits it from the caller it is compiled for
         opts["forceinline"] = inline == "always"
-    if fn is not None:
-        return _register(njit(**opts)(fn))
-    decorate = njit(**opts)
-    return lambda f: _register(decorate(f))
+
+    def build(f):
+        return _register(_Inlined.make(f, opts) if inline == "always" else njit(**opts)(f))
+
+    return build if fn is None else build(fn)
+
+
+class _Inlined(CPUDispatcher):
+    """A kernel LLVM inlines into its callers, compiled without a Python entry point.
+
+    The CPython and cfunc wrappers are a third of a small kernel's compile time and its
+    callers never use them. A call from Python goes to a twin of the same function (the
+    name + ``__py``, compiled and cached apart) that has them.
+    """
+
+    @classmethod
+    def make(cls, func, opts: dict):
+        opts = dict(opts)
+        cache = opts.pop("cache", False)
+        disp = cls(py_func=func, locals={}, targetoptions={
+            "nopython": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True, **opts})
+        disp._twin_options = {**opts, "cache": cache, "forceinline": False}
+        if cache:
+            disp.enable_caching()
+        return disp
+
+    def __call__(self, *args, **kwargs):
+        twin = self.__dict__.get("_twin")
+        if twin is None:
+            twin = self._twin = _register(njit(**self._twin_options)(
+                _renamed(self.py_func, self.py_func.__name__ + "__py")))
+        return twin(*args, **kwargs)
+
+
+def _renamed(func, name: str):
+    """The same function under another name: numba's on-disk cache keys entries by the
+    function's qualified name and signature, not by the compile flags, so two builds of
+    one source need distinct names or they overwrite each other."""
+    f = types.FunctionType(func.__code__, func.__globals__, name, func.__defaults__,
+                           func.__closure__)
+    f.__qualname__ = name
+    f.__module__ = func.__module__
+    f.__doc__ = func.__doc__
+    return f
 
 
 # ---------------------------------------------------------------------------------------
-# the first-run compile notice: a cold cache costs ~20 s of silence otherwise
+# the first-run compile notice: a cold cache costs ~15 s of silence otherwise
 
 KERNELS: list[Dispatcher] = []  # every dispatcher made by :func:`kernel`, in import order
 _KERNEL_IDS: set[int] = set()  # their ids: tells our compiles from numba's internal ones
-COMPILE_ESTIMATE = "about 20 s"  # measured: 18–26 s for `clustersync run` on 2 cores
+COMPILE_ESTIMATE = "about 15 s"  # measured: 11–14 s of compiling, 2 shared cores
 NOTICE = "compiling the numba kernels once for this install ({estimate})"
 
 

@@ -778,10 +778,9 @@ def robot_positions_jet(
     """
     c0 = as_cluster_positions(c_pos, "c_pos")
     m = c0.shape[-1]
-    c1 = np.ascontiguousarray(np.broadcast_to(as_cluster_positions(c_pos_dot, "c_pos_dot", m),
-                                              c0.shape))
-    c2 = np.ascontiguousarray(np.broadcast_to(as_cluster_positions(c_pos_ddot, "c_pos_ddot", m),
-                                              c0.shape))
+    # copies, writeable: a read-only view (broadcast_to) would compile the kernels again
+    c1 = np.array(np.broadcast_to(as_cluster_positions(c_pos_dot, "c_pos_dot", m), c0.shape))
+    c2 = np.array(np.broadcast_to(as_cluster_positions(c_pos_ddot, "c_pos_ddot", m), c0.shape))
     n = m // 2
     code = definition_code(n, definition)
     full = np.zeros((*c0.shape[:-1], 3 * n))

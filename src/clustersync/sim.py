@@ -209,7 +209,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     numba's index files (milliseconds) and prints nothing. A cold one — first run, a new
     numba or Python, or a changed package source (:func:`_invalidate_stale_cache`) —
     prints one line and a progress bar while a few steps of ``scenario`` are simulated,
-    which compiles every kernel its full run needs (~20 s).
+    which compiles every kernel its full run needs (~15 s).
 
     Parameters
     ----------
