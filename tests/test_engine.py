@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import sys
+
+import numba
 import numpy as np
 import pytest
 
+from clustersync import engine as E
 from clustersync import load_scenario, simulate, with_overrides
 from clustersync.sim import simulate_stepwise
 
@@ -34,3 +38,44 @@ def test_engine_equals_stepwise_loop_every_mode_with_noise_and_disturbances(name
             assert ma[k] == pytest.approx(mb[k], rel=1e-12, abs=1e-12, nan_ok=True), k
     # the noise and the disturbances were really on
     assert np.abs(fast.measured - fast.poses)[..., :2].max() > 1e-3
+
+
+def test_results_do_not_depend_on_the_build_or_the_thread_count():
+    base = with_overrides(load_scenario("s3"), {**NOISY, "disturbances": KICK})
+    runs = [with_overrides(base, {"controller.mode": m}) for m in ("A", "B", "C", "classic")]
+    seeds = [5, 6, 7, 8]
+    serial = simulate(runs, seeds, parallel=False)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = simulate(runs, seeds, parallel=True)
+    finally:
+        numba.set_num_threads(threads)
+    every = simulate(runs, seeds, parallel=True)
+    for other in (one, every):
+        assert np.array_equal(serial.poses, other.poses)
+        assert np.array_equal(serial.measured, other.measured)
+        for a, b in zip(serial.diagnostics, other.diagnostics, strict=True):
+            assert np.array_equal(a, b)
+        assert [repr(dict(m)) for m in serial.metrics] == [repr(dict(m)) for m in other.metrics]
+
+
+@numba.njit
+def _through_borrowed_views(t, f):
+    a, (b, c) = E._borrowed(t)
+    for i in range(a.shape[0]):
+        a[i] *= f
+    b[0, 1] = c.sum()
+    row = b[1]  # a view of a borrowed view
+    row[0] = -1.0
+    return a.sum()
+
+
+def test_borrowed_views_read_and_write_the_callers_arrays_and_keep_no_reference():
+    a, b, c = np.arange(3.0), np.zeros((2, 2)), np.ones(4)
+    counts = [sys.getrefcount(x) for x in (a, b, c)]
+    for _ in range(3):
+        assert _through_borrowed_views((a, (b, c)), 2.0) == pytest.approx(a.sum())
+    np.testing.assert_array_equal(a, [0.0, 8.0, 16.0])  # scaled three times in place
+    np.testing.assert_array_equal(b, [[0.0, 4.0], [-1.0, 0.0]])
+    assert [sys.getrefcount(x) for x in (a, b, c)] == counts  # nothing leaked or freed
