@@ -28,7 +28,7 @@ def cmd_run(args) -> int:
     from ..sim import simulate, warm_up
     from .bag import check_run_options, export_from_run
 
-    warm_up(progress=args.progress)  # a first run compiles for ~45 s: say so, with a bar
+    warm_up(progress=args.progress)  # a first run compiles for ~15 s: say so, with a bar
     s = _load(args.scenario, args.set)
     warm_up(s, progress=args.progress)  # the physics kernels, if plant = "mujoco"
     check_run_options(args)  # refuse an existing --bag directory before simulating
