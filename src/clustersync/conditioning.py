@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .kinematics import (
+from .kinematics import (  # pair_distances is re-exported: it is a conditioning check too
     DEF_FRAME,
     DEF_TRIANGLE,
     _cluster_input,
@@ -22,6 +22,7 @@ from .kinematics import (
     cluster_inverse,
     cluster_jacobian,
     definition_code,
+    pair_distances,
 )
 
 __all__ = ["ConditioningReport", "OperationalLimits", "check_operational_limits",
@@ -57,33 +58,6 @@ class OperationalLimits:
     beta_max: float = math.pi - 0.35
     max_condition: float = 150.0
     min_d1: float = 0.1
-
-
-def pair_distances(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest robot-to-robot distance of each formation and the pair that has it.
-
-    Parameters
-    ----------
-    positions : ndarray, shape (..., n, ≥ 2)
-        Robot positions (m) in the first two columns.
-
-    Returns
-    -------
-    distance : ndarray, shape (...)
-        min over pairs i < j of ‖P_i − P_j‖ (m).
-    pair : ndarray of int, shape (..., 2)
-        The 0-based (i, j), i < j, of that pair.
-    """
-    xy = np.asarray(positions, dtype=np.float64)[..., :2]
-    n = xy.shape[-2]
-    diff = xy[..., :, None, :] - xy[..., None, :, :]
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    dist[..., np.arange(n), np.arange(n)] = np.inf
-    flat = dist.reshape(*dist.shape[:-2], n * n)
-    k = np.argmin(flat, axis=-1)
-    i, j = np.divmod(k, n)
-    return (np.take_along_axis(flat, k[..., None], -1)[..., 0],
-            np.stack([np.minimum(i, j), np.maximum(i, j)], axis=-1))
 
 
 @dataclass(frozen=True)

@@ -529,20 +529,46 @@ def _jinv_batch(c, defn, pos_idx, phi_idx, out):
 # ---------------------------------------------------------------------------------------
 # public API
 
+def pair_distances(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest robot-to-robot distance of each formation and the pair that has it.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (..., n, ≥ 2)
+        Robot positions (m) in the first two columns.
+
+    Returns
+    -------
+    distance : ndarray, shape (...)
+        min over pairs i < j of ‖P_i − P_j‖ (m).
+    pair : ndarray of int, shape (..., 2)
+        The 0-based (i, j), i < j, of that pair.
+    """
+    xy = np.asarray(positions, dtype=np.float64)[..., :2]
+    n = xy.shape[-2]
+    diff = xy[..., :, None, :] - xy[..., None, :, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    flat = dist.reshape(*dist.shape[:-2], n * n)
+    k = np.argmin(flat, axis=-1)
+    i, j = np.divmod(k, n)
+    return (np.take_along_axis(flat, k[..., None], -1)[..., 0],
+            np.stack([np.minimum(i, j), np.maximum(i, j)], axis=-1))
+
+
+
 def _check_configuration(poses: np.ndarray, code: int, signed_beta: bool, name: str) -> None:
     """Raise on coincident robots, robot 1 at the centroid, or CW order with unsigned β."""
     xy = poses[..., :2]
     n = poses.shape[-2]
     if xy.size:
-        diff = xy[..., :, None, :] - xy[..., None, :, :]
-        dist = np.hypot(diff[..., 0], diff[..., 1])
-        dist[..., np.arange(n), np.arange(n)] = np.inf
+        dist, pair = pair_distances(xy)
         if np.any(dist < _COINCIDENT_TOL):
             idx = np.unravel_index(int(np.argmin(dist)), dist.shape)
-            i, j = sorted(idx[-2:])
+            i, j = (int(v) for v in pair[idx])
             raise SingularFormationError(
                 f"{name}: robots {i + 1} and {j + 1} coincide (distance "
-                f"{float(dist[idx]):.3g} m at batch index {idx[:-2]}); cluster variables are "
+                f"{float(dist[idx]):.3g} m at batch index {idx}); cluster variables are "
                 "undefined for coincident robots"
             )
     if n >= 3:

@@ -22,6 +22,7 @@ from ..formations import (
     MorphStep,
     check_formation,
     check_trajectory_spacing,
+    formation_shape,
     formation_trajectory,
     preset_positions,
 )
@@ -334,7 +335,7 @@ class FormationSpec(ShapeSpec):
                         f"cannot be carried over to the {name!r} definition or morphed — give "
                         "the formation as a shape or positions", "shape")
                 xy = robot_references(base, 0.0).positions
-                theta = base.theta_c - float(_theta_of(xy))
+                theta = base.theta_c - formation_shape(xy, name)[0]  # re-added below
             else:
                 theta = base.theta_c
             steps = self._morph_steps(n)
@@ -365,12 +366,6 @@ class FormationSpec(ShapeSpec):
                                         f"{m.at:g} s", "at")
                 steps.append(MorphStep(m.at, m.duration, m.local_positions(n)))
         return steps
-
-
-def _theta_of(xy: np.ndarray) -> float:
-    """θ_c (rad, clockwise from +y) of positions (n, 2)."""
-    u = xy[0] - xy.mean(axis=0)
-    return math.atan2(u[0], u[1])
 
 
 #: Defaults of a ``kind = "graph"`` coupling: a ring with w = 0.3 and σ = 1 (S_G's eigenvalues
