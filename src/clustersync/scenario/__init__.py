@@ -18,14 +18,19 @@ Layout of a file (every key optional; unknown keys are rejected at every level):
     [actuation]             limits, motor_lag, command_delay
     [[disturbances]]        type = "kick" | "block" | "slip" | "velocity", robot (1-based), ...
     [outputs]               figures, formats, timeseries, video
+    [safety]                enabled, lookahead, margin, gamma, stall_time, robot_radius
+    [safety.cluster]        enabled, kappa_min, horizon, rotate
+    [[obstacles]]           type = "circle" (center, radius, velocity | path) | "wall"
+                            (point, normal)
 
 The shipped scenarios live in ``clustersync/scenarios/*.toml`` (:func:`list_scenarios`);
 ``paper.toml`` equals :func:`default_scenario`. Copy one as a template.
 
 Layer: scenario, above the core math. The package holds the schema kit (``_schema``), the
-section specs and :class:`Scenario` (``specs``), file I/O and the shipped scenarios
-(``files``) and the override language (``overrides``). It may import the core math modules
-(angles, robots, kinematics, gains, trajectories, controllers, errors), never the engine,
+section specs and :class:`Scenario` (``specs``), the safety settings and obstacles
+(``safety``), file I/O and the shipped scenarios (``files``) and the override language
+(``overrides``). It may import the core math modules (angles, robots, kinematics, gains,
+trajectories, controllers, obstacles, errors), never the engine,
 the drivers, the outputs, the hardware or the CLI.
 
 Errors are :class:`ScenarioError`: one line naming the field by its dotted path, the value
@@ -61,6 +66,14 @@ from .overrides import (
     with_duration,
     with_overrides,
 )
+from .safety import (
+    MAX_OBSTACLES,
+    OBSTACLE_SPEED_MAX,
+    CircleObstacle,
+    ClusterPolicySpec,
+    SafetySpec,
+    WallObstacle,
+)
 from .specs import (
     DEFAULT_INITIAL_OFFSET,
     MIN_STEPS,
@@ -79,10 +92,14 @@ from .specs import (
 
 __all__ = [
     "DEFAULT_INITIAL_OFFSET",
+    "MAX_OBSTACLES",
     "MIN_STEPS",
+    "OBSTACLE_SPEED_MAX",
     "PAIR_HALF_DISTANCE",
     "ActuationSpec",
     "BlockSpec",
+    "CircleObstacle",
+    "ClusterPolicySpec",
     "ControllerSpec",
     "CouplingSpec",
     "FormationSpec",
@@ -92,6 +109,7 @@ __all__ = [
     "PhysicsSpec",
     "RobotsSpec",
     "RosSpec",
+    "SafetySpec",
     "Scenario",
     "ScenarioError",
     "SensingSpec",
@@ -100,6 +118,7 @@ __all__ = [
     "SlipSpec",
     "TrajectorySpec",
     "VelocitySpec",
+    "WallObstacle",
     "default_scenario",
     "dump_scenario",
     "list_scenarios",

@@ -305,7 +305,8 @@ def _build(cls: type, value: Any, ignore: tuple[str, ...] = ()) -> Any:
     for f in fields(cls):
         if f.default is MISSING and f.default_factory is MISSING and f.name not in value:
             kind = getattr(cls, "kind", None)
-            raise ScenarioError("required" + (f" for a {kind!r} disturbance" if kind else ""),
+            noun = getattr(cls, "_noun", "disturbance")
+            raise ScenarioError("required" + (f" for a {kind!r} {noun}" if kind else ""),
                                 f.name)
     return cls(**{k: v for k, v in value.items() if k not in ignore})
 

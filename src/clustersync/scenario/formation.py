@@ -289,8 +289,8 @@ class FormationSpec(ShapeSpec):
         """
         return default_definition(n) if self.definition == _AUTO else self.definition
 
-    def build(self, base: ClusterTrajectory, n: int,
-              shape_given: bool = False) -> ClusterTrajectory:
+    def build(self, base: ClusterTrajectory, n: int, shape_given: bool = False,
+              allow_close: bool = False) -> ClusterTrajectory:
         """Put this formation on the centroid path of ``base``.
 
         Parameters
@@ -303,6 +303,10 @@ class FormationSpec(ShapeSpec):
         shape_given : bool
             The [trajectory] section names shape variables: they are the formation, and a
             shape or positions here is refused as a contradiction.
+        allow_close : bool
+            A morph may bring robots closer than 0.3 m (``[safety] enabled = true``: the
+            safety filter keeps them apart); robot 1 must still keep 0.1 m from the
+            centroid.
 
         Returns
         -------
@@ -312,7 +316,7 @@ class FormationSpec(ShapeSpec):
         ------
         ScenarioError
             The definition does not fit n, a formation is infeasible, or robots come closer
-            than 0.3 m during a morph (named ``formation.…``).
+            than 0.3 m during a morph without ``allow_close`` (named ``formation.…``).
         """
         with _at("formation"):
             name = self.resolved_definition(n)
@@ -343,15 +347,20 @@ class FormationSpec(ShapeSpec):
                 traj = formation_trajectory(base.x_c, base.y_c, theta, xy, steps, name)
             except ClusterSyncError as exc:
                 raise ScenarioError(str(exc), "morph") from None
+            closest = 0.0 if allow_close else MIN_DISTANCE
             for i, (m, s) in enumerate(zip(self.morph, steps, strict=True)):
                 bad = check_trajectory_spacing(traj, np.linspace(s.start, s.start + s.duration,
-                                                                 _MORPH_SAMPLES))
+                                                                 _MORPH_SAMPLES),
+                                               min_distance=closest)
                 if bad:
                     to = "positions" if m.positions is not None else m.shape
+                    close = any(b.startswith("robots ") for b in bad)
                     raise ScenarioError(
                         "; ".join(bad) + f" during the blend to the {to} (renumber the robots "
                         "of one formation so that their paths do not cross, or move them "
-                        "further apart)", f"morph.{i}")
+                        "further apart" + (", or set [safety] enabled = true: the safety "
+                                           "filter keeps the robots apart" if close else "")
+                        + ")", f"morph.{i}")
             return traj
 
     def _morph_steps(self, n: int) -> list[MorphStep]:

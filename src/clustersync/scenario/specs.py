@@ -28,6 +28,7 @@ from ..gains import (
     n_position_vars,
 )
 from ..kinematics import cluster_forward, shape_names
+from ..obstacles import OB_COLS, OB_ID, clearance
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 from ._schema import (
@@ -58,6 +59,7 @@ from ._schema import (
 )
 from .disturbances import Disturbance, _disturbances
 from .formation import CouplingSpec, FormationSpec
+from .safety import Obstacle, SafetySpec, WallObstacle, _obstacles
 
 #: Offsets (dx m, dy m, dheading rad) added to the desired formation at t = 0 when a
 #: scenario gives neither ``initial_poses`` nor ``initial_offset`` (spec §3.5: "about
@@ -726,8 +728,10 @@ class Scenario(_Spec):
     Construct with :func:`scenario_from_dict`, :func:`load_scenario` or directly (sections
     may be given as spec instances or as tables). Construction checks every field, then the
     cross-field rules: gain vector lengths against the robot count, the desired trajectory
-    (:meth:`TrajectorySpec.build`), disturbance robots and times, and a non-singular start
-    (clockwise starts refused with ``controller.signed_beta = false``).
+    (:meth:`TrajectorySpec.build`), disturbance robots and times, a non-singular start
+    (clockwise starts refused with ``controller.signed_beta = false``), no robot body
+    touching an obstacle at t = 0 (of radius :attr:`robot_radius`) and, with the safety
+    filter on, γ·dt <= 1 and no two bodies overlapping at the start.
 
     Parameters
     ----------
@@ -763,6 +767,12 @@ class Scenario(_Spec):
         MuJoCo plant settings.
     ros : RosSpec
         DDS bridge settings (namespaces, topics, safety limits).
+    obstacles : tuple of CircleObstacle or WallObstacle
+        ``[[obstacles]]``: at most 200 circles and walls; none may touch a robot's body at
+        the start (:meth:`obstacle_table` lowers them).
+    safety : SafetySpec
+        ``[safety]``: the safety filter and the cluster-level policy
+        (:class:`~clustersync.scenario.safety.SafetySpec`).
 
     Raises
     ------
@@ -788,6 +798,8 @@ class Scenario(_Spec):
     plant: str = _field("kinematic", partial(_choice, options=("kinematic", "mujoco")))
     physics: PhysicsSpec = field(default_factory=PhysicsSpec, metadata=_table(PhysicsSpec))
     ros: RosSpec = field(default_factory=RosSpec, metadata=_table(RosSpec))
+    obstacles: tuple[Obstacle, ...] = _field((), _obstacles)
+    safety: SafetySpec = field(default_factory=SafetySpec, metadata=_table(SafetySpec))
 
     def _check(self) -> None:
         n, c = self.robots.count, self.controller
@@ -797,6 +809,8 @@ class Scenario(_Spec):
                                 f"({MIN_STEPS / c.rate_hz:g} s at controller.rate_hz = "
                                 f"{c.rate_hz:g} Hz), got {self.duration:g} s = {steps:.3g} "
                                 "periods", "duration")
+        with _at("safety"):
+            self.safety.check_against(c.rate_hz)
         if self.ros.namespaces is not None and len(self.ros.namespaces) != n:
             raise ScenarioError(f"expected {n} namespaces (robots.count), got "
                                 f"{len(self.ros.namespaces)}", "ros.namespaces")
@@ -845,6 +859,7 @@ class Scenario(_Spec):
             detail = str(exc).partition(": ")[2].replace(" at batch index ()", "")
             raise ScenarioError(f"the start is singular: {detail}", start) from None
         self._check_start_spacing(poses, start)
+        self._check_start_clearance(poses, start)
 
     def robot(self) -> RobotParams:
         """The robot model.
@@ -872,9 +887,29 @@ class Scenario(_Spec):
         shape_given = any(v in self.trajectory.variables for v in shape_names(n, dfn)) and (
             n > 3 or dfn == "frame")
         base = self.trajectory.build(n, dfn if shape_given else None)
-        traj = self.formation.build(base, n, shape_given)
+        traj = self.formation.build(base, n, shape_given, allow_close=self.safety.enabled)
         object.__setattr__(self, "_trajectory", traj)  # frozen, so the cache never goes stale
         return traj
+
+    @property
+    def robot_radius(self) -> float:
+        """Body radius r (m) of the robots: ``safety.robot_radius``, else the robot model's
+        (:meth:`SafetySpec.radius_for`)."""
+        return self.safety.radius_for(self.robot())
+
+    def obstacle_table(self) -> np.ndarray:
+        """The obstacles as the rows of the obstacle table (:mod:`clustersync.obstacles`).
+
+        Returns
+        -------
+        ndarray, shape (R, OB_COLS)
+            The rows of ``obstacles[0]``, then ``obstacles[1]`` …, each with ``OB_ID`` = its
+            index in ``obstacles``: one row per static or moving circle and per wall, K + 1
+            rows per path of K waypoints. R = 0 without obstacles. A new array every call.
+        """
+        if not self.obstacles:
+            return np.zeros((0, OB_COLS))
+        return np.vstack([ob.rows(i) for i, ob in enumerate(self.obstacles)])
 
     def gains(self) -> Gains:
         """The controller gains for ``robots.count`` robots (S_G as the coupling builds it).
@@ -931,6 +966,38 @@ class Scenario(_Spec):
             poses[:, 2] += offset[:, 2]
         poses[:, 2] = wrap_angle(poses[:, 2])
         return poses
+
+    def _check_start_clearance(self, start: np.ndarray, where: str) -> None:
+        """Refuse a start whose robot bodies touch an obstacle at t = 0 (or, with the
+        safety filter on, each other)."""
+        radius = self.robot_radius
+        if self.safety.enabled:
+            dist, pair = pair_distances(start)
+            if float(dist) <= 2.0 * radius:
+                i, j = (int(v) + 1 for v in pair)
+                raise ScenarioError(f"robots {i} and {j} start {float(dist):.3g} m apart: "
+                                    f"their bodies (radius {radius:g} m, safety.robot_radius "
+                                    "or the robot model's) overlap", where)
+        if not self.obstacles:
+            return
+        table = self.obstacle_table()
+        gap = clearance(start[:, :2], table, 0.0) - radius  # (n, R); inf where a row is off
+        for k, ob in enumerate(self.obstacles):
+            mine = gap[:, table[:, OB_ID] == k].min(axis=1)
+            i = int(np.argmin(mine))
+            if float(mine[i]) > 0.0:
+                continue
+            x, y = start[i, :2]
+            src = (f"robots.initial_poses.{i}" if where == "robots.initial_poses"
+                   else "desired formation + offset")
+            at = f"robot {i + 1}'s start at ({x:.2f}, {y:.2f})"
+            if isinstance(ob, WallObstacle):
+                what = (f"has {at} behind it or touching it ({src}; body radius {radius:g} m; "
+                        "the normal points into the free side)")
+            else:
+                what = f"overlaps {at} ({src}; body radius {radius:g} m)"
+            raise ScenarioError(f"the {ob.describe()}, {what}: move one of them",
+                                f"obstacles.{k}")
 
     def _check_start_spacing(self, start: np.ndarray, where: str) -> None:
         """Refuse a start with two robots closer than the operational minimum (0.3 m)."""
