@@ -41,6 +41,15 @@ The loop, per control step of period dt (an integer number of physics steps)
     each record is a physics state and the velocity to the next one (exact at the physics
     steps, linear in between).
 
+Obstacles and contacts
+    The world of a run holds its obstacle table (the one the safety filter sees): static
+    circles as fixed cylinders, walls as vertical planes (the half-space behind the line),
+    moving circles as mocap bodies set from the table before every physics step. After
+    every physics step MuJoCo's contact list is classified by geom (robot, obstacle,
+    floor): :func:`simulate_physics` returns a :class:`PhysicsResult` whose ``contacts``
+    hold per run the robot–robot and robot–obstacle touching events, contact-steps and the
+    first event's time and pair (:class:`ContactStats`); robot–floor contacts do not count.
+
 Runs are deterministic: the same scenario and seed give identical results.
 
 Rendering (:func:`clustersync.render.render_video`) is headless (``MUJOCO_GL=egl`` unless
@@ -60,15 +69,18 @@ import platform
 if platform.system() == "Linux":  # headless rendering; respect an explicit choice
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .driver import real_time_factor, simulate_physics
-from .model import build_mjcf, check_model
-from .world import OpenLoopResult, PhysicsWorld, open_loop
+from .driver import PhysicsResult, real_time_factor, simulate_physics
+from .model import build_mjcf, check_model, check_obstacles
+from .world import ContactStats, OpenLoopResult, PhysicsWorld, open_loop
 
 __all__ = [
+    "ContactStats",
     "OpenLoopResult",
+    "PhysicsResult",
     "PhysicsWorld",
     "build_mjcf",
     "check_model",
+    "check_obstacles",
     "open_loop",
     "real_time_factor",
     "simulate_physics",

@@ -1,25 +1,103 @@
-"""The physics driver: the closed loop with the MuJoCo plant (:func:`simulate_physics`) and the
-dispatch of mixed batches (:func:`simulate_mixed`).
+"""The physics driver: the closed loop with the MuJoCo plant (:func:`simulate_physics`), which
+returns a :class:`PhysicsResult`: a :class:`~clustersync.results.SimulationResult` with the
+contacts MuJoCo saw in every run (:class:`~clustersync.physics.world.ContactStats`).
+
+The world of a run holds the run's obstacle table, the same one the safety filter sees.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, fields, replace
 
-import mujoco
 import numpy as np
 
 from .. import engine as E
 from ..controllers import make_workspace
 from ..errors import RangeError
 from ..metrics import note_applied_wheels
+from ..results import SimulationResult
 from ..scenario import (
     Scenario,
 )
 from .model import check_model
-from .world import PhysicsWorld
+from .world import ContactStats, PhysicsWorld
+
+
+@dataclass(frozen=True)
+class PhysicsResult(SimulationResult):
+    """A result of the MuJoCo plant: a :class:`~clustersync.results.SimulationResult` and
+    the contacts of each run.
+
+    Attributes
+    ----------
+    contacts : tuple of ContactStats
+        One per run: robot–robot and robot–obstacle touching events and contact-steps
+        counted from MuJoCo's contact list after every physics step, the first event's
+        time and pair (:class:`~clustersync.physics.world.ContactStats`).
+    """
+
+    contacts: tuple[ContactStats, ...] = ()
+
+    def run(self, i: int) -> PhysicsResult:
+        """The single-run result of run ``i``, its contacts included.
+
+        Parameters
+        ----------
+        i : int
+            Run index, 0 ≤ i < B.
+
+        Returns
+        -------
+        PhysicsResult
+        """
+        one = super().run(i)
+        sl = slice(i, i + 1) if i != -1 else slice(-1, None)
+        return replace(one, contacts=self.contacts[sl])
+
+    @property
+    def contacts_robot_robot(self) -> np.ndarray:
+        """Robot–robot touching events per run, shape (B,)."""
+        return np.array([c.robot_robot for c in self.contacts], dtype=np.int64)
+
+    @property
+    def contacts_robot_obstacle(self) -> np.ndarray:
+        """Robot–obstacle touching events per run, shape (B,)."""
+        return np.array([c.robot_obstacle for c in self.contacts], dtype=np.int64)
+
+    @property
+    def first_contact_time(self) -> np.ndarray:
+        """Time (s) of each run's first contact, shape (B,); NaN without contact."""
+        return np.array([c.first_time for c in self.contacts], dtype=float)
+
+    @property
+    def first_contact_pair(self) -> list[tuple[str, str] | None]:
+        """Each run's first touching pair (MJCF names, e.g. ``("robot1", "obstacle2")``)."""
+        return [c.first_pair for c in self.contacts]
+
+    def metrics_table(self):
+        """Metrics as a pandas DataFrame, one row per run, with the contact counts.
+
+        Returns
+        -------
+        pandas.DataFrame
+            :meth:`SimulationResult.metrics_table` plus ``contacts_robot_robot``,
+            ``contacts_robot_obstacle``, ``contact_steps_robot_robot``,
+            ``contact_steps_robot_obstacle`` and ``first_contact_time`` (s; NaN: none).
+        """
+        df = super().metrics_table()
+        for k in ("contacts_robot_robot", "contacts_robot_obstacle",
+                  "contact_steps_robot_robot", "contact_steps_robot_obstacle"):
+            df[k] = [c.as_dict()[k] for c in self.contacts]
+        df["first_contact_time"] = self.first_contact_time
+        return df
+
+
+def _obstacles(batch, b: int) -> np.ndarray:
+    """Run b's obstacle table: the batch's (the safety filter's), else the scenario's."""
+    tables = getattr(batch, "obstacles", None)
+    return batch.scenarios[b].obstacle_table() if tables is None else tables[b]
 
 
 def _physics_batch(scen: Sequence[Scenario], seeds):
@@ -45,7 +123,7 @@ def _busy(dists: np.ndarray, t0: float, t1: float) -> bool:
     return bool(np.any(lasting & overlap))
 
 
-def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None:
+def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> ContactStats:
     """Advance run b of a physics batch from t = 0 to the end.
 
     The control side is the engine's: :func:`clustersync.engine.sense_and_control` each
@@ -54,12 +132,15 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
     :func:`~clustersync.engine.wheel_targets`, the motor lag by
     :func:`~clustersync.engine.motor_lag_decay` and blocks, slips and drifts by
     :func:`~clustersync.engine.disturbance_effects`. Only the plant is MuJoCo's.
+
+    Returns the contacts MuJoCo saw.
     """
     s = batch.scenarios[b]
     robot = s.robot()
     n, T, dt = batch.n, batch.n_steps, batch.dt
     n_sub = int(batch.n_sub[b])
-    world = PhysicsWorld(robot, batch.initial_poses[b], s.physics, limits=s.actuation.limits)
+    world = PhysicsWorld(robot, batch.initial_poses[b], s.physics, limits=s.actuation.limits,
+                         obstacles=_obstacles(batch, b))
     h = world.h
     plant, dists = batch.plant[b], batch.dists[b]
     r_w, sep, wmax = plant[E.P_RW], plant[E.P_B], E.wheel_limit(plant)
@@ -101,7 +182,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
         if not busy and lag <= 0:  # fast path: the ramp as one array, then plain steps
             U = start[None] + (target - start)[None] * alpha[:, None, None]
             ctrl = U[-1].copy()
-            _steps(world, U.reshape(n_sub, -1), qbuf)
+            world.drive(U.reshape(n_sub, -1), qbuf)
         for j in range(n_sub) if busy or lag > 0 else ():
             ctrl = start + (target - start) * alpha[j]
             u = ctrl
@@ -145,21 +226,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> None
         rec[slots, :, E.H_VX:E.H_VY + 1] = (after[..., :2] - before[..., :2]) / h
         rec[slots, :, E.H_WA] = np.arctan2(np.sin(dq), np.cos(dq)) / h
         rec[slots, :, E.H_T] = (subs * h)[:, None]
-
-
-def _steps(world: PhysicsWorld, controls: np.ndarray, qbuf: np.ndarray) -> None:
-    """One physics step per row of ``controls`` (actuator order), qpos after each in qbuf."""
-    m, d = world.model, world.data
-    ctrl, qpos, act = d.ctrl, d.qpos, world._act_flat
-    step = mujoco.mj_step
-    ordered = np.array_equal(act, np.arange(m.nu))
-    for j in range(controls.shape[0]):
-        if ordered:
-            ctrl[:] = controls[j]
-        else:  # pragma: no cover - build_mjcf declares the actuators in order
-            ctrl[act] = controls[j]
-        step(m, d)
-        qbuf[j] = qpos
+    return world.contact_stats()
 
 
 def simulate_physics(scenarios: Scenario | Sequence[Scenario],
@@ -183,8 +250,11 @@ def simulate_physics(scenarios: Scenario | Sequence[Scenario],
 
     Returns
     -------
-    SimulationResult
-        As from the kinematic plant; ``scenarios`` carry ``plant = "mujoco"``.
+    PhysicsResult
+        As from the kinematic plant (``scenarios`` carry ``plant = "mujoco"``), plus
+        ``contacts``: per run the robot–robot and robot–obstacle contacts
+        (``result.contacts[b].robot_obstacle`` …, or ``result.contacts_robot_obstacle``
+        over the runs).
 
     Raises
     ------
@@ -207,13 +277,16 @@ def simulate_physics(scenarios: Scenario | Sequence[Scenario],
         from tqdm.auto import tqdm
 
         bar = tqdm(total=B * T, unit="step", unit_scale=True, desc="simulating (MuJoCo)")
+    contacts = []
     try:
         for b in range(B):
-            _run_one(batch, b, st, D, record, rec_p, rec_m, bar)
+            contacts.append(_run_one(batch, b, st, D, record, rec_p, rec_m, bar))
     finally:
         if bar is not None:
             bar.close()
-    return _result(batch, st, D, record, rec_p, rec_m)
+    res = _result(batch, st, D, record, rec_p, rec_m)
+    return PhysicsResult(**{f.name: getattr(res, f.name) for f in fields(res)},
+                         contacts=tuple(contacts))
 
 
 def real_time_factor(scenario: Scenario, duration: float = 20.0) -> dict[str, float]:
