@@ -329,6 +329,17 @@ def _margins(cen, off, t, table, kappas, psi, need: float) -> np.ndarray:
     return out
 
 
+def _row_clearance(pos, tab, t) -> np.ndarray:
+    """min over robots of the clearance (m) to each row, shape (T, R), in chunks of time
+    (pos (T, n, 2), t (T,))."""
+    out = np.empty((t.size, tab.shape[0]))
+    step = max(1, _CHUNK // max(1, pos.shape[1] * tab.shape[0]))
+    for k0 in range(0, t.size, step):
+        sl = slice(k0, k0 + step)
+        out[sl] = obstacle_clearance(pos[sl], tab, t[sl, None]).min(axis=1)
+    return out
+
+
 def _best_level(marg: np.ndarray, grid: np.ndarray, floor: np.ndarray):
     """Largest grid κ ≥ floor that clears, per sample and turn; the floor where none does.
 
@@ -516,7 +527,7 @@ def plan_clearance(trajectory: ClusterTrajectory, table: np.ndarray, *, clearanc
     near = obstacle_clearance(cen, tab, t).min(axis=-1) - rho < need + 1e-9
     if not near.any():
         return _unchanged(trajectory, t, False, transition,
-                          float(obstacle_clearance(pos, tab, t[:, None]).min()), True)
+                          float(_row_clearance(pos, tab, t).min()), True)
 
     ki = np.flatnonzero(near)
     j_count = math.floor((1.0 - k_lo) / KAPPA_STEP + 1e-9) + 1
@@ -530,7 +541,7 @@ def plan_clearance(trajectory: ClusterTrajectory, table: np.ndarray, *, clearanc
     need_i = ki[m0 < 0.0]
     if need_i.size == 0:
         return _unchanged(trajectory, t, False, transition,
-                          float(obstacle_clearance(pos, tab, t[:, None]).min()), True)
+                          float(_row_clearance(pos, tab, t).min()), True)
     back = math.ceil(horizon / dt - 1e-9)
     front = math.ceil((transition + horizon) / dt - 1e-9) + 1
     gap = 2 * (front + back)
@@ -576,14 +587,13 @@ def plan_clearance(trajectory: ClusterTrajectory, table: np.ndarray, *, clearanc
     kappa_sig = _kappa_signal(runs, t, transition)
     if not kappa_sig.blends and not psi_sig.blends:
         return _unchanged(trajectory, t, bool(reached_at.any()), transition,
-                          float(obstacle_clearance(pos, tab, t[:, None]).min()), False)
+                          float(_row_clearance(pos, tab, t).min()), False)
     planned = formation_scale_rotate(trajectory, kappa_sig, psi_sig)
 
     # verify by the exact IK of the planned trajectory
     pc, pc1, pc2 = planned.evaluate(t)
     ppos = robot_positions_jet(pc, pc1, pc2, definition=planned.definition)[0]
-    clr = obstacle_clearance(ppos, tab, t[:, None])  # (T, n, R)
-    min_clr = float(clr.min())
+    min_clr = float(_row_clearance(ppos, tab, t).min())
     kappa_t = kappa_sig.evaluate(t)[0]
     events = _events(t, kappa_t, psi_t, kappa_sig, psi_sig, pos, tab, need, reached_at)
     return ClearancePlan(planned, t, kappa_t, psi_t, kappa_sig, psi_sig,
@@ -603,8 +613,8 @@ def _events(t, kappa_t, psi_t, kappa_sig, psi_sig, pos, tab, need, reached_at):
     out = []
     for a, b in merged:
         sel = (t >= a - 1e-9) & (t <= b + 1e-9)
-        clr = obstacle_clearance(pos[sel], tab, t[sel, None])  # (k, n, R): unchanged formation
-        rows = np.flatnonzero(clr.min(axis=(0, 1)) < need)
+        clr = _row_clearance(pos[sel], tab, t[sel])  # the unchanged formation
+        rows = np.flatnonzero(clr.min(axis=0) < need)
         ids = tuple(sorted({int(tab[r, OB_ID]) for r in rows}))
         k = kappa_t[sel]
         ps = psi_t[sel]
