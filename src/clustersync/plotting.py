@@ -10,10 +10,17 @@ Any robot count: each robot keeps one colour in every figure and video
 centroid, and above :data:`~clustersync.robotstyle.SUMMARY_ABOVE` robots the per-robot
 panels show the maximum and median of |x| over the robots and the worst robot, named in
 the legend, instead of one curve per robot.
+
+Safety (spec ``safety-filter.md``): top views of a scenario with ``[[obstacles]]`` draw
+them (:func:`draw_obstacles`); runs with the safety filter get the ``safety`` figure
+(:func:`plot_safety`) and runs with a cluster-level clearance plan the ``clearance`` figure
+(:func:`plot_clearance`, its turn ψ in degrees, labelled so). :func:`figure_kinds` lists
+the figures that apply to a run.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -36,13 +43,20 @@ from .robotstyle import (
 if TYPE_CHECKING:  # pragma: no cover
     from .results import SimulationResult
 
-__all__ = ["FIGURE_KINDS", "ROBOT_COLORS", "error_norms", "figures", "formation_positions",
-           "kick_displacements", "overlay_title", "plot_cluster_errors", "plot_gain_map",
-           "plot_orientation_errors", "plot_overlay", "plot_paths", "plot_sync_errors",
-           "plot_tracking_errors", "plot_velocities", "plot_wheel_speeds", "save_figures"]
+__all__ = ["FIGURE_KINDS", "ROBOT_COLORS", "SAFETY_FIGURE_KINDS", "draw_obstacles",
+           "error_norms", "figure_kinds", "figures", "formation_positions",
+           "kick_displacements", "obstacle_centres", "overlay_title", "plot_clearance",
+           "plot_cluster_errors", "plot_gain_map", "plot_orientation_errors", "plot_overlay",
+           "plot_paths", "plot_safety", "plot_sync_errors", "plot_tracking_errors",
+           "plot_velocities", "plot_wheel_speeds", "points_ahead", "safe_radius",
+           "safety_title", "save_figures"]
 
+#: The standard figures of every run.
 FIGURE_KINDS = ("paths", "cluster_errors", "tracking_errors", "orientation_errors",
                 "sync_errors", "velocities", "wheel_speeds")
+#: The figures of runs with the safety filter (``safety``) and with a cluster-level
+#: clearance plan (``clearance``); :func:`figure_kinds` says which apply.
+SAFETY_FIGURE_KINDS = ("safety", "clearance")
 
 
 def _check(result: SimulationResult, run: int) -> None:
@@ -131,7 +145,8 @@ def kick_displacements(result: SimulationResult, run: int = 0
     return out
 
 
-def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> Figure:
+def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0, *,
+               safe_circles: bool | None = None) -> Figure:
     """Top view: robot paths, desired paths, the formation every ``every`` s and the kicks.
 
     The formation polygon (actual: dark, solid, gid ``formation_actual``; desired: grey,
@@ -141,6 +156,11 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
     legend. A kick is drawn as an arrow from the robot's position before it to the one
     after, labelled with its time.
 
+    A scenario with ``[[obstacles]]`` also shows them (:func:`draw_obstacles`): circles as
+    grey discs where they stand at the end of the run, a moving one with its faint dotted
+    track, walls as their line with a hatched band on the obstacle side; the view then
+    holds the obstacles too. Without obstacles the figure is unchanged.
+
     Parameters
     ----------
     result : SimulationResult
@@ -149,6 +169,10 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
         Run index.
     every : float
         Interval between drawn formations (s).
+    safe_circles : bool, optional
+        Draw each robot's safe-distance circle (:func:`safe_radius`, around its point
+        ahead, faint dotted, gid ``safe_i``) at its final pose. Default: when the scenario
+        has obstacles and the safety filter is on.
 
     Returns
     -------
@@ -198,6 +222,15 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
                                 "shrinkA": 0, "shrinkB": 0})
     ax.plot([], [], "-", color="0.2", lw=0.8, label="formation (actual)")
     ax.plot([], [], "--", color="0.5", lw=0.8, label="formation (desired)")
+    scen = result.scenarios[run]
+    if safe_circles is None:
+        safe_circles = bool(scen.obstacles) and scen.safety.enabled
+    if safe_circles:
+        _safe_circles(ax, scen, P[-1])
+    if scen.obstacles:
+        lo, hi = _obstacle_box(scen, result.t, np.concatenate([P[..., :2], desired]))
+        draw_obstacles(ax, scen, result.t, lo, hi, legend=True)
+        ax.update_datalim(np.array([lo, hi]))  # the walls' stretch inside the view
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -209,6 +242,222 @@ def plot_paths(result: SimulationResult, run: int = 0, every: float = 15.0) -> F
     else:
         ax.legend(fontsize=8, loc="best")
     return fig
+
+
+# ---------------------------------------------------------------------------------------
+# obstacles on the top views (scenarios with [[obstacles]] only)
+
+_OBSTACLE_FACE = "0.55"  # fill of an obstacle disc (grey: the robots own the colours)
+_OBSTACLE_EDGE = "0.2"
+_WALL_HATCH = "////"
+
+
+def obstacle_centres(scenario, ident: int, times) -> np.ndarray:
+    """Where circle obstacle ``ident`` of a scenario is at the given times.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario with ``[[obstacles]]``; ``ident`` indexes ``scenario.obstacles``.
+    ident : int
+        Obstacle number (0-based), a circle.
+    times : array_like, shape (T,)
+        Times (s).
+
+    Returns
+    -------
+    ndarray, shape (T, 2)
+        Centre (m), from the obstacle table as the loop sees it (the first row that holds at
+        each time, :func:`clustersync.obstacles.row_state`).
+    """
+    from .obstacles import _EPS_T, OB_ID, OB_T0, OB_T1, OB_TREF, OB_VX, OB_VY, OB_X, OB_Y
+
+    tab = scenario.obstacle_table()
+    rows = tab[tab[:, OB_ID] == ident]
+    tt = np.atleast_1d(np.asarray(times, dtype=float))[:, None]
+    live = (rows[:, OB_T0] - _EPS_T <= tt) & (tt < rows[:, OB_T1] - _EPS_T)  # (T, K)
+    r = rows[np.argmax(live, axis=1)]  # a path's rows tile the time axis: one holds
+    dt = tt[:, 0] - r[:, OB_TREF]
+    return np.stack([r[:, OB_X] + r[:, OB_VX] * dt, r[:, OB_Y] + r[:, OB_VY] * dt], axis=-1)
+
+
+def _moves(ob) -> bool:
+    return ob.path is not None or (ob.velocity is not None and any(ob.velocity))
+
+
+def _obstacle_box(scenario, t: np.ndarray, points: np.ndarray, pad: float = 0.3
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The view (lo, hi) (m) that holds ``points`` (..., 2), every circle obstacle over
+    ``t`` and a stretch of every wall (its line's nearest point to the view's centre)."""
+    from .scenario.safety import WallObstacle
+
+    pts = [np.asarray(points, dtype=float).reshape(-1, 2)]
+    walls = []
+    for k, ob in enumerate(scenario.obstacles):
+        if isinstance(ob, WallObstacle):
+            walls.append(ob)
+            continue
+        c = obstacle_centres(scenario, k, t if _moves(ob) else t[:1])
+        pts += [c - ob.radius, c + ob.radius]
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    for w in walls:  # the line's point nearest to the view's centre, with room for the band
+        n = np.asarray(w.unit_normal)
+        foot = centre - n * float(n @ (centre - np.asarray(w.point)))
+        lo, hi = np.minimum(lo, foot - 0.1), np.maximum(hi, foot + 0.1)
+    return lo - pad, hi + pad
+
+
+def _wall_band(point, normal, lo, hi, width: float) -> np.ndarray | None:
+    """The wall's line clipped to the box [lo, hi] and a band ``width`` deep behind it, as a
+    polygon (4, 2) (m): the first two vertices are the line; None if the line misses."""
+    p0 = np.asarray(point, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.hypot(*n)
+    d = np.array([-n[1], n[0]])
+    s_lo, s_hi = -np.inf, np.inf
+    for ax in range(2):  # slab clipping of p0 + s d
+        if abs(d[ax]) < 1e-12:
+            if not lo[ax] <= p0[ax] <= hi[ax]:
+                return None
+            continue
+        a, b = (lo[ax] - p0[ax]) / d[ax], (hi[ax] - p0[ax]) / d[ax]
+        s_lo, s_hi = max(s_lo, min(a, b)), min(s_hi, max(a, b))
+    if not s_hi > s_lo:
+        return None
+    a, b = p0 + s_lo * d, p0 + s_hi * d
+    return np.array([a, b, b - width * n, a - width * n])
+
+
+def draw_obstacles(ax, scenario, t: np.ndarray, lo, hi, *, at: float | None = None,
+                   animated: bool = False, legend: bool = False) -> dict[str, list]:
+    """Draw a scenario's obstacles on a top view.
+
+    Circles are grey discs (gid ``obstacle_k``, k = 1 … in the order of
+    ``[[obstacles]]``) where they stand at ``at``; a moving one also gets its whole track
+    over ``t`` as a faint dotted line (``obstacle_trail_k``) starting at a small ring.
+    Walls are their line (``wall_line_k``) and a hatched band behind it, on the obstacle
+    side (``wall_k``), clipped to a box three times the view [lo, hi]; they do not widen
+    the axes' data limits (the caller adds [lo, hi]).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    scenario : Scenario
+    t : ndarray, shape (T,)
+        Times of the run (s), for the tracks.
+    lo, hi : array_like, shape (2,)
+        The view (m), see :func:`_obstacle_box`.
+    at : float, optional
+        Time (s) of the discs' positions; default the end of ``t``.
+    animated : bool
+        Leave the moving discs out of a blitted background (they move with the frames).
+    legend : bool
+        Label the first artist of each kind (obstacle, obstacle track, wall) for a legend.
+
+    Returns
+    -------
+    dict
+        ``"static"``: the artists that do not move; ``"moving"``: (Circle, obstacle number)
+        pairs of the moving discs.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle, Polygon
+
+    from .scenario.safety import WallObstacle
+
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    span = hi - lo
+    big_lo, big_hi = lo - span, hi + span  # the view may widen for the aspect ratio
+    width = max(0.05, 0.03 * float(span.max()))
+    when = float(t[-1] if at is None else at)
+    static, moving = [], []
+    seen: set[str] = set()
+
+    def label(what: str) -> str | None:  # one legend entry per kind
+        if not legend or what in seen:
+            return None
+        seen.add(what)
+        return what
+
+    for k, ob in enumerate(scenario.obstacles):
+        if isinstance(ob, WallObstacle):
+            band = _wall_band(ob.point, ob.normal, big_lo, big_hi, width)
+            if band is None:
+                continue
+            # add_artist: the band reaches past the view and must not widen it
+            static.append(ax.add_artist(Polygon(band, closed=True, fc="0.92", ec="0.35",
+                                                lw=0, hatch=_WALL_HATCH, zorder=1.5,
+                                                gid=f"wall_{k + 1}", label=label("wall"))))
+            static.append(ax.add_artist(Line2D(band[:2, 0], band[:2, 1], color=_OBSTACLE_EDGE,
+                                               lw=1.4, zorder=1.6, gid=f"wall_line_{k + 1}")))
+            continue
+        if _moves(ob):
+            track = obstacle_centres(scenario, k, t)
+            static += ax.plot(track[:, 0], track[:, 1], ":", color="0.45", lw=0.9,
+                              alpha=0.6, gid=f"obstacle_trail_{k + 1}",
+                              label=label("obstacle track"))
+            static += ax.plot(*track[0], "o", color="0.45", ms=3, mfc="none", alpha=0.6)
+            x, y = obstacle_centres(scenario, k, [when])[0]
+            disc = Circle((x, y), ob.radius, fc=_OBSTACLE_FACE, ec=_OBSTACLE_EDGE, lw=0.8,
+                          alpha=0.75, zorder=1.5, gid=f"obstacle_{k + 1}", animated=animated,
+                          label=label("obstacle"))
+            ax.add_patch(disc)
+            moving.append((disc, k))
+        else:
+            x, y = ob.center_at(0.0)
+            static.append(ax.add_patch(Circle((x, y), ob.radius, fc=_OBSTACLE_FACE,
+                                              ec=_OBSTACLE_EDGE, lw=0.8, alpha=0.75,
+                                              zorder=1.5, gid=f"obstacle_{k + 1}",
+                                              label=label("obstacle"))))
+    return {"static": static, "moving": moving}
+
+
+def _safe_circles(ax, scenario, poses: np.ndarray) -> list:
+    """Faint safe-distance circles of the robots at ``poses`` (n, 3), one per robot."""
+    from matplotlib.patches import Circle
+
+    rad = safe_radius(scenario)
+    return [ax.add_patch(Circle(tuple(z), rad, fill=False, ec=robot_color(i), lw=0.8,
+                                ls=":", alpha=0.5, gid=f"safe_{i + 1}",
+                                label="safe distance / 2 (point ahead)" if i == 0 else None))
+            for i, z in enumerate(points_ahead(scenario, poses))]
+
+
+def safe_radius(scenario) -> float:
+    """Radius (m) of a robot's safe-distance circle around its point ahead: D / 2, half the
+    distance the filter keeps between two robots' points ahead (two circles touch at it).
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    float
+        r + ℓ + margin / 2 (m).
+    """
+    return 0.5 * scenario.safety.pair_distance(scenario.robot_radius)
+
+
+def points_ahead(scenario, poses: np.ndarray) -> np.ndarray:
+    """The filter's points ahead z_i = p_i + ℓ (cos q_i, sin q_i) of poses (..., n, 3).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    poses : ndarray, shape (..., n, 3)
+        Poses (m, m, rad).
+
+    Returns
+    -------
+    ndarray, shape (..., n, 2)
+        Points (m).
+    """
+    ell = scenario.safety.lookahead
+    P = np.asarray(poses, dtype=float)
+    return P[..., :2] + ell * np.stack([np.cos(P[..., 2]), np.sin(P[..., 2])], axis=-1)
 
 
 def _time_axes(axes, xlabel="t (s)"):
@@ -452,6 +701,226 @@ def plot_wheel_speeds(result: SimulationResult, run: int = 0) -> Figure:
     return fig
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) step of each run of True in a boolean (T,) array."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[::2], d[1::2] - 1, strict=True))
+
+
+def _spans(axes, t: np.ndarray, dt: float, mask: np.ndarray, **kw) -> int:
+    """Shade every run of True in ``mask`` (T,) on each axes; a step holds for dt. Returns
+    the number of runs."""
+    runs = _runs(mask)
+    for a in axes:
+        for k0, k1 in runs:
+            a.axvspan(t[k0], t[k1] + dt, lw=0, **kw)
+    return len(runs)
+
+
+def _slack_panel(ax, t: np.ndarray, slack: np.ndarray) -> bool:
+    """Per-robot barrier slack, or past six robots min and median over the robots and the
+    robot with the smallest slack (gids ``summary_min``, ``summary_median``,
+    ``summary_worst``); returns whether summarised."""
+    n = slack.shape[1]
+    if not summarised(n):
+        for i in range(n):
+            ax.plot(t, slack[:, i], color=robot_color(i), lw=1.2, label=f"robot {i + 1}")
+        return False
+    with np.errstate(all="ignore"):
+        lowest = np.where(np.isnan(slack).all(axis=0), np.inf, np.nanmin(slack, axis=0))
+        w = int(np.argmin(lowest))
+        ax.plot(t, np.nanmin(slack, axis=1), color="0.15", lw=1.0,
+                label=f"min over {n} robots", gid="summary_min")
+        ax.plot(t, slack[:, w], color=robot_color(w), lw=1.6, alpha=0.9,
+                label=f"closest: robot {w + 1}", gid="summary_worst")
+        ax.plot(t, np.nanmedian(slack, axis=1), color="0.45", lw=1.0, ls="--",
+                label="median", gid="summary_median")
+    ax.legend(fontsize=7, loc="upper right")
+    return True
+
+
+def _metric_text(value: float, unit: str) -> str:
+    if math.isnan(value):
+        return "–"
+    if math.isinf(value):
+        return "none"
+    return f"{value:.3g} {unit}".rstrip()
+
+
+def safety_title(metrics) -> str:
+    """The safety figure's headline: min pair distance, min clearance, collisions and the
+    time the filter was active.
+
+    Parameters
+    ----------
+    metrics : Metrics or mapping of str to float
+        One run's metrics (:data:`clustersync.metrics.SAFETY` names).
+
+    Returns
+    -------
+    str
+        E.g. ``"min pair distance 0.335 m · min clearance 0.095 m · 0 collisions · filter
+        active 26.2 s"`` (min clearance ``none`` without obstacles, ``–`` where unknown).
+    """
+    col = metrics["collisions"]
+    cols = "– collisions" if math.isnan(col) else f"{col:g} collision{'s' * (col != 1)}"
+    return (f"min pair distance {_metric_text(metrics['min_pair_distance'], 'm')} · "
+            f"min clearance {_metric_text(metrics['min_clearance'], 'm')} · {cols} · "
+            f"filter active {_metric_text(metrics['filter_active_time'], 's')}")
+
+
+def plot_safety(result: SimulationResult, run: int = 0) -> Figure:
+    """What the robot-level safety filter did (runs with ``[safety] enabled = true``).
+
+    Three panels against time: each robot's smallest barrier slack (m: its point-ahead
+    distance to the nearest robot or obstacle minus the safe distance; the filter keeps it
+    ≥ 0, the dashed line, gid ``slack_zero``), the change the filter made,
+    ‖ż_i − ż_i^nom‖ (m/s), and the number of active constraints of each robot. Red spans
+    (gid ``infeasible``) mark the steps whose QP had no solution (the robots were
+    stopped); spans in a robot's colour (``stalled_i``) its stalled steps. Past six robots
+    the panels are summaries (slack: its minimum and median over the robots and the robot
+    that came closest; the others as :func:`plot_velocities`). The title gives the run's
+    min pair distance, min clearance, collisions and filter-active time.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded by a driver that runs the filter (``result.safety`` set).
+    run : int
+
+    Returns
+    -------
+    Figure
+
+    Raises
+    ------
+    RangeError
+        The filter is off in this run's scenario, or the result has no filter record.
+    """
+    _check(result, run)
+    scen = result.scenarios[run]
+    S = result.safety
+    if not scen.safety.enabled or S is None:
+        why = ("the result has no filter record" if scen.safety.enabled
+               else f"[safety] enabled = false in scenario {scen.name!r}")
+        raise RangeError(f"kinds: 'safety' needs a run with the safety filter on ({why})")
+    t, n, dt = result.t, result.n_robots, result.dt
+    slack = np.where(np.isfinite(S.barrier[run]), S.barrier[run], np.nan)
+    fig, ax = _figure(3, 1, size=(7.0, 7.4))
+    summary = _slack_panel(ax[0, 0], t, slack)
+    ax[0, 0].axhline(0.0, color="k", ls="--", lw=0.8, gid="slack_zero")
+    ax[0, 0].set_ylabel("barrier slack (m)")
+    _robot_panel(ax[1, 0], t, S.change[run], r"$\|\dot z_i - \dot z_i^{nom}\|$", "m/s",
+                 commands=True)
+    ax[1, 0].set_ylabel(r"$\|\dot z_i - \dot z_i^{nom}\|$ (m/s)")
+    active = S.active[run].astype(float)
+    if summary:
+        _robot_panel(ax[2, 0], t, active, "active", "", commands=True)
+    else:
+        for i in range(n):
+            ax[2, 0].step(t, active[:, i], where="post", color=robot_color(i), lw=1.1,
+                          label=f"robot {i + 1}")
+    ax[2, 0].set_ylabel("active constraints")
+    ax[2, 0].yaxis.get_major_locator().set_params(integer=True)
+    from matplotlib.patches import Patch
+
+    panels = ax[:, 0]
+    handles = []
+    if _spans(panels, t, dt, S.infeasible[run], color="#cb181d", alpha=0.3,
+              gid="infeasible"):
+        handles.append(Patch(color="#cb181d", alpha=0.3, label="infeasible (stopped)"))
+    stalled = [i for i in range(n)
+               if _spans(panels, t, dt, S.stalled[run][:, i], color=robot_color(i),
+                         alpha=0.18, gid=f"stalled_{i + 1}")]
+    if summary and stalled:
+        handles.append(Patch(color="0.6", alpha=0.4,
+                             label=f"stalled ({len(stalled)} robots, in their colours)"))
+    else:
+        handles += [Patch(color=robot_color(i), alpha=0.18, label=f"robot {i + 1} stalled")
+                    for i in stalled]
+    if not summary:
+        h, lab = ax[0, 0].get_legend_handles_labels()
+        ax[0, 0].legend(h + handles, lab + [x.get_label() for x in handles], fontsize=8,
+                        ncol=3)
+    elif handles:
+        ax[2, 0].legend(handles=handles, fontsize=7, loc="upper left")
+    _time_axes(ax)
+    _disturbance_marks(result, run, ax)
+    how = f" ({n} robots)" if summary else ""
+    fig.suptitle(f"{scen.name}: safety filter{how}\n{safety_title(result.metrics[run])}",
+                 fontsize=10)
+    return fig
+
+
+def plot_clearance(result: SimulationResult, run: int = 0) -> Figure:
+    """The cluster-level policy's plan (``[safety.cluster] enabled = true`` with obstacles):
+    the shape scale κ(t) and the turn ψ(t) of the desired formation.
+
+    κ is drawn with its floor ``kappa_min`` (dashed, gid ``kappa_min``); ψ (clockwise, like
+    θ_c) is drawn in **degrees** (its candidates are multiples of 15°), unlike the other
+    figures' radians. Grey spans (gid ``event_k``) are the plan's events, labelled with the
+    obstacles they pass (numbered as in ``[[obstacles]]``, from 1) and marked "κ_min
+    reached" where even the floor does not clear (the robot-level filter does the rest).
+    The values are the plan's own samples (:class:`clustersync.avoidance.ClearancePlan`
+    ``times``, ``kappa``, ``psi``; gids ``kappa`` and ``psi``).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        Recorded result.
+    run : int
+
+    Returns
+    -------
+    Figure
+
+    Raises
+    ------
+    RangeError
+        The run's scenario has no clearance plan.
+    """
+    _check(result, run)
+    scen = result.scenarios[run]
+    plan = scen.clearance_plan()
+    if plan is None:
+        raise RangeError(f"kinds: 'clearance' needs the cluster policy "
+                         f"([safety.cluster] enabled = true) and obstacles; scenario "
+                         f"{scen.name!r} has no clearance plan")
+    fig, ax = _figure(2, 1, size=(7.0, 4.8))
+    k_ax, p_ax = ax[0, 0], ax[1, 0]
+    k_ax.plot(plan.times, plan.kappa, color="C0", lw=1.4, gid="kappa", label=r"$\kappa(t)$")
+    kmin = scen.safety.cluster.kappa_min
+    k_ax.axhline(kmin, color="k", ls="--", lw=0.8, gid="kappa_min",
+                 label=rf"$\kappa_{{min}}$ = {kmin:g}")
+    k_ax.set_ylabel(r"shape scale $\kappa$")
+    k_ax.set_ylim(min(kmin, float(plan.kappa.min())) - 0.05, 1.05)
+    p_ax.plot(plan.times, np.degrees(plan.psi), color="C1", lw=1.4, gid="psi",
+              label=r"$\psi(t)$")
+    p_ax.set_ylabel(r"turn $\psi$ (deg, clockwise)")
+    for j, ev in enumerate(plan.events):
+        for a in (k_ax, p_ax):
+            a.axvspan(ev.start, ev.end, color="0.85", alpha=0.6, lw=0, gid=f"event_{j + 1}")
+        names = ", ".join(str(o + 1) for o in ev.obstacles)
+        text = f"obstacle{'s' * (len(ev.obstacles) != 1)} {names}"
+        if ev.kappa_min_reached:
+            text += r"; $\kappa_{min}$ reached"
+        mid = 0.5 * (max(ev.start, plan.times[0]) + min(ev.end, plan.times[-1]))
+        k_ax.annotate(text, xy=(mid, 1.0), xycoords=("data", "axes fraction"),
+                      xytext=(0, -3), textcoords="offset points", ha="center", va="top",
+                      fontsize=7, color="#cb181d" if ev.kappa_min_reached else "0.2",
+                      gid=f"event_label_{j + 1}")
+    for a in (k_ax, p_ax):
+        a.set_xlim(plan.times[0], plan.times[-1])
+        a.legend(fontsize=8, loc="lower right")
+    _time_axes(ax)
+    state = "cleared" if plan.cleared else "not cleared everywhere: the filter does the rest"
+    fig.suptitle(f"{scen.name}: cluster clearance plan\n{len(plan.events)} "
+                 f"event{'s' * (len(plan.events) != 1)} · desired robots' min clearance "
+                 f"{_metric_text(plan.min_clearance, 'm')} · {state}", fontsize=10)
+    return fig
+
+
 _MAKERS = {
     "paths": plot_paths,
     "cluster_errors": plot_cluster_errors,
@@ -460,7 +929,33 @@ _MAKERS = {
     "sync_errors": plot_sync_errors,
     "velocities": plot_velocities,
     "wheel_speeds": plot_wheel_speeds,
+    "safety": plot_safety,
+    "clearance": plot_clearance,
 }
+
+
+def figure_kinds(result: SimulationResult, run: int = 0) -> tuple[str, ...]:
+    """The figures that apply to a run: :data:`FIGURE_KINDS`, then ``safety`` when its
+    scenario runs the safety filter (and the result carries its record) and ``clearance``
+    when it has a clearance plan (:meth:`clustersync.scenario.Scenario.clearance_plan`).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    run : int
+
+    Returns
+    -------
+    tuple of str
+        Names in the order :func:`figures` draws them.
+    """
+    from .results import check_run
+
+    check_run(result, run)
+    scen = result.scenarios[run]
+    extra = (("safety",) if scen.safety.enabled and result.safety is not None else ()) + \
+        (("clearance",) if scen.clearance_plan() is not None else ())
+    return FIGURE_KINDS + extra
 
 
 def figures(result: SimulationResult, run: int = 0,
@@ -474,16 +969,24 @@ def figures(result: SimulationResult, run: int = 0,
     run : int
         Run index.
     kinds : sequence of str, optional
-        Names from :data:`FIGURE_KINDS`; default all.
+        Names from :data:`FIGURE_KINDS` and :data:`SAFETY_FIGURE_KINDS`; default those that
+        apply to the run (:func:`figure_kinds`). ``safety`` and ``clearance`` asked for a
+        run they do not apply to raise.
 
     Returns
     -------
     dict of str to Figure
+
+    Raises
+    ------
+    RangeError
+        An unknown name, or ``safety`` / ``clearance`` for a run without the filter / plan.
     """
-    names = list(FIGURE_KINDS if kinds is None else kinds)
+    names = list(figure_kinds(result, run) if kinds is None else kinds)
     bad = [k for k in names if k not in _MAKERS]
     if bad:
-        raise RangeError(f"kinds: unknown figure(s) {bad}; expected some of {list(FIGURE_KINDS)}")
+        raise RangeError(f"kinds: unknown figure(s) {bad}; expected some of "
+                         f"{list(FIGURE_KINDS + SAFETY_FIGURE_KINDS)}")
     return {k: _MAKERS[k](result, run) for k in names}
 
 

@@ -20,7 +20,16 @@ from matplotlib.figure import Figure
 from .angles import yaw_to_quaternion
 from .errors import ClusterSyncError
 from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
-from .plotting import _check, formation_positions
+from .plotting import (
+    _check,
+    _obstacle_box,
+    _safe_circles,
+    _wall_band,
+    draw_obstacles,
+    formation_positions,
+    obstacle_centres,
+    points_ahead,
+)
 from .robotstyle import closed_outline, outline_order, robot_color, robot_rgb, summarised
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -74,7 +83,9 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     discs mark the desired formation (exact IK of c_d in the scenario's cluster
     definition), the formation polygon joins the actual (dark) and desired (grey) robots
     in the desired formation's order around its centroid, and a trail in each robot's
-    colour shows its last ``tail`` seconds.
+    colour shows its last ``tail`` seconds. A scenario's obstacles are in the MuJoCo world
+    (moving ones where they are at each frame's time; walls also as a dark line), and the
+    view holds them.
 
     Parameters
     ----------
@@ -97,6 +108,7 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     from PIL import Image, ImageDraw
 
     from .results import check_run
+    from .scenario.safety import WallObstacle
 
     check_run(result, run, needs="videos")
     s = result.scenarios[run]
@@ -104,18 +116,28 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
     P = result.poses[run]
     desired = formation_positions(result, run)
     order = outline_order(desired)
-    world = PhysicsWorld(robot, P[0], s.physics, markers=True)
+    world = PhysicsWorld(robot, P[0], s.physics, markers=True,
+                         obstacles=s.obstacle_table() if s.obstacles else None)
     m, d = world.model, world.data
     _paint_robots(m, world.n)
-    cam = _top_camera(np.concatenate([P[..., :2].reshape(-1, 2), desired.reshape(-1, 2)]))
+    view = np.concatenate([P[..., :2].reshape(-1, 2), desired.reshape(-1, 2)])
+    walls = []
+    if s.obstacles:  # the camera holds the obstacles; walls (planes seen edge-on) get a line
+        lo, hi = _obstacle_box(s, result.t, view, pad=0.0)
+        view = np.array([lo, hi])
+        walls = [band[:2] for ob in s.obstacles if isinstance(ob, WallObstacle)
+                 and (band := _wall_band(ob.point, ob.normal, lo - 1.0, hi + 1.0, 0.0))
+                 is not None]
+    cam = _top_camera(view)
     trail_step = max(1, round(0.25 / result.dt))  # one trail segment per 0.25 s
     tail_steps = int(tail / result.dt)
     z = robot.wheel_radius
     n = world.n
     # every line of a frame fits: outlines, trails, on top of the model's own geoms
-    max_geom = m.ngeom + 2 * (n + 1) + n * (tail_steps // trail_step + 2) + 16
+    max_geom = m.ngeom + 2 * (n + 1) + n * (tail_steps // trail_step + 2) + len(walls) + 16
     with mujoco.Renderer(m, size, size, max_geom=max(10000, max_geom)) as renderer:
         for k in _frame_steps(result, fps, speedup):
+            world._place_obstacles(float(result.t[k]))  # moving obstacles at the frame's time
             for i in range(n):
                 a = world.qadr[i]
                 x, y, q = P[k, i]
@@ -131,6 +153,9 @@ def render_frames(result, run: int = 0, *, fps: int = 20, speedup: float = 10.0,
                           (0.2, 0.2, 0.2, 1.0))
                 _add_line(renderer.scene, (*b[v], 0.2), (*b[v + 1], 0.2),
                           (0.5, 0.5, 0.5, 1.0))
+            for w0, w1 in walls:
+                _add_line(renderer.scene, (*w0, 0.3), (*w1, 0.3), (0.15, 0.15, 0.15, 1.0),
+                          width=4.0)
             ks = np.arange(k, max(-1, k - tail_steps - 1), -trail_step)[::-1]
             for i in range(n):
                 rgba = (*robot_rgb(i), 1.0)
@@ -250,8 +275,14 @@ class TopView:
     (:mod:`clustersync.robotstyle`), with a trail of their last ``tail`` seconds; the
     formation polygons join the robots in the desired formation's order around its centroid
     (actual: dark, desired: grey dashed); above six robots each robot's number moves with
-    it. The static part (axes, grid, labels) is rendered once; :meth:`frame` restores it
-    and redraws only the moving artists (blitting), ~10× faster than a full redraw.
+    it. A scenario's obstacles are drawn as on the paths figure
+    (:func:`~clustersync.plotting.draw_obstacles`): static circles and walls (a hatched
+    band on the obstacle side) in the background, a moving circle with its faint track and
+    its disc where it is at each frame's time; the view then holds them. With
+    ``safe_circles`` each robot carries its faint safe-distance circle around its point
+    ahead. The static part (axes, grid, labels, static obstacles) is rendered once;
+    :meth:`frame` restores it and redraws only the moving artists (blitting), ~10× faster
+    than a full redraw.
 
     Parameters
     ----------
@@ -261,6 +292,9 @@ class TopView:
         Run index.
     tail : float
         Length of each robot's trail (s).
+    safe_circles : bool, optional
+        Draw the robots' safe-distance circles; default when the scenario has obstacles and
+        the safety filter is on.
 
     Attributes
     ----------
@@ -274,14 +308,22 @@ class TopView:
         The robot numbers (empty up to six robots).
     actual_line, desired_line : Line2D
         The formation polygons, closed (n + 1 vertices).
+    obstacles : list of Artist
+        The static obstacle artists (discs, tracks, wall bands and lines).
+    moving_obstacles : list of Circle
+        The discs of the moving obstacles (empty without).
+    safe : list of Circle
+        The robots' safe-distance circles (empty without).
     """
 
     size = 0.06  #: m; a body is 3·size long
 
-    def __init__(self, result: SimulationResult, run: int = 0, tail: float = 20.0) -> None:
+    def __init__(self, result: SimulationResult, run: int = 0, tail: float = 20.0, *,
+                 safe_circles: bool | None = None) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         _check(result, run)
+        scen = self.scenario = result.scenarios[run]
         self.t = result.t
         self.P = result.poses[run]
         self.desired = formation_positions(result, run)
@@ -293,13 +335,29 @@ class TopView:
         self.ax = ax = fig.subplots()
         pad = 0.3
         both = np.concatenate([self.P[..., :2].reshape(-1, 2), self.desired.reshape(-1, 2)])
-        ax.set_xlim(both[:, 0].min() - pad, both[:, 0].max() + pad)
-        ax.set_ylim(both[:, 1].min() - pad, both[:, 1].max() + pad)
+        if scen.obstacles:
+            lo, hi = _obstacle_box(scen, self.t, both, pad=pad)
+        else:
+            lo, hi = both.min(axis=0) - pad, both.max(axis=0) + pad
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         moving = dict(animated=True)  # left out of the background, drawn per frame
+        self.obstacles, self.moving_obstacles, self._tracks = [], [], []
+        if scen.obstacles:
+            drawn = draw_obstacles(ax, scen, self.t, lo, hi, at=float(self.t[0]),
+                                   animated=True)
+            self.obstacles = drawn["static"]
+            self.moving_obstacles = [disc for disc, _ in drawn["moving"]]
+            self._tracks = [obstacle_centres(scen, k, self.t) for _, k in drawn["moving"]]
+        if safe_circles is None:
+            safe_circles = bool(scen.obstacles) and scen.safety.enabled
+        self.safe = _safe_circles(ax, scen, self.P[0]) if safe_circles else []
+        for c in self.safe:
+            c.set_animated(True)
         self.actual_line, = ax.plot([], [], "-", color="0.2", lw=1.0, **moving)
         self.desired_line, = ax.plot([], [], "--", color="0.5", lw=1.0, **moving)
         self.trails = [ax.plot([], [], "-", color=robot_color(i), lw=1.0, **moving)[0]
@@ -314,8 +372,8 @@ class TopView:
         self.label = ax.annotate("", xy=(1.0, 1.0), xycoords="axes fraction", xytext=(0, 6),
                                  textcoords="offset points", ha="right", va="baseline",
                                  fontsize=9, **moving)
-        self._artists = [*self.trails, self.actual_line, self.desired_line, *self.bodies,
-                         *self.numbers, self.label]
+        self._artists = [*self.moving_obstacles, *self.safe, *self.trails, self.actual_line,
+                         self.desired_line, *self.bodies, *self.numbers, self.label]
         self.canvas.draw()  # lays out once and renders the static background
         fig.set_layout_engine("none")  # the layout cannot change: limits and labels are fixed
         self._background = self.canvas.copy_from_bbox(fig.bbox)
@@ -350,6 +408,11 @@ class TopView:
         d = closed_outline(self.desired[k], self.order[k])
         self.actual_line.set_data(a[:, 0], a[:, 1])
         self.desired_line.set_data(d[:, 0], d[:, 1])
+        for disc, track in zip(self.moving_obstacles, self._tracks, strict=True):
+            disc.set_center(tuple(track[k]))
+        if self.safe:
+            for c, z in zip(self.safe, points_ahead(self.scenario, P), strict=True):
+                c.set_center(tuple(z))
         self.label.set_text(f"t = {self.t[k]:6.1f} s")
         self.canvas.restore_region(self._background)
         for art in self._artists:
@@ -359,8 +422,9 @@ class TopView:
 
 def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: int = 20,
             speedup: float = 10.0, tail: float = 20.0, *,
-            progress: bool | None = None) -> Path:
-    """Top-view animation of a run (:class:`TopView`) for any number of robots.
+            progress: bool | None = None, safe_circles: bool | None = None) -> Path:
+    """Top-view animation of a run (:class:`TopView`) for any number of robots, with the
+    scenario's obstacles.
 
     Written as MP4 when an ffmpeg is available (``imageio-ffmpeg`` ships one), else GIF.
 
@@ -380,6 +444,9 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
         Length of the path trail drawn behind each robot (s).
     progress : bool, optional
         Progress bar over the frames (on stderr); default when stderr is a terminal.
+    safe_circles : bool, optional
+        The robots' safe-distance circles (:class:`TopView`); default when the scenario has
+        obstacles and the safety filter is on.
 
     Returns
     -------
@@ -388,7 +455,7 @@ def animate(result: SimulationResult, path_stem: str | Path, run: int = 0, fps: 
     """
     from tqdm.auto import tqdm
 
-    view = TopView(result, run, tail)
+    view = TopView(result, run, tail, safe_circles=safe_circles)
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     steps = _frame_steps(result, fps, speedup)

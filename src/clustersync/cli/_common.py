@@ -1,5 +1,5 @@
-"""Helpers shared by the commands (internal): tables, the metrics summary, scenario loading with
-``--set``, the certificate lines and the output directory check.
+"""Helpers shared by the commands (internal): tables, the metrics summary and its safety lines,
+scenario loading with ``--set``, the certificate lines and the output directory check.
 """
 
 from __future__ import annotations
@@ -65,6 +65,66 @@ def metrics_summary(metrics: Mapping[str, float | bool]) -> str:
                f"{'converged' if metrics['converged'] else 'NOT converged'}"
                f"{' (DIVERGED)' if metrics['diverged'] else ''}")
     return "\n".join((text, wheels, verdict))
+
+
+def _value(x: float, unit: str = "", none: str = "–") -> str:
+    """A metric for the summary: ``–`` when unknown (NaN), ``none`` when infinite."""
+    if math.isnan(x):
+        return "–"
+    if math.isinf(x):
+        return none
+    return f"{x:.3g}{' ' + unit if unit else ''}"
+
+
+def _count(x: float, noun: str) -> str:
+    if math.isnan(x):
+        return f"– {noun}s"
+    return f"{x:g} {noun}{'' if x == 1 else 's'}"
+
+
+def safety_summary(metrics: Mapping[str, float | bool], *, filter_on: bool,
+                   plan=None) -> str:
+    """The safety lines of a run's summary (a run with the filter on or with obstacles).
+
+    Parameters
+    ----------
+    metrics : Metrics or mapping of str to float
+        One run's metrics (:data:`clustersync.metrics.SAFETY` names).
+    filter_on : bool
+        Whether the run's scenario has ``[safety] enabled = true``.
+    plan : clustersync.avoidance.ClearancePlan, optional
+        The cluster-level plan, summarised on a third line (its events, smallest κ,
+        largest |ψ| in degrees, the planned desired positions' min clearance).
+
+    Returns
+    -------
+    str
+        ``safety: min pair distance … m, min clearance … m, N collisions, N steps below
+        the margin``, then ``safety filter: on, active … s, N infeasible steps, N stalls``
+        (or ``safety filter: off``); ``–`` marks a metric that is not known (a bag),
+        ``none`` a clearance without obstacles.
+    """
+    first = (f"safety: min pair distance {_value(metrics['min_pair_distance'], 'm')}, "
+             f"min clearance {_value(metrics['min_clearance'], 'm', 'none (no obstacles)')}"
+             f", {_count(metrics['collisions'], 'collision')}, "
+             f"{_count(metrics['clearance_violations'], 'step')} below the margin")
+    if filter_on:
+        second = (f"safety filter: on, active {_value(metrics['filter_active_time'], 's')}, "
+                  f"{_count(metrics['infeasible_steps'], 'infeasible step')}, "
+                  f"{_count(metrics['stalls'], 'stall')}")
+    else:
+        second = "safety filter: off ([safety] enabled = false)"
+    lines = [first, second]
+    if plan is not None:
+        ev = plan.events
+        text = (f"cluster policy: {len(ev)} event{'' if len(ev) == 1 else 's'}"
+                + (f", κ down to {min(e.kappa for e in ev):.3g}, ψ up to "
+                   f"{math.degrees(max(abs(e.psi) for e in ev)):.3g}°" if ev else "")
+                + f", planned min clearance {_value(plan.min_clearance, 'm', 'none')}"
+                + (", κ_min reached" if plan.kappa_min_reached else "")
+                + ("" if plan.cleared else " (not cleared everywhere: the filter does the rest)"))
+        lines.append(text)
+    return "\n".join(textwrap.fill(x, WIDTH, subsequent_indent="  ") for x in lines)
 
 
 def _out_dir(given: str | None, default: Path, flag: str = "--out") -> Path:

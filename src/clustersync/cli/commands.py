@@ -18,11 +18,14 @@ from ._common import (
     _print_certificate_line,
     _table,
     metrics_summary,
+    safety_summary,
 )
 
 
 def cmd_run(args) -> int:
-    """`clustersync run`: simulate one scenario, print metrics, write its directory."""
+    """`clustersync run`: simulate one scenario, print metrics (and the safety lines with the
+    filter on or obstacles), write its directory (with the safety / clearance figures that
+    apply)."""
     from ..batch import check_memory
     from ..io import write_run
     from ..sim import simulate, warm_up
@@ -54,6 +57,9 @@ def cmd_run(args) -> int:
             print(f"feasibility: {r}")
     result = simulate(s, progress=args.progress, record=record)
     print(metrics_summary(result.metrics[0]))
+    if s.safety.enabled or s.obstacles:
+        print(safety_summary(result.metrics[0], filter_on=s.safety.enabled,
+                             plan=s.clearance_plan()))
     mujoco_video = s.plant == "mujoco" and video  # a MuJoCo top-view render
     written = write_run(result, out, figures=figures, timeseries=s.outputs.timeseries,
                         video=video and not mujoco_video, progress=args.progress)
