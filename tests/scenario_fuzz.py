@@ -39,7 +39,7 @@ from clustersync import scenario
 from clustersync.errors import ClusterSyncError
 from clustersync.metrics import GROUPS, THRESHOLDS
 from clustersync.scenario import _schema as kit
-from clustersync.scenario import disturbances, formation, specs
+from clustersync.scenario import disturbances, formation, safety, specs
 
 #: Probability that a present field is drawn wrong.
 P_BAD = 0.02
@@ -177,6 +177,8 @@ class Generator:
                     for _ in range(r.randint(0, 2))]
         if check is kit._namespaces:
             return [f"r{i}" for i in range(ctx["n"])]
+        if check is safety._obstacles:
+            return [self.obstacle() for _ in range(r.randint(0, 3))]
         raise AssertionError(f"the fuzzer does not know the checker of {name}: {check!r}")
 
     def number(self, name: str, rng: kit._Range, ctx: dict[str, Any]) -> float:
@@ -236,6 +238,29 @@ class Generator:
                 and isinstance(t["end"], float) and t["end"] <= t["start"]:
             t["start"], t["end"] = t["end"] / 2, t["start"] + 1e-3
         return {"type": kind, **t}
+
+    def obstacle(self) -> dict[str, Any]:
+        """One ``[[obstacles]]`` table: a wall or a circle (static, moving or on a path)
+        within a few metres of the start, so that some touch a robot and are refused."""
+        r = self.r
+        if r.random() < 0.25:
+            out: dict[str, Any] = {"type": "wall", "point": [0.0, r.uniform(-20.0, -0.5)],
+                                   "normal": [r.uniform(-0.2, 0.2), 1.0]}
+        else:
+            x, y = r.uniform(-4.0, 4.0), r.uniform(-4.0, 4.0)
+            out = {"type": "circle", "radius": _in_range(safety._OBSTACLE_RADIUS, r) * 0.05}
+            pick = r.random()
+            if pick < 0.7:
+                out["center"] = [x, y]
+                if pick < 0.35:
+                    out["velocity"] = [r.uniform(-0.5, 0.5), r.uniform(-0.5, 0.5)]
+            else:
+                t1 = r.uniform(1.0, 30.0)
+                out["path"] = [[0.0, x, y], [t1, x + r.uniform(-1.0, 1.0) * t1,
+                                             y + r.uniform(-1.0, 1.0) * t1]]
+        if r.random() < self.p_bad:
+            out[r.choice(list(out))] = self.wrong(None)
+        return out
 
     def scenario(self) -> dict[str, Any]:
         """One scenario table."""
@@ -315,6 +340,9 @@ def check_run(s: specs.Scenario) -> str | None:
         if k.endswith("_settling_time"):
             if not (math.isnan(v) or 0 <= v <= s.duration + dt):
                 return f"settling time {k} = {v}"
+        elif k == "min_clearance" and not s.obstacles:
+            if v != math.inf:  # no obstacle: no clearance, honestly infinite
+                return f"min_clearance = {v} without obstacles"
         elif not math.isfinite(v):
             return f"non-finite metric {k} = {v}"
     finals = np.array([m[f"{g}_final"] for g in GROUPS])

@@ -36,7 +36,9 @@ def _fingerprint(name: str, mode: str) -> dict:
 def test_paper_results_are_bit_identical_to_the_three_robot_engine(key):
     name, mode = key.split("/")
     got = _fingerprint(name, mode)
-    assert got["metrics"] == GOLDEN[key]["metrics"]
+    # metrics added since (the safety metrics of issue 13) are new, not changed: compare the
+    # golden file's names, and that none of them went missing
+    assert {k: got["metrics"].get(k) for k in GOLDEN[key]["metrics"]} == GOLDEN[key]["metrics"]
     assert got["sha256"] == GOLDEN[key]["sha256"]
 
 

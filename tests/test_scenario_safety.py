@@ -493,3 +493,13 @@ def test_a_close_morph_is_allowed_with_the_filter_on():
     tight["formation"] = {**tight["formation"], "morph": [
         {"at": 10.0, "duration": 10.0, "shape": "line", "spacing": 0.2}]}
     assert _refused(tight).field == "formation.morph.0.spacing"
+
+
+def test_the_cluster_policy_needs_the_robot_level_filter():
+    with pytest.raises(ScenarioError, match=r"safety\.cluster\.enabled: .*\[safety\] enabled"):
+        clustersync.with_overrides(clustersync.load_scenario("s1"),
+                                   {"safety.cluster.enabled": True})
+    s = clustersync.with_overrides(clustersync.load_scenario("s1"),
+                                   {"safety.cluster.enabled": True,
+                                    "safety.enabled": True})
+    assert s.safety.cluster.enabled

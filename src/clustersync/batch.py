@@ -18,6 +18,7 @@ import numpy as np
 
 from . import engine as E
 from . import metrics as M
+from . import safety as SF
 from .controllers import (
     Diagnostics,
     _init_flat,
@@ -27,6 +28,7 @@ from .controllers import (
 )
 from .errors import RangeError
 from .gains import n_position_vars
+from .obstacles import OB_COLS
 from .scenario import BlockSpec, KickSpec, Scenario, SlipSpec, VelocitySpec
 
 LAG_SUBSTEP = 0.002  # s: plant substep when a motor lag is simulated
@@ -155,6 +157,10 @@ class CompiledBatch:
         Start poses (m, m, rad).
     history_len, ring_len : int
         Sizes of the engine's sample-history and command-delay buffers.
+    safety : ndarray, (B, safety.SAFETY_COLS)
+        Safety filter parameters of each run (:func:`clustersync.safety.safety_params`).
+    obstacles : ndarray, (B, R, obstacles.OB_COLS)
+        Obstacle table of each run, padded with ``OB_NONE`` rows.
     """
 
     scenarios: tuple[Scenario, ...]
@@ -173,6 +179,8 @@ class CompiledBatch:
     initial_poses: np.ndarray
     history_len: int
     ring_len: int
+    safety: np.ndarray
+    obstacles: np.ndarray
 
 
 def seed_key(seed: int) -> np.uint64:
@@ -311,10 +319,66 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     delay = np.array([round(x) for x in steps], dtype=np.int64)
     poses = np.stack([s.initial_poses() for s in scen])
     history = history_length(scen, dt, n_sub)
+    safety, obstacles = safety_tables(scen, robots)
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, stack_params(configs),
                          plant, sensing, dists, delay,
                          np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
-                         history, int(delay.max()) + 1)
+                         history, int(delay.max()) + 1, safety, obstacles)
+
+
+def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """Per-run safety parameters and obstacle tables of scenarios.
+
+    Parameters
+    ----------
+    scen : sequence of Scenario
+    robots : sequence of RobotParams
+        Each scenario's robot model (its radius is the default robot radius).
+
+    Returns
+    -------
+    params : ndarray, shape (B, safety.SAFETY_COLS)
+    obstacles : ndarray, shape (B, R, obstacles.OB_COLS)
+        Padded with ``OB_NONE`` rows to the longest table.
+    """
+    params = np.zeros((len(scen), SF.SAFETY_COLS))
+    tables = []
+    for b, (s, r) in enumerate(zip(scen, robots, strict=True)):
+        sp = s.safety
+        params[b] = SF.safety_params(lookahead=sp.lookahead, margin=sp.margin, gamma=sp.gamma,
+                                     radius=sp.radius_for(r), stall_time=sp.stall_time)
+        params[b, SF.SF_ENABLED] = 1.0 if sp.enabled else 0.0
+        tables.append(s.obstacle_table())
+    R = max(t.shape[0] for t in tables)
+    obstacles = np.zeros((len(scen), R, OB_COLS))
+    for b, t in enumerate(tables):
+        obstacles[b, : t.shape[0]] = t
+    return params, obstacles
+
+
+def safety_inputs(batch: CompiledBatch, record: bool) -> E.SafetyInputs:
+    """The safety stage's tables for a batch, with room for every step's filter outputs
+    when ``record``.
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+    record : bool
+
+    Returns
+    -------
+    EngineState.SafetyInputs
+    """
+    B, T = (len(batch.scenarios), batch.n_steps) if record else (1, 1)
+    rec = np.zeros((B, T, batch.n, SF.F_COLS))
+    rec[..., SF.F_BARRIER] = np.inf
+    return E.SafetyInputs(batch.safety, batch.obstacles, rec)
+
+
+def _filter_outputs(B: int, n: int) -> np.ndarray:
+    out = np.zeros((B, n, SF.F_COLS))
+    out[..., SF.F_BARRIER] = np.inf  # no constraint yet (and none while the filter is off)
+    return out
 
 
 def new_state(batch: CompiledBatch, record_rows: int) -> tuple[E.EngineState, Diagnostics]:
@@ -338,5 +402,5 @@ def new_state(batch: CompiledBatch, record_rows: int) -> tuple[E.EngineState, Di
         ctrl=_init_flat(batch.initial_poses, n), ctrl_next=np.zeros((B, state_size(n))),
         cmd=np.zeros((B, n, 2)), cmd_ring=np.zeros((B, batch.ring_len, n, 2)),
         history=np.zeros((B, batch.history_len, n, E.H_COLS)), cd=np.zeros((B, 3, m)),
-        acc=M.empty_accumulators(B))
+        acc=M.empty_accumulators(B), stall=np.zeros((B, n)), filt=_filter_outputs(B, n))
     return st, empty_diagnostics((record_rows,), n)

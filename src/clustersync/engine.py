@@ -10,16 +10,19 @@ One control step of one run is a sequence of stages, each a compiled kernel here
 3. **control step** — :func:`control_step`: the desired trajectory's jets and the
    controller (:func:`clustersync.controllers.step_kernel`), leaving *raw* commands (v, ω)
    in ``st.cmd``;
-4. **saturation** — :func:`clustersync.controllers.saturate_step`, on the same (v, ω)
-   currency (a safety filter would go between 3 and 4);
-5. **accounting** — :func:`account_step`: the metric signals from the true poses and the
-   metric accumulation (:func:`clustersync.metrics.update`);
-6. **plant step** — :func:`plant_step`: the command delay (:func:`delayed_command`), the
+4. **safety filter** — :func:`safety_step`: the control-barrier-function QP of
+   :mod:`clustersync.safety` on the raw commands, when the run's filter is on;
+5. **saturation** — :func:`clustersync.controllers.saturate_step`, on the same (v, ω)
+   currency;
+6. **accounting** — :func:`account_step`: the metric signals from the true poses and the
+   metric accumulation (:func:`clustersync.metrics.update`), and :func:`account_safety`
+   (distances, clearances, collisions, the filter's activity);
+7. **plant step** — :func:`plant_step`: the command delay (:func:`delayed_command`), the
    wheel mapping and limit (:func:`wheel_targets`), the motor lag (:func:`motor_lag_decay`)
    and the exact unicycle arc.
 
-:func:`sense_and_control` runs stages 2–5 (the part every plant shares);
-:func:`run_steps` adds 1 and 6 for the kinematic plant. The MuJoCo driver
+:func:`sense_and_control` runs stages 2–6 (the part every plant shares);
+:func:`run_steps` adds 1 and 7 for the kinematic plant. The MuJoCo driver
 (:mod:`clustersync.physics`) calls :func:`sense_and_control`, :func:`kick_due`,
 :func:`delayed_command`, :func:`wheel_targets` and :func:`motor_lag_decay` around its own
 physics; the virtual robots and the bag replay call :func:`kick_due` and
@@ -59,11 +62,22 @@ from numba.core import types as nbtypes
 from numba.extending import intrinsic
 
 from . import metrics as M
+from . import obstacles as O
 from ._jit import kernel
 from .angles import wrap
 from .controllers import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
 from .kinematics import fk_position_kernel
 from .robots import unicycle_arc, wheel_from_body
+from .safety import (
+    F_ACTIVE,
+    F_INFEASIBLE,
+    F_STALLED,
+    SF_ENABLED,
+    SF_MARGIN,
+    SF_RADIUS,
+    filter_kernel,
+    make_filter_workspace,
+)
 from .trajectories import eval_trajectory_kernel
 
 # disturbance table columns: type, robot (0-based), t0, t1, a, b, c
@@ -109,6 +123,10 @@ class EngineState(NamedTuple):
         Desired position-cluster jets (value, first and second derivative) of the step.
     acc : ndarray, shape (B, metrics.SIZE)
         Metric accumulators.
+    stall : ndarray, shape (B, n)
+        The safety filter's stall clocks (s).
+    filt : ndarray, shape (B, n, safety.F_COLS)
+        The safety filter's outputs of the current step (:func:`safety_step`).
     """
 
     poses: np.ndarray
@@ -122,6 +140,26 @@ class EngineState(NamedTuple):
     history: np.ndarray
     cd: np.ndarray
     acc: np.ndarray
+    stall: np.ndarray
+    filt: np.ndarray
+
+
+class SafetyInputs(NamedTuple):
+    """The safety stage's tables (kernel storage; :func:`clustersync.batch.safety_inputs`).
+
+    Attributes
+    ----------
+    params : ndarray, shape (B, safety.SAFETY_COLS)
+        Per run: filter on/off, ℓ, margin, γ, robot radius, stall time.
+    obstacles : ndarray, shape (B, R, obstacles.OB_COLS)
+        Per run obstacle table (padding rows ``OB_NONE``).
+    record : ndarray, shape (B, T, n, safety.F_COLS)
+        The filter's outputs of every step (written when recording; else (1, 1, n, F_COLS)).
+    """
+
+    params: np.ndarray
+    obstacles: np.ndarray
+    record: np.ndarray
 
 
 def _detach(context, builder, ty, value):
@@ -410,7 +448,7 @@ def _signals(b, d, poses, D, P, out, ws):
 
 @kernel(inline="numba")
 def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
-    """The step's metric signals, added to the run's accumulator (stage 5).
+    """The step's metric signals, added to the run's accumulator (stage 6).
 
     The one measurement of a step, shared by the kinematic engine, the physics driver and
     the bag replay, so every plant is measured the same way.
@@ -446,9 +484,91 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
 
 
 @kernel(inline="numba")
+def safety_step(b, k, t, dt, P, st, sf, record, fws):
+    """The safety filter on run ``b``'s raw commands of step ``k`` (stage 3½).
+
+    Between the control step and the saturation, on the same (v, ω) currency: the QP of
+    :mod:`clustersync.safety` on the measured poses, the obstacles at ``t`` and the robot's
+    limits. Runs whose filter is off pass unchanged (their ``st.filt`` rows stay as made).
+
+    Parameters
+    ----------
+    b, k : int
+        Run and control step.
+    t, dt : float
+        Time of the step and control period (s).
+    P : ControllerParams
+        The robot's limits and wheel geometry.
+    st : EngineState
+        Reads ``measured``; changes ``cmd``, ``stall`` and ``filt``.
+    sf : SafetyInputs
+        Parameters, obstacles and the record of the filter's outputs.
+    record : bool
+        Keep the step's outputs in ``sf.record[b, k]``.
+    fws : safety.FilterWorkspace
+        Scratch.
+    """
+    if sf.params[b, SF_ENABLED] > 0:
+        p = b if P.k.shape[0] > 1 else 0
+        filter_kernel(st.measured[b], st.cmd[b], t, sf.obstacles[b], sf.params[b], P.v_max[p],
+                      P.omega_max[p], P.wheel_max[p], P.wheel_radius[p],
+                      P.wheel_separation[p], st.stall[b], dt, st.filt[b], fws)
+        if record:
+            for i in range(st.filt.shape[1]):
+                for c in range(st.filt.shape[2]):
+                    sf.record[b, k, i, c] = st.filt[b, i, c]
+
+
+@kernel(inline="numba")
+def account_safety(t, dt, poses, params, table, filt, acc):
+    """The step's safety measurements from the true poses, added to the run's accumulator
+    (stage 6, beside :func:`account_step`).
+
+    The smallest centre distance of two robots, the smallest body clearance to an obstacle
+    (circle rim or wall, minus the robot radius), body overlaps, steps closer than the
+    margin, and the filter's activity, infeasible and stalled steps.
+
+    Parameters
+    ----------
+    t, dt : float
+        Time of the step and control period (s).
+    poses : ndarray, shape (n, 3)
+        The run's true poses (m, m, rad).
+    params : ndarray, shape (safety.SAFETY_COLS,)
+        The run's safety parameters (robot radius, margin).
+    table : ndarray, shape (R, obstacles.OB_COLS)
+        The run's obstacles.
+    filt : ndarray, shape (n, safety.F_COLS)
+        The filter's outputs of the step.
+    acc : ndarray, shape (metrics.SIZE,)
+        The run's accumulator.
+    """
+    n = poses.shape[0]
+    radius = params[SF_RADIUS]
+    pair = math.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            pair = min(pair, math.sqrt((poses[i, 0] - poses[j, 0]) ** 2
+                                       + (poses[i, 1] - poses[j, 1]) ** 2))
+    clear = math.inf
+    for i in range(n):
+        clear = min(clear, O.point_clearance_kernel(table, poses[i, 0], poses[i, 1], t)
+                    - radius)
+    active = False
+    infeasible = False
+    stalled = False
+    for i in range(n):
+        active = active or filt[i, F_ACTIVE] > 0
+        infeasible = infeasible or filt[i, F_INFEASIBLE] > 0
+        stalled = stalled or filt[i, F_STALLED] > 0
+    M.update_safety(acc, dt, pair, clear, 2.0 * radius, params[SF_MARGIN], active,
+                    infeasible, stalled)
+
+
+@kernel(inline="numba")
 def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
-                      rec_poses, rec_measured, sig, ws):
-    """Stages 2–5 of control step ``k`` of run ``b``: what every plant shares.
+                      rec_poses, rec_measured, sig, ws, sf, fws):
+    """Stages 2–6 of control step ``k`` of run ``b``: what every plant shares.
 
     Parameters
     ----------
@@ -478,6 +598,10 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
         Scratch for the metric signals.
     ws : Workspace
         Controller scratch arrays.
+    sf : SafetyInputs
+        The safety filter's tables.
+    fws : safety.FilterWorkspace
+        The safety filter's scratch.
 
     Returns
     -------
@@ -488,8 +612,10 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
     capture(st, b, k, dt, dt / n_sub, n_sub, sensing, key)
     d = b * n_steps + k if record else b
     control_step(b, t, coeffs, P, st, D, d, ws)
+    safety_step(b, k, t, dt, P, st, sf, record, fws)
     saturate_step(b, P, st.cmd, D, d)
     account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b])
+    account_safety(t, dt, st.poses[b], sf.params[b], sf.obstacles[b], st.filt[b], st.acc[b])
     if record:
         for i in range(st.poses.shape[1]):
             for c in range(3):
@@ -586,7 +712,7 @@ def motor_lag_decay(h, lag):
 
 @kernel(inline="numba")
 def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
-    """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 6).
+    """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 7).
 
     Parameters
     ----------
@@ -648,10 +774,10 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
 
 @kernel
 def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
-              keys, st, D, record, rec_poses, rec_measured, sig, ws):
+              keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
     """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
 
-    Each step is stages 1–6 (module notes): kicks, :func:`sense_and_control`, and
+    Each step is stages 1–7 (module notes): kicks, :func:`sense_and_control`, and
     :func:`plant_step` (except after the last step). Runs one after another, each over its
     steps; a run's result never depends on the others.
 
@@ -687,18 +813,22 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
         Scratch for the metric signals.
     ws : Workspace
         Controller scratch arrays.
+    sf : SafetyInputs
+        The safety filter's tables.
+    fws : safety.FilterWorkspace
+        The safety filter's scratch.
     """
     # The caller holds every argument for the whole call, so the loop can use borrowed views
     # (no reference count): a counted array costs two atomic operations per view, NamedTuple
     # member or call argument, which made the step 2× slower (docs/performance.md).
     n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D, rec_poses, rec_measured, \
-        sig, ws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D,
-                             rec_poses, rec_measured, sig, ws))
+        sig, ws, sf, fws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st,
+                                      D, rec_poses, rec_measured, sig, ws, sf, fws))
     for b in range(b0, b1):
         for k in range(k0, k1):
             apply_kicks(st.poses, b, k * dt, dt, dists[b])
             sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
-                              st, D, record, rec_poses, rec_measured, sig, ws)
+                              st, D, record, rec_poses, rec_measured, sig, ws, sf, fws)
             if k < n_steps - 1:
                 plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b])
 
@@ -731,6 +861,8 @@ _ADVANCE_PARAMETERS = """
         Keep every step.
     rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
         Recorded true and measured poses.
+    sf : SafetyInputs
+        The safety filter's tables.
     """
 
 
@@ -746,10 +878,11 @@ def _advance_doc(summary: str):
 
     One compiled call of :func:`run_steps` over all the runs.""")
 def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
-                   st, D, record, rec_poses, rec_measured):
+                   st, D, record, rec_poses, rec_measured, sf):
+    n = st.poses.shape[1]
     run_steps(0, st.poses.shape[0], k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing,
               dists, delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-              make_workspace(st.poses.shape[1]))
+              make_workspace(n), sf, make_filter_workspace(n, sf.obstacles.shape[1]))
 
 
 @kernel(parallel=True)
@@ -759,10 +892,11 @@ def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
     ``prange`` over the runs, each one call of :func:`run_steps` (the same compiled code as
     :func:`advance_serial`), so a batch's results do not depend on the thread count.""")
 def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
-                     keys, st, D, record, rec_poses, rec_measured):
+                     keys, st, D, record, rec_poses, rec_measured, sf):
     # the prange body only calls run_steps: parfor transforms nothing inside it
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
         run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
                   delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-                  make_workspace(st.poses.shape[1]))
+                  make_workspace(st.poses.shape[1]), sf,
+                  make_filter_workspace(st.poses.shape[1], sf.obstacles.shape[1]))

@@ -24,6 +24,12 @@ controller did not saturate), and
 the Lyapunov function V = ½Σ_i(e_li² + e_pi²) = ½Σ_i‖e_i‖² of (52) with the fraction of
 steps on which it rises.
 
+Safety (issue 13), from the true poses at the control instants: the smallest centre distance
+of two robots, the smallest body gap to an obstacle (circle rim or wall, minus the robot
+radius), the body overlaps that began (``collisions``), the steps with a gap below the
+safety margin (``clearance_violations``, with :data:`CLEARANCE_TOLERANCE`), and from the
+safety filter the time it had an active constraint, its infeasible steps and its stalls.
+
 Honesty rules. A run whose signals ever become NaN or inf is ``diverged``; it has no
 settling times (NaN) and is never ``converged``. Otherwise a run is ``diverged`` when its
 tracking or centroid error *grew*: it ends more than :data:`DIVERGENCE_GROWTH` above, and
@@ -53,9 +59,13 @@ THRESHOLDS = np.array([0.02, 0.02, 0.05, 0.02, 0.05, 0.02])
 _G = len(GROUPS)
 _PER = 6  # iae, ise, max, final, last time above threshold, initial value
 (I_SAT, I_WHEEL, I_VFINAL, I_VMAX, I_VRISE, I_VPREV, I_STEPS, I_NONFINITE,
- I_WHEEL_APPLIED) = range(_G * _PER, _G * _PER + 9)
+ I_WHEEL_APPLIED, I_MIN_PAIR, I_MIN_CLEAR, I_COLLISIONS, I_OVERLAP_PREV, I_CLEAR_VIOL,
+ I_FILTER_TIME, I_INFEASIBLE, I_STALLS, I_STALLED_PREV) = range(_G * _PER, _G * _PER + 18)
 #: Length of one run's accumulator.
-SIZE = _G * _PER + 9
+SIZE = _G * _PER + 18
+#: Tolerance (m) below the margin before a step counts as a clearance violation: the
+#: sampled loop may dip by ~0.1 mm between control instants.
+CLEARANCE_TOLERANCE = 1e-3
 #: Growth (m) of the tracking or centroid error, from t = 0 to the end, that counts as
 #: divergence (with the end value also above twice the start value).
 DIVERGENCE_GROWTH = 1.0
@@ -65,9 +75,12 @@ GROUP_STATS = ("iae", "ise", "rms", "max", "final", "settling_time")
 #: Run-wide float metrics after the group ones, in order.
 EXTRAS = ("saturation_time", "peak_wheel_speed_commanded", "peak_wheel_speed_applied",
           "lyapunov_final", "lyapunov_max", "lyapunov_rise_fraction")
+#: Safety metrics (issue 13), after the extras.
+SAFETY = ("min_pair_distance", "min_clearance", "collisions", "clearance_violations",
+          "filter_active_time", "infeasible_steps", "stalls")
 #: The boolean verdicts, last.
 FLAGS = ("diverged", "converged")
-_NAMES = (*(f"{g}_{s}" for g in GROUPS for s in GROUP_STATS), *EXTRAS, *FLAGS)
+_NAMES = (*(f"{g}_{s}" for g in GROUPS for s in GROUP_STATS), *EXTRAS, *SAFETY, *FLAGS)
 _NAME_SET = frozenset(_NAMES)
 
 _UNIT_OF = {"iae": "·s", "ise": "²·s", "rms": "", "max": "", "final": ""}
@@ -100,6 +113,20 @@ def _metrics_doc() -> str:
         "    Largest |wheel speed| the plant applied (rad/s); NaN when unknown (a bag).",
         "lyapunov_final, lyapunov_max : float", "    V of (52) at the end and its maximum (m²).",
         "lyapunov_rise_fraction : float", "    Fraction of steps on which V rose.",
+        "min_pair_distance : float",
+        "    Smallest distance between two robots' centres (m; inf for one robot).",
+        "min_clearance : float",
+        "    Smallest gap between a robot's body and an obstacle (m; inf without obstacles).",
+        "collisions : float",
+        "    Body overlaps that began (robot–robot or robot–obstacle), counted once each.",
+        "clearance_violations : float",
+        "    Control steps with a gap below the safety margin (less 1 mm).",
+        "filter_active_time : float",
+        "    Time (s) the safety filter had an active constraint.",
+        "infeasible_steps : float",
+        "    Steps on which the filter's QP had no solution (the robots were stopped).",
+        "stalls : float",
+        "    Times a robot stood still against its nominal command for the stall time.",
         "diverged : bool", "    Non-finite signals, or the tracking or centroid error grew.",
         "converged : bool",
         "    Finite, not diverged, and every group's final value below its threshold.",
@@ -161,6 +188,8 @@ def empty_accumulators(batch: int) -> np.ndarray:
     acc = np.zeros((batch, SIZE))
     acc[:, [g * _PER + 4 for g in range(_G)]] = -1.0
     acc[:, I_VPREV] = np.nan
+    acc[:, I_MIN_PAIR] = np.inf
+    acc[:, I_MIN_CLEAR] = np.inf
     return acc
 
 
@@ -231,6 +260,47 @@ def update(acc, t, dt, signals, saturated, wheel_peak, V):
     acc[I_STEPS] += 1.0
 
 
+@kernel(inline="always")
+def update_safety(acc, dt, pair, clearance, contact, margin, active, infeasible, stalled):
+    """Add one control step's safety measurements to a run's accumulator (kernel).
+
+    Parameters
+    ----------
+    acc : ndarray, shape (SIZE,)
+        One run's accumulator.
+    dt : float
+        Control period (s).
+    pair : float
+        Smallest centre distance of two robots this step (m).
+    clearance : float
+        Smallest body gap to an obstacle this step (m).
+    contact : float
+        Centre distance at which two bodies touch: twice the robot radius (m).
+    margin : float
+        Safety margin (m): gaps below it (less :data:`CLEARANCE_TOLERANCE`) are violations.
+    active, infeasible, stalled : bool
+        The safety filter had an active constraint, found no solution, saw a stall.
+    """
+    if not pair >= acc[I_MIN_PAIR]:
+        acc[I_MIN_PAIR] = pair
+    if not clearance >= acc[I_MIN_CLEAR]:
+        acc[I_MIN_CLEAR] = clearance
+    overlap = pair < contact or clearance < 0.0
+    if overlap and not acc[I_OVERLAP_PREV] > 0:
+        acc[I_COLLISIONS] += 1.0
+    acc[I_OVERLAP_PREV] = 1.0 if overlap else 0.0
+    if pair - contact < margin - CLEARANCE_TOLERANCE or \
+            clearance < margin - CLEARANCE_TOLERANCE:
+        acc[I_CLEAR_VIOL] += 1.0
+    if active:
+        acc[I_FILTER_TIME] += dt
+    if infeasible:
+        acc[I_INFEASIBLE] += 1.0
+    if stalled and not acc[I_STALLED_PREV] > 0:
+        acc[I_STALLS] += 1.0
+    acc[I_STALLED_PREV] = 1.0 if stalled else 0.0
+
+
 def finalize(acc: np.ndarray, dt: float, duration: float) -> Metrics:
     """Turn one run's accumulator into named metrics.
 
@@ -278,6 +348,13 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> Metrics:
     out["lyapunov_final"] = float(acc[I_VFINAL])
     out["lyapunov_max"] = float(acc[I_VMAX])
     out["lyapunov_rise_fraction"] = float(acc[I_VRISE] / max(steps - 1.0, 1.0))
+    out["min_pair_distance"] = float(acc[I_MIN_PAIR])
+    out["min_clearance"] = float(acc[I_MIN_CLEAR])
+    out["collisions"] = float(acc[I_COLLISIONS])
+    out["clearance_violations"] = float(acc[I_CLEAR_VIOL])
+    out["filter_active_time"] = float(acc[I_FILTER_TIME])
+    out["infeasible_steps"] = float(acc[I_INFEASIBLE])
+    out["stalls"] = float(acc[I_STALLS])
     out["diverged"] = bool(diverged)
     out["converged"] = bool(converged and not diverged)
     return Metrics(**out)

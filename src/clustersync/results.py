@@ -7,7 +7,7 @@ lazily, when called.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -20,10 +20,49 @@ from .controllers import (
 )
 from .errors import RangeError
 from .kinematics import cluster_names
+from .safety import F_ACTIVE, F_BARRIER, F_CHANGE, F_INFEASIBLE, F_STALLED
 from .scenario import Scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
+
+
+@dataclass(frozen=True)
+class SafetyRecord:
+    """The safety filter's signals of every recorded step (:mod:`clustersync.safety`).
+
+    Attributes
+    ----------
+    change : ndarray, (B, T, n)
+        ‖ż_i − ż_i^nom‖: how much the filter changed each robot's point-ahead velocity (m/s).
+    barrier : ndarray, (B, T, n)
+        Each robot's smallest barrier slack (m): point-ahead distance minus the safe distance
+        to the other robots and obstacles; inf without constraints or with the filter off.
+    active : ndarray of int, (B, T, n)
+        Active constraints involving each robot.
+    infeasible : ndarray of bool, (B, T)
+        Steps whose QP had no solution (the robots were stopped).
+    stalled : ndarray of bool, (B, T, n)
+        Robots stalled (standing against their nominal command for the stall time).
+    """
+
+    change: np.ndarray
+    barrier: np.ndarray
+    active: np.ndarray
+    infeasible: np.ndarray
+    stalled: np.ndarray
+
+    def map(self, f: Callable[[np.ndarray], np.ndarray]) -> SafetyRecord:
+        """The same record with ``f`` applied to every field (e.g. a slice)."""
+        return SafetyRecord(*(f(getattr(self, k)) for k in
+                              ("change", "barrier", "active", "infeasible", "stalled")))
+
+    @classmethod
+    def from_outputs(cls, out: np.ndarray) -> SafetyRecord:
+        """From the engine's filter outputs, shape (B, T, n, safety.F_COLS)."""
+        return cls(out[..., F_CHANGE].copy(), out[..., F_BARRIER].copy(),
+                   out[..., F_ACTIVE].astype(np.int64), out[..., 0, F_INFEASIBLE] > 0.5,
+                   out[..., F_STALLED] > 0.5)
 
 
 @dataclass(frozen=True)
@@ -47,6 +86,9 @@ class SimulationResult:
     metrics : tuple of Metrics
         One :class:`clustersync.metrics.Metrics` (:func:`clustersync.metrics.finalize`) per
         run.
+    safety : SafetyRecord or None
+        The safety filter's signals of every step, when recorded by a driver that runs the
+        filter (None otherwise, and for runs without it they hold the filter-off values).
     """
 
     scenarios: tuple[Scenario, ...]
@@ -56,6 +98,7 @@ class SimulationResult:
     measured: np.ndarray | None
     diagnostics: Diagnostics | None
     metrics: tuple[M.Metrics, ...]
+    safety: SafetyRecord | None = None
 
     @property
     def n_runs(self) -> int:
@@ -92,9 +135,10 @@ class SimulationResult:
             return None if a is None else a[sl]
 
         diag = None if self.diagnostics is None else self.diagnostics.map(lambda a: a[sl])
+        safe = None if self.safety is None else self.safety.map(lambda a: a[sl])
         return replace(self, scenarios=self.scenarios[sl], seeds=self.seeds[sl],
                        poses=pick(self.poses), measured=pick(self.measured), diagnostics=diag,
-                       metrics=self.metrics[sl])
+                       metrics=self.metrics[sl], safety=safe)
 
     def metrics_table(self):
         """Metrics as a pandas DataFrame, one row per run (index: scenario name).
@@ -124,7 +168,9 @@ class SimulationResult:
             Columns ``t``, true poses ``x_i, y_i, q_i``, measured ``x_meas_i`` …, and every
             diagnostic (``c_<name>``, ``c_d_<name>``, ``e_c_<name>``, ``e_x_i``, ``e_y_i``,
             ``e_q_i``, ``delta_x_i``, ``v_i``, ``omega_i``, ``wheel_right_i``,
-            ``saturated_i`` …); robots numbered from 1.
+            ``saturated_i`` …), and with the safety filter on ``filter_change_i``,
+            ``filter_barrier_i``, ``filter_active_i``, ``filter_stalled_i`` and
+            ``filter_infeasible``; robots numbered from 1.
         """
         return timeseries_frame(self, run)
 
@@ -147,7 +193,8 @@ class SimulationResult:
         return figures(self, run=run, kinds=kinds)
 
 
-def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m) -> SimulationResult:
+def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m,
+            sf=None) -> SimulationResult:
     B, T = len(batch.scenarios), batch.n_steps
     duration = (T - 1) * batch.dt
     mets = tuple(M.finalize(st.acc[b], batch.dt, duration) for b in range(B))
@@ -155,7 +202,8 @@ def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m) -> Simulati
     if not record:
         return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
     diag = D.map(lambda a: a.reshape(B, T, *a.shape[1:]))
-    return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets)
+    safe = None if sf is None else SafetyRecord.from_outputs(sf.record)
+    return SimulationResult(batch.scenarios, batch.seeds, t, rec_p, rec_m, diag, mets, safe)
 
 
 def merge_results(parts: Sequence[SimulationResult],
@@ -187,7 +235,10 @@ def merge_results(parts: Sequence[SimulationResult],
         tuple(parts[p].scenarios[j] for p, j in order),
         np.array([parts[p].seeds[j] for p, j in order], dtype=np.int64), parts[0].t,
         pick(lambda r: r.poses) if rec else None, pick(lambda r: r.measured) if rec else None,
-        diag, tuple(parts[p].metrics[j] for p, j in order))
+        diag, tuple(parts[p].metrics[j] for p, j in order),
+        SafetyRecord(*(pick(lambda r, f=f: getattr(r.safety, f))
+                       for f in ("change", "barrier", "active", "infeasible", "stalled")))
+        if rec and all(p.safety is not None for p in parts) else None)
 
 
 def check_run(result: SimulationResult, run: int, needs: str | None = None) -> None:
@@ -263,4 +314,9 @@ def timeseries_frame(result: SimulationResult, run: int = 0) -> pd.DataFrame:
     for field in ("q_d", "omega_d", "e_q", "v_raw", "omega_raw", "v", "omega", "saturated",
                   "ref_clamped"):
         cols |= _robot_cols(field, getattr(D, field)[run], ())
+    S = result.safety
+    if S is not None and result.scenarios[run].safety.enabled:
+        for field in ("change", "barrier", "active", "stalled"):
+            cols |= _robot_cols(f"filter_{field}", getattr(S, field)[run], ())
+        cols["filter_infeasible"] = S.infeasible[run]
     return pd.DataFrame(cols)

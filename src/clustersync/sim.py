@@ -19,17 +19,19 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
 
 from . import engine as E
-from .batch import check_memory, compile_batch, new_state
+from .batch import check_memory, compile_batch, new_state, safety_inputs
 from .controllers import (
     make_workspace,
 )
 from .errors import RangeError
 from .results import SimulationResult, _result, merge_results
+from .safety import make_filter_workspace
 from .scenario import Scenario
 
 
@@ -57,12 +59,14 @@ def simulate_stepwise(scenarios: Scenario | Sequence[Scenario],
     rec_p, rec_m = np.zeros((B, T, batch.n, 3)), np.zeros((B, T, batch.n, 3))
     sig = np.empty(6)
     ws = make_workspace(batch.n)
+    sf = safety_inputs(batch, True)
+    fws = make_filter_workspace(batch.n, batch.obstacles.shape[1])
     args = (batch.n_sub, batch.coeffs, batch.params, batch.plant, batch.sensing, batch.dists,
-            batch.delay, batch.keys, st, D, True, rec_p, rec_m, sig, ws)
+            batch.delay, batch.keys, st, D, True, rec_p, rec_m, sig, ws, sf, fws)
     for b in range(B):
         for k in range(T):
             E.run_steps(b, b + 1, k, k + 1, T, batch.dt, *args)
-    return _result(batch, st, D, True, rec_p, rec_m)
+    return _result(batch, st, D, True, rec_p, rec_m, sf)
 
 
 #: The plants :func:`simulate` drives: scenario ``plant`` name → driver, a function or a
@@ -180,6 +184,7 @@ def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | Non
     st, D = new_state(batch, B * T if record else B)
     rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))
     rec_m = np.zeros_like(rec_p)
+    sf = safety_inputs(batch, record)
     par = B >= 64 if parallel is None else parallel
     advance = E.advance_parallel if par else E.advance_serial
     show = B * T > 200_000 if progress is None else progress
@@ -193,12 +198,12 @@ def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | Non
         k1 = min(T, k0 + int(chunk_steps))
         advance(k0, k1, T, batch.dt, batch.n_sub, batch.coeffs, batch.params, batch.plant,
                 batch.sensing, batch.dists, batch.delay, batch.keys, st, D, record, rec_p,
-                rec_m)
+                rec_m, sf)
         if bar is not None:
             bar.update(B * (k1 - k0))
     if bar is not None:
         bar.close()
-    return _result(batch, st, D, record, rec_p, rec_m)
+    return _result(batch, st, D, record, rec_p, rec_m, sf)
 
 
 def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
@@ -243,3 +248,67 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
         simulate(with_duration(s, MIN_STEPS * s.controller.dt), record=True, progress=False,
                  parallel=parallel)
     return compiled
+
+
+@dataclass(frozen=True)
+class SafetyCost:
+    """What safety costs one run's formation: the same scenario with and without it.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario name.
+    shape_iae_safe, shape_iae_unsafe : float
+        Shape IAE with the scenario's safety settings, and with the filter and the cluster
+        policy off.
+    tracking_iae_safe, tracking_iae_unsafe : float
+        The same for the tracking error (m·s).
+    collisions_safe, collisions_unsafe : float
+        Body overlaps that began, with and without safety.
+    """
+
+    scenario: str
+    shape_iae_safe: float
+    shape_iae_unsafe: float
+    tracking_iae_safe: float
+    tracking_iae_unsafe: float
+    collisions_safe: float
+    collisions_unsafe: float
+
+    @property
+    def shape_ratio(self) -> float:
+        """Shape IAE with safety over without (> 1: safety costs formation accuracy)."""
+        return self.shape_iae_safe / self.shape_iae_unsafe if self.shape_iae_unsafe else \
+            float("nan")
+
+
+def safety_cost(scenarios: Scenario | Sequence[Scenario], *,
+                safe: SimulationResult | None = None) -> list[SafetyCost]:
+    """The formation-error cost of safety: each scenario as given and with ``[safety]`` off
+    (filter and cluster policy), same seeds, same plant.
+
+    Parameters
+    ----------
+    scenarios : Scenario or sequence of Scenario
+        Runs, usually with the filter on.
+    safe : SimulationResult, optional
+        Their result if already simulated (then only the unsafe twins run).
+
+    Returns
+    -------
+    list of SafetyCost
+    """
+    from dataclasses import replace
+
+    scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    if safe is None:
+        safe = simulate(scen, record=False, progress=False)
+    elif safe.n_runs != len(scen):
+        raise RangeError(f"safe: expected a result of {len(scen)} runs, got {safe.n_runs}")
+    off = [replace(s, safety=replace(s.safety, enabled=False,
+                                     cluster=replace(s.safety.cluster, enabled=False)))
+           for s in scen]
+    unsafe = simulate(off, seeds=[int(x) for x in safe.seeds], record=False, progress=False)
+    return [SafetyCost(s.name, a.shape_iae, b.shape_iae, a.tracking_iae, b.tracking_iae,
+                       a.collisions, b.collisions)
+            for s, a, b in zip(scen, safe.metrics, unsafe.metrics, strict=True)]

@@ -18,6 +18,7 @@ from ..controllers import make_workspace
 from ..errors import RangeError
 from ..metrics import note_applied_wheels
 from ..results import SimulationResult
+from ..safety import make_filter_workspace
 from ..scenario import (
     Scenario,
 )
@@ -123,7 +124,7 @@ def _busy(dists: np.ndarray, t0: float, t1: float) -> bool:
     return bool(np.any(lasting & overlap))
 
 
-def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> ContactStats:
+def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar, sf) -> ContactStats:
     """Advance run b of a physics batch from t = 0 to the end.
 
     The control side is the engine's: :func:`clustersync.engine.sense_and_control` each
@@ -157,6 +158,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> Cont
              np.minimum(1.0, (np.arange(n_sub) + 1.0) * h / ramp))
     sig = np.empty(6)
     ws = make_workspace(n)
+    fws = make_filter_workspace(n, batch.obstacles.shape[1])
     coeffs, params, sensing, key = (batch.coeffs[b], batch.params, batch.sensing[b],
                                     batch.keys[b])
     for k in range(T):
@@ -166,7 +168,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar=None) -> Cont
                 world.displace(int(row[1]), row[4], row[5], row[6])
         st.poses[b] = world.poses()
         E.sense_and_control(b, k, T, dt, n_sub, coeffs, params, sensing, key, st, D, record,
-                            rec_p, rec_m, sig, ws)
+                            rec_p, rec_m, sig, ws, sf, fws)
         if bar is not None:
             bar.update(1)
         if k == T - 1:
@@ -261,7 +263,7 @@ def simulate_physics(scenarios: Scenario | Sequence[Scenario],
     RangeError
         See :func:`clustersync.batch.compile_batch` and :func:`check_model`.
     """
-    from ..batch import new_state
+    from ..batch import new_state, safety_inputs
     from ..results import _result
 
     scen = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
@@ -271,6 +273,7 @@ def simulate_physics(scenarios: Scenario | Sequence[Scenario],
     st, D = new_state(batch, B * T if record else B)
     rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))
     rec_m = np.zeros_like(rec_p)
+    sf = safety_inputs(batch, record)
     show = B * T > 20_000 if progress is None else progress
     bar = None
     if show:
@@ -280,11 +283,11 @@ def simulate_physics(scenarios: Scenario | Sequence[Scenario],
     contacts = []
     try:
         for b in range(B):
-            contacts.append(_run_one(batch, b, st, D, record, rec_p, rec_m, bar))
+            contacts.append(_run_one(batch, b, st, D, record, rec_p, rec_m, bar, sf))
     finally:
         if bar is not None:
             bar.close()
-    res = _result(batch, st, D, record, rec_p, rec_m)
+    res = _result(batch, st, D, record, rec_p, rec_m, sf)
     return PhysicsResult(**{f.name: getattr(res, f.name) for f in fields(res)},
                          contacts=tuple(contacts))
 

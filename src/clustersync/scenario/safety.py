@@ -367,7 +367,8 @@ class SafetySpec(_Spec):
         Body radius r (m), in (0, 1]; None = the robot model's
         (:attr:`clustersync.robots.RobotParams.robot_radius`: burger 0.105, waffle_pi 0.220).
     cluster : ClusterPolicySpec
-        ``[safety.cluster]``.
+        ``[safety.cluster]``; its policy needs ``enabled`` (the filter keeps the shrunk
+        formation's robots apart).
 
     Raises
     ------
@@ -384,6 +385,13 @@ class SafetySpec(_Spec):
         None, _optional(partial(_number, rng=_Range(0.0, 1.0, lo_open=True))))
     cluster: ClusterPolicySpec = field(default_factory=ClusterPolicySpec,
                                        metadata=_table(ClusterPolicySpec))
+
+    def _check(self) -> None:
+        if self.cluster.enabled and not self.enabled:
+            raise ScenarioError("the cluster policy shrinks the formation below the 0.3 m "
+                                "spacing a formation keeps without the filter: it needs "
+                                "the robot-level filter, [safety] enabled = true",
+                                "cluster.enabled")
 
     def radius_for(self, robot: RobotParams) -> float:
         """The body radius the filter and the start checks use.

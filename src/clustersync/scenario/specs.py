@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 
 from ..angles import wrap_angle
+from ..avoidance import ClearancePlan, plan_clearance
 from ..conditioning import pair_distances
 from ..controllers import MODES, ControllerConfig
 from ..defaults import DEFAULTS as _D
-from ..errors import ChiralityError, SingularFormationError
+from ..errors import ChiralityError, ClusterSyncError, SingularFormationError
 from ..formations import MIN_DISTANCE
 from ..gains import (
     CLUSTER_GAIN_MAX,
@@ -888,8 +889,38 @@ class Scenario(_Spec):
             n > 3 or dfn == "frame")
         base = self.trajectory.build(n, dfn if shape_given else None)
         traj = self.formation.build(base, n, shape_given, allow_close=self.safety.enabled)
+        plan = self._plan(traj)
+        if plan is not None:
+            traj = plan.trajectory
+        object.__setattr__(self, "_plan_cache", plan)
         object.__setattr__(self, "_trajectory", traj)  # frozen, so the cache never goes stale
         return traj
+
+    def _plan(self, traj):
+        pol = self.safety.cluster
+        if not (self.safety.enabled and pol.enabled and self.obstacles):
+            return None
+        r = self.robot_radius
+        sp = self.safety
+        try:
+            return plan_clearance(
+                traj, self.obstacle_table(), clearance=r + sp.lookahead + sp.margin,
+                kappa_min=pol.kappa_min, horizon=pol.horizon, rotate=pol.rotate,
+                duration=self.duration, min_distance=2.0 * r + sp.margin)
+        except ClusterSyncError as exc:
+            raise ScenarioError(f"the cluster policy cannot plan this trajectory: {exc}",
+                                "safety.cluster") from None
+
+    def clearance_plan(self) -> ClearancePlan | None:
+        """The cluster-level policy's plan (κ(t), ψ(t), the events), when
+        ``[safety.cluster]`` is on and there are obstacles; else None.
+
+        Returns
+        -------
+        clustersync.avoidance.ClearancePlan or None
+        """
+        self.trajectory_object()
+        return self.__dict__.get("_plan_cache")
 
     @property
     def robot_radius(self) -> float:

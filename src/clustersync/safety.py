@@ -1,0 +1,485 @@
+"""The robot-level safety filter: a control-barrier-function QP between the formation
+controller and the plant (spec ``safety-filter.md`` §1).
+
+Each robot is steered through its *point ahead* z_i = p_i + ℓ (cos q_i, sin q_i), whose
+velocity ż_i = M(q_i) u_i, M(q) = [[cos q, −ℓ sin q], [sin q, ℓ cos q]], is linear in the
+command u_i = (v_i, ω_i) and invertible for ℓ > 0. One QP per control step, centralized
+over the team (2n variables):
+
+    min Σ_i ‖ż_i − ż_i^nom‖²   subject to
+
+* **pairs** i < j: h_ij = ‖z_i − z_j‖² − D², D = 2 r + 2ℓ + margin, and
+  ḣ_ij = 2 (z_i − z_j)ᵀ(ż_i − ż_j) ≥ −γ h_ij;
+* **circles** (centre o, velocity ȯ, radius r_o): h_io = ‖z_i − o‖² − (r_o + r + ℓ + margin)²
+  and 2 (z_i − o)ᵀ(ż_i − ȯ) ≥ −γ h_io;
+* **walls** (line point p₀, unit normal n into the free side):
+  h_iw = nᵀ(z_i − p₀) − (r + ℓ + margin) and nᵀż_i ≥ −γ h_iw;
+* **limits**, linear in u_i and so in ż_i through M⁻¹: |v_i ± ω_i b/2| ≤ r_w ω_wheel,max,
+  |v_i| ≤ v_max, |ω_i| ≤ ω_max. Inside the QP, not after it: a clip after the filter can
+  break the guarantee, so the saturation stage that follows finds nothing to change.
+
+Each row is divided by the length of its gradient (2‖z_i − z_j‖, 2‖z_i − o‖), so the QP's
+constraint normals are unit vectors and its multipliers comparable. The QP is
+:func:`clustersync.qp.project_kernel` (a dual active-set solver).
+
+**Infeasible** (no ż meets every constraint, the solver fails, or a barrier has no
+gradient because two points ahead coincide or one sits on a circle's centre): every robot
+gets the zero command and the step is flagged. **Stall**: a robot whose nominal point-ahead speed is
+above ``STALL_NOMINAL`` while its filtered velocity makes less than ``STALL_FILTERED`` of
+progress along the nominal direction accumulates stall time; at ``stall_time`` the step is
+flagged stalled. **Deadlock policy** (ours): once a
+robot has stalled for a quarter of ``stall_time``, its nominal ż is turned by
+``NUDGE_ANGLE`` (clockwise: "keep right") before the QP, which breaks the symmetric
+standstills of head-on and diagonal-swap encounters; the guarantee is untouched, as the QP
+still filters the nudged command.
+
+Why these distances keep bodies apart: ‖p_i − p_j‖ ≥ ‖z_i − z_j‖ − 2ℓ ≥ 2r + margin, and a
+robot's centre stays r + margin from a circle's rim or a wall.
+
+Layer: core math (it imports the QP, the obstacle table and the angles only). The engine
+calls :func:`filter_kernel` as the stage between the control step and the saturation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from . import obstacles as O
+from ._jit import kernel
+from ._validate import as_float_array, require_finite
+from .errors import RangeError, ShapeError
+from .qp import QP_INFEASIBLE, QP_OK, make_qp_workspace, project_kernel
+from .robots import BURGER, RobotParams
+
+# safety parameter columns (kernel storage, one row per run)
+SF_ENABLED, SF_ELL, SF_MARGIN, SF_GAMMA, SF_RADIUS, SF_STALL_TIME = range(6)
+SAFETY_COLS = 6
+# per-robot filter outputs of a step (kernel storage)
+F_CHANGE, F_BARRIER, F_ACTIVE, F_INFEASIBLE, F_STALLED = range(5)
+F_COLS = 5
+
+#: Nominal point-ahead speed (m/s) above which a standing robot counts as stalled.
+STALL_NOMINAL = 0.02
+#: Progress (m/s) along the nominal direction below which the robot counts as standing.
+STALL_FILTERED = 0.005
+#: Turn (rad, clockwise) of a stalled robot's nominal ż: the deadlock policy.
+NUDGE_ANGLE = math.pi / 4
+#: Limits inside the QP are shrunk by this factor, so the saturation stage that follows the
+#: filter finds the command within its limits despite rounding.
+LIMIT_SHRINK = 1.0 - 1e-9
+#: Rows per robot for its limits: wheels (4), |v| (2), |ω| (2).
+LIMIT_ROWS = 8
+
+
+class FilterWorkspace(NamedTuple):
+    """Scratch arrays of :func:`filter_kernel` (kernel storage; :func:`make_filter_workspace`)."""
+
+    A: np.ndarray
+    b: np.ndarray
+    rows: np.ndarray
+    slack: np.ndarray
+    x0: np.ndarray
+    x: np.ndarray
+    lam: np.ndarray
+    z: np.ndarray
+    qp: tuple
+
+
+def max_rows(n: int, obstacle_rows: int) -> int:
+    """Most QP constraints of one step: pairs, every robot against every obstacle row, and
+    the limits.
+
+    Parameters
+    ----------
+    n : int
+        Robots.
+    obstacle_rows : int
+        Rows of the obstacle table.
+
+    Returns
+    -------
+    int
+    """
+    return n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
+
+
+@kernel
+def make_filter_workspace(n, obstacle_rows):
+    """Allocate the scratch of :func:`filter_kernel` for ``n`` robots and a table of
+    ``obstacle_rows`` rows (kernel)."""
+    m = n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
+    nv = 2 * n
+    return FilterWorkspace(np.zeros((m, nv)), np.zeros(m), np.full((m, 2), -1, np.int64),
+                           np.zeros(m), np.zeros(nv), np.zeros(nv), np.zeros(m),
+                           np.zeros((n, 4)), make_qp_workspace(nv, m))
+
+
+@kernel(inline="always")
+def _limit_row(ws, r, i, cx, cy, bound):
+    """Row r: (cx, cy)·ż_i ≤ bound (a limit of robot i)."""
+    ws.A[r, 2 * i] = cx
+    ws.A[r, 2 * i + 1] = cy
+    ws.b[r] = bound
+    ws.rows[r, 0] = i
+    ws.rows[r, 1] = -1
+    ws.slack[r] = math.inf
+
+
+@kernel(inline="always")
+def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, sep, stall, dt,
+                  out, ws):
+    """Filter one step's commands of one run in place (kernel).
+
+    Parameters
+    ----------
+    poses : ndarray, shape (n, 3)
+        Poses the controller saw (m, m, rad, CCW from +x).
+    cmd : ndarray, shape (n, 2)
+        Nominal commands (v m/s, ω rad/s) in, filtered commands out.
+    t : float
+        Time of the step (s): where the obstacles are.
+    table : ndarray, shape (R, OB_COLS)
+        Obstacle rows (:mod:`clustersync.obstacles`).
+    params : ndarray, shape (SAFETY_COLS,)
+        Enabled flag, ℓ (m), margin (m), γ (1/s), robot radius (m), stall time (s).
+    v_max, w_max, wheel_max : float
+        Limits |v| (m/s), |ω| (rad/s) and wheel speed (rad/s; inf for none).
+    r_w, sep : float
+        Wheel radius and separation (m).
+    stall : ndarray, shape (n,)
+        Each robot's stall clock (s), advanced here.
+    dt : float
+        Control period (s).
+    out : ndarray, shape (n, F_COLS)
+        Receives per robot ‖ż − ż_nom‖ (m/s), the smallest barrier slack (m; inf without
+        constraints), the active constraints, the infeasible flag and the stalled flag.
+    ws : FilterWorkspace
+        Scratch (:func:`make_filter_workspace`).
+
+    Returns
+    -------
+    int
+        The QP's status (:data:`clustersync.qp.QP_OK` when solved).
+    """
+    n = poses.shape[0]
+    ell, margin, gamma, radius = params[SF_ELL], params[SF_MARGIN], params[SF_GAMMA], \
+        params[SF_RADIUS]
+    nudge_after = 0.25 * params[SF_STALL_TIME]
+    cn, sn = math.cos(NUDGE_ANGLE), math.sin(NUDGE_ANGLE)
+    for i in range(n):
+        q = poses[i, 2]
+        c, s = math.cos(q), math.sin(q)
+        ws.z[i, 0] = poses[i, 0] + ell * c
+        ws.z[i, 1] = poses[i, 1] + ell * s
+        ws.z[i, 2] = c
+        ws.z[i, 3] = s
+        v, w = cmd[i, 0], cmd[i, 1]
+        zx = c * v - ell * s * w
+        zy = s * v + ell * c * w
+        out[i, F_CHANGE] = 0.0
+        out[i, F_BARRIER] = math.inf
+        out[i, F_ACTIVE] = 0.0
+        out[i, F_INFEASIBLE] = 0.0
+        if stall[i] >= nudge_after:  # deadlock policy: keep right
+            zx, zy = cn * zx + sn * zy, -sn * zx + cn * zy
+        ws.x0[2 * i] = zx
+        ws.x0[2 * i + 1] = zy
+    m = 0
+    degenerate = False  # two points ahead coincide, or one sits on a circle's centre
+    D = 2.0 * radius + 2.0 * ell + margin
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = ws.z[i, 0] - ws.z[j, 0]
+            dy = ws.z[i, 1] - ws.z[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            degenerate = degenerate or not d > 1e-12
+            h = d * d - D * D
+            for k in range(2 * n):
+                ws.A[m, k] = 0.0
+            ux, uy = dx / d, dy / d  # rows scaled by 1 / (2d): unit normals
+            ws.A[m, 2 * i] = -ux
+            ws.A[m, 2 * i + 1] = -uy
+            ws.A[m, 2 * j] = ux
+            ws.A[m, 2 * j + 1] = uy
+            ws.b[m] = gamma * h / (2.0 * d)
+            ws.rows[m, 0] = i
+            ws.rows[m, 1] = j
+            ws.slack[m] = d - D
+            m += 1
+    reach = radius + ell + margin
+    for r in range(table.shape[0]):
+        kind, ox, oy, ovx, ovy, orad = O.row_state(table[r], t)
+        if kind == O.OB_NONE:
+            continue
+        for i in range(n):
+            for k in range(2 * n):
+                ws.A[m, k] = 0.0
+            if kind == O.OB_CIRCLE:
+                dx = ws.z[i, 0] - ox
+                dy = ws.z[i, 1] - oy
+                d = math.sqrt(dx * dx + dy * dy)
+                degenerate = degenerate or not d > 1e-12
+                R = orad + reach
+                ux, uy = dx / d, dy / d
+                ws.A[m, 2 * i] = -ux
+                ws.A[m, 2 * i + 1] = -uy
+                ws.b[m] = gamma * (d * d - R * R) / (2.0 * d) - (ux * ovx + uy * ovy)
+                ws.slack[m] = d - R
+            else:  # a wall: n·ż ≥ −γ h, h = n·(z − p0) − reach
+                h = ovx * (ws.z[i, 0] - ox) + ovy * (ws.z[i, 1] - oy) - reach
+                ws.A[m, 2 * i] = -ovx
+                ws.A[m, 2 * i + 1] = -ovy
+                ws.b[m] = gamma * h
+                ws.slack[m] = h
+            ws.rows[m, 0] = i
+            ws.rows[m, 1] = -1
+            m += 1
+    W = r_w * wheel_max * LIMIT_SHRINK
+    vm = v_max * LIMIT_SHRINK
+    wm = w_max * LIMIT_SHRINK
+    hb = 0.5 * sep
+    for i in range(n):
+        c, s = ws.z[i, 2], ws.z[i, 3]
+        # v = c żx + s ży and ω = (−s żx + c ży) / ℓ
+        for k in range(LIMIT_ROWS):
+            for kk in range(2 * n):
+                ws.A[m + k, kk] = 0.0
+        vx, vy = c, s
+        wx, wy = -s / ell, c / ell
+        _limit_row(ws, m, i, vx + hb * wx, vy + hb * wy, W)
+        _limit_row(ws, m + 1, i, -vx - hb * wx, -vy - hb * wy, W)
+        _limit_row(ws, m + 2, i, vx - hb * wx, vy - hb * wy, W)
+        _limit_row(ws, m + 3, i, -vx + hb * wx, -vy + hb * wy, W)
+        _limit_row(ws, m + 4, i, vx, vy, vm)
+        _limit_row(ws, m + 5, i, -vx, -vy, vm)
+        _limit_row(ws, m + 6, i, wx, wy, wm)
+        _limit_row(ws, m + 7, i, -wx, -wy, wm)
+        m += LIMIT_ROWS
+    # drop the rows of infinite limits (no wheel limit): an inf bound never binds
+    keep = 0
+    for r in range(m):
+        if ws.b[r] < math.inf:
+            if keep != r:
+                for k in range(2 * n):
+                    ws.A[keep, k] = ws.A[r, k]
+                ws.b[keep] = ws.b[r]
+                ws.rows[keep, 0] = ws.rows[r, 0]
+                ws.rows[keep, 1] = ws.rows[r, 1]
+                ws.slack[keep] = ws.slack[r]
+            keep += 1
+    m = keep
+    if degenerate:  # no barrier gradient: the bodies overlap already; stop
+        status, n_active = QP_INFEASIBLE, 0
+    else:
+        status, n_active, _ = project_kernel(ws.x0, ws.A, ws.b, m, ws.x, ws.lam, ws.qp)
+    solved = status == QP_OK
+    # nothing binds and no nudge: the nominal command passes bit for bit (the ż round trip
+    # would change it by an ulp)
+    untouched = solved and n_active == 0
+    for r in range(m):
+        i, j = ws.rows[r, 0], ws.rows[r, 1]
+        sl = ws.slack[r]
+        if sl < out[i, F_BARRIER]:
+            out[i, F_BARRIER] = sl
+        if j >= 0 and sl < out[j, F_BARRIER]:
+            out[j, F_BARRIER] = sl
+        if solved and ws.lam[r] > 0.0:
+            out[i, F_ACTIVE] += 1.0
+            if j >= 0:
+                out[j, F_ACTIVE] += 1.0
+    for i in range(n):
+        c, s = ws.z[i, 2], ws.z[i, 3]
+        zx = ws.x[2 * i] if solved else 0.0
+        zy = ws.x[2 * i + 1] if solved else 0.0
+        v0, w0 = cmd[i, 0], cmd[i, 1]
+        nx = c * v0 - ell * s * w0
+        ny = s * v0 + ell * c * w0
+        out[i, F_CHANGE] = math.sqrt((zx - nx) ** 2 + (zy - ny) ** 2)
+        out[i, F_INFEASIBLE] = 0.0 if solved else 1.0
+        # no progress along the nominal direction (a nudge sideways is no progress)
+        speed = math.sqrt(nx * nx + ny * ny)
+        if speed > STALL_NOMINAL and (zx * nx + zy * ny) / speed < STALL_FILTERED:
+            stall[i] += dt
+        else:
+            stall[i] = 0.0
+        out[i, F_STALLED] = 1.0 if stall[i] >= params[SF_STALL_TIME] else 0.0
+        if not (untouched and ws.x[2 * i] == nx and ws.x[2 * i + 1] == ny):
+            cmd[i, 0] = c * zx + s * zy
+            cmd[i, 1] = (-s * zx + c * zy) / ell
+    return status
+
+
+@kernel
+def _filter_batch(poses, cmd, t, table, params, limits, stall, dt, out, status):
+    n = poses.shape[1]
+    ws = make_filter_workspace(n, table.shape[1])
+    for b in range(poses.shape[0]):
+        status[b] = filter_kernel(poses[b], cmd[b], t[b], table[b], params[b], limits[b, 0],
+                                  limits[b, 1], limits[b, 2], limits[b, 3], limits[b, 4],
+                                  stall[b], dt, out[b], ws)
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """One filtered step for a batch of runs (leading axes).
+
+    Attributes
+    ----------
+    commands : ndarray, shape (..., n, 2)
+        Filtered commands (v m/s, ω rad/s); zero where infeasible.
+    change : ndarray, shape (..., n)
+        ‖ż_i − ż_i^nom‖ of each robot's point ahead (m/s).
+    barrier : ndarray, shape (..., n)
+        Each robot's smallest barrier slack (m): point-ahead distance minus the safe
+        distance, to the other robots and the obstacles (inf without any).
+    active : ndarray of int, shape (..., n)
+        Active constraints involving each robot.
+    infeasible : ndarray of bool, shape (...)
+        True where no command met every constraint (the robots get zero).
+    stalled : ndarray of bool, shape (..., n)
+        Robots whose stall clock reached the stall time (only with a ``stall`` clock).
+    """
+
+    commands: np.ndarray
+    change: np.ndarray
+    barrier: np.ndarray
+    active: np.ndarray
+    infeasible: np.ndarray
+    stalled: np.ndarray
+
+
+def safety_params(*, lookahead: float = 0.05, margin: float = 0.05, gamma: float = 2.0,
+                  radius: float = BURGER.robot_radius, stall_time: float = 2.0) -> np.ndarray:
+    """Pack the filter's parameters for the kernels (one row).
+
+    Parameters
+    ----------
+    lookahead : float
+        ℓ (m), in (0.005, 0.3].
+    margin : float
+        Extra distance (m), in [0, 0.5].
+    gamma : float
+        Barrier rate γ (1/s), in (0, 100].
+    radius : float
+        Robot radius (m), in (0, 1].
+    stall_time : float
+        Standstill time (s) that counts as a stall, in (0, 60].
+
+    Returns
+    -------
+    ndarray, shape (SAFETY_COLS,)
+
+    Raises
+    ------
+    RangeError
+        A value outside its range.
+    """
+    def within(x, name, lo, hi, lo_open=True):
+        x = float(x)
+        if not (lo < x <= hi if lo_open else lo <= x <= hi):
+            raise RangeError(f"{name}: expected a value in {'(' if lo_open else '['}{lo}, "
+                             f"{hi}], got {x!r}")
+        return x
+
+    p = np.zeros(SAFETY_COLS)
+    p[SF_ENABLED] = 1.0
+    p[SF_ELL] = within(lookahead, "lookahead", 0.005, 0.3)
+    p[SF_MARGIN] = within(margin, "margin", 0.0, 0.5, lo_open=False)
+    p[SF_GAMMA] = within(gamma, "gamma", 0.0, 100.0)
+    p[SF_RADIUS] = within(radius, "radius", 0.0, 1.0)
+    p[SF_STALL_TIME] = within(stall_time, "stall_time", 0.0, 60.0)
+    return p
+
+
+def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float = 0.0, *,
+                  robot: RobotParams = BURGER, lookahead: float = 0.05, margin: float = 0.05,
+                  gamma: float = 2.0, radius: float | None = None,
+                  stall: np.ndarray | None = None, dt: float = 0.0,
+                  stall_time: float = 2.0) -> FilterResult:
+    """Filter one control step's commands so no two robots, and no robot and obstacle, come
+    closer than the safe distance (the QP of the module notes).
+
+    Parameters
+    ----------
+    poses : array_like, shape (..., n, 3)
+        Robot poses (m, m, rad, CCW from +x); leading axes are a batch.
+    commands : array_like, shape (..., n, 2)
+        Nominal commands (v m/s, ω rad/s).
+    obstacles : ndarray, shape (R, OB_COLS), optional
+        Obstacle table (:mod:`clustersync.obstacles`); none by default.
+    t : float
+        Time (s) at which the obstacles are taken.
+    robot : RobotParams
+        Limits and wheel geometry (default TurtleBot3 Burger).
+    lookahead, margin, gamma : float
+        ℓ (m), margin (m) and γ (1/s), as :func:`safety_params`.
+    radius : float, optional
+        Robot radius (m); default ``robot.robot_radius``.
+    stall : ndarray, shape (..., n), optional
+        Each robot's stall clock (s), advanced in place by ``dt`` while it stands against
+        its nominal command (and reset otherwise): the caller's state between steps, as
+        the engine keeps it; the deadlock policy turns a stalled robot's nominal command.
+        Default: no clock (every step judged alone).
+    dt : float
+        Time (s) since the previous call, for the stall clock.
+    stall_time : float
+        Standstill (s) that counts as a stall, in (0, 60].
+
+    Returns
+    -------
+    FilterResult
+
+    Raises
+    ------
+    ShapeError
+        Shapes that do not agree.
+    RangeError
+        A parameter outside its range, or non-finite poses or commands.
+    """
+    P = as_float_array(poses, "poses")
+    U = as_float_array(commands, "commands")
+    if P.ndim < 2 or P.shape[-1] != 3:
+        raise ShapeError(f"poses: expected shape (..., n, 3), got {P.shape}")
+    if U.shape != (*P.shape[:-1], 2):
+        raise ShapeError(f"commands: expected shape {(*P.shape[:-1], 2)}, got {U.shape}")
+    require_finite(P, "poses")
+    require_finite(U, "commands")
+    tab = np.zeros((0, O.OB_COLS)) if obstacles is None else np.asarray(obstacles, float)
+    if tab.ndim != 2 or tab.shape[1] != O.OB_COLS:
+        raise ShapeError(f"obstacles: expected shape (R, {O.OB_COLS}), got {tab.shape}")
+    if not math.isfinite(float(t)):
+        raise RangeError(f"t: expected a finite time (s), got {t!r}")
+    batch, n = P.shape[:-2], P.shape[-2]
+    B = int(np.prod(batch, dtype=np.int64))
+    params = safety_params(lookahead=lookahead, margin=margin, gamma=gamma,
+                           radius=robot.robot_radius if radius is None else radius,
+                           stall_time=stall_time)
+    if stall is None:
+        clock = np.zeros((B, n))
+    else:
+        if not isinstance(stall, np.ndarray) or stall.shape != (*batch, n) or \
+                stall.dtype != np.float64:
+            raise ShapeError(f"stall: expected a float64 array of shape {(*batch, n)}, got "
+                             f"{getattr(stall, 'shape', type(stall))}")
+        clock = np.ascontiguousarray(stall.reshape(B, n))
+    if not (math.isfinite(dt) and dt >= 0):
+        raise RangeError(f"dt: expected a time >= 0 (s), got {dt!r}")
+    limits = np.array([robot.v_max, robot.omega_max, robot.wheel_speed_max,
+                       robot.wheel_radius, robot.wheel_separation])
+    cmd = np.ascontiguousarray(U.reshape(B, n, 2)).copy()
+    out = np.zeros((B, n, F_COLS))
+    status = np.zeros(B, np.int64)
+    _filter_batch(np.ascontiguousarray(P.reshape(B, n, 3)), cmd, np.full(B, float(t)),
+                  np.broadcast_to(tab, (B, *tab.shape)).copy(), np.tile(params, (B, 1)),
+                  np.tile(limits, (B, 1)), clock, float(dt), out, status)
+    if stall is not None:
+        stall[...] = clock.reshape(stall.shape)
+    return FilterResult(cmd.reshape(U.shape), out[..., F_CHANGE].reshape((*batch, n)),
+                        out[..., F_BARRIER].reshape((*batch, n)),
+                        out[..., F_ACTIVE].astype(np.int64).reshape((*batch, n)),
+                        (status != QP_OK).reshape(batch),
+                        (out[..., F_STALLED] > 0.5).reshape((*batch, n)))
