@@ -545,9 +545,10 @@ def project(x0, A, b, *, tol: float = QP_TOL, max_iter: int | None = None) -> QP
     else:
         raise RangeError(f"max_iter: expected an integer in [1, 1e9] or None, got {max_iter!r}")
     nb = math.prod(batch)
-    xs = np.ascontiguousarray(np.broadcast_to(x0, (*batch, nv)).reshape(nb, nv))
-    As = np.ascontiguousarray(np.broadcast_to(A, (*batch, m, nv)).reshape(nb, m, nv))
-    bs = np.ascontiguousarray(np.broadcast_to(b, (*batch, m)).reshape(nb, m))
+    # C-contiguous and writable (one kernel signature: numba types read-only arrays apart)
+    xs = np.require(np.broadcast_to(x0, (*batch, nv)).reshape(nb, nv), None, "CW")
+    As = np.require(np.broadcast_to(A, (*batch, m, nv)).reshape(nb, m, nv), None, "CW")
+    bs = np.require(np.broadcast_to(b, (*batch, m)).reshape(nb, m), None, "CW")
     x = np.empty((nb, nv))
     lam = np.empty((nb, m))
     active = np.empty((nb, m), np.bool_)
