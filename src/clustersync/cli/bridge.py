@@ -132,7 +132,9 @@ def cmd_bridge(args) -> int:
             f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in summary.items()
             if k in ("periods", "latency_median_ms", "latency_p99_ms", "latency_max_ms",
                      "missed_periods", "rejected_nonfinite", "rejected_jump",
-                     "watchdog_stops", "singular_stops", "estop_stops")))
+                     "watchdog_stops", "singular_stops", "estop_stops")
+            or (s.safety.enabled and k in ("infeasible_stops", "stall_stops",
+                                           "filtered_commands"))))
     return 0
 
 

@@ -27,6 +27,8 @@ from the current poses while the trajectory clock keeps running):
 * **singular formation** — :func:`clustersync.conditioning.formation_conditioning` reports the
   measured formation near-singular (outside the operational limits);
 * **e-stop** — ``std_msgs/Bool`` true on ``ros.estop_topic`` stops until false arrives;
+* **safety filter** (``[safety] enabled = true``) — see *The safety filter* below: a period
+  whose filter QP is infeasible, or a robot that stalled, stops the team;
 * **shutdown** — :meth:`Bridge.shutdown` (called on SIGINT/SIGTERM and on any error)
   publishes zero commands to every robot several times and waits for the acknowledgements.
 
@@ -55,6 +57,33 @@ grows with the time spent rejecting, and a persistent 2 m offset used to be acce
 
 Control resumes, with the controller restarted at the current poses, only when no robot is
 suspect (and no other stop holds). A robot suspect at start-up refuses the start.
+
+The safety filter
+-----------------
+With ``[safety] enabled = true`` every period filters the controller's raw command through
+:func:`clustersync.safety.safety_filter` (the simulator's kernel, with the scenario's
+obstacles, the robot model, ``safety.lookahead``, ``margin``, ``gamma``, the robot radius and
+a stall clock per robot kept by the bridge, advanced by the control period) **before** the
+saturation: controller → filter → saturation, the order of
+:func:`clustersync.engine.sense_and_control`, so the commands sent are the simulator's for
+the same poses. Only static obstacles (walls, circles without velocity or path): a moving
+one refuses the bridge at construction, naming ``obstacles.N`` (the bridge has no tracker
+for it). Two stop causes, with the watchdog's semantics (zero commands to every robot from
+this period on, one event naming the robots, resume by itself with the controller restarted
+at the current poses once the cause is gone):
+
+* **infeasible** — no command meets every constraint at the measured poses (a robot deep
+  inside its safe distance, e.g. after an accepted pose glitch); it clears in the first
+  period the filter has a safe command again;
+* **stalled** — a robot's nominal command asked for motion while the filter let it make no
+  progress for ``safety.stall_time`` (a deadlock, or a robot driven into a wall); while
+  stopped, each period the controller is restarted at the current poses and filtered with a
+  fresh stall clock, and the stop clears once every stalled robot would make progress (the
+  desired trajectory moved on).
+
+The filter runs (and judges these causes) only while the controller runs, i.e. not while a
+watchdog, jump, singular or e-stop stop holds. Start-up refuses a measured start at which
+the filter has no safe command.
 
 Start-up (:meth:`Bridge.wait_for_robots`) refuses to start, with a
 :class:`~clustersync.errors.ClusterSyncError` naming the problem and the robots, unless
@@ -656,8 +685,10 @@ class Bridge:
         return (f"[{k * self.core.period_ns / _NS:8.2f} s] {err}; latency p99 "
                 f"{np.percentile(lat, 99) / 1e6:.2f} ms; rejected {c.rejected_nonfinite} "
                 f"non-finite + {c.rejected_jump} jumps; stops: watchdog {c.watchdog_stops}, "
-                f"singular {c.singular_stops}, e-stop {c.estop_stops}; missed "
-                f"{c.missed_periods}")
+                f"singular {c.singular_stops}, e-stop {c.estop_stops}"
+                + (f", infeasible {c.infeasible_stops}, stalled {c.stall_stops}"
+                   if self.core.filter_on else "")
+                + f"; missed {c.missed_periods}")
 
     def shutdown(self, repeats: int = 5, spacing: float = 0.01) -> None:
         """Publish zero commands to every robot ``repeats`` times, then wait for the acks.

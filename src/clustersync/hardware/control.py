@@ -1,10 +1,17 @@
 """The bridge's control core: the controller and every safety rule of one control period,
 with no DDS in it (:class:`ControlCore`, :class:`BridgeCounters`, :class:`StepOutput`).
 
-The rules (watchdog, e-stop, non-finite and jumped poses, singular formations, start-up
-label and limit checks) are stated in :mod:`clustersync.hardware.bridge`, whose
-:class:`~clustersync.hardware.bridge.Bridge` feeds this core from DDS and publishes what
-it returns. Keeping it free of I/O lets the tests drive it step by step.
+The rules (watchdog, e-stop, non-finite and jumped poses, singular formations, the safety
+filter's infeasible and stalled steps, start-up label and limit checks) are stated in
+:mod:`clustersync.hardware.bridge`, whose :class:`~clustersync.hardware.bridge.Bridge` feeds
+this core from DDS and publishes what it returns. Keeping it free of I/O lets the tests drive
+it step by step.
+
+With ``[safety] enabled = true`` each period runs the simulator's stages in the
+simulator's order: the controller's raw command (v, ω) → :func:`clustersync.safety.
+safety_filter` (the scenario's static obstacles, the robot model, ℓ, margin, γ, radius and
+a stall clock kept here between periods) → the saturation, as
+:func:`clustersync.engine.sense_and_control` does.
 """
 
 from __future__ import annotations
@@ -21,17 +28,50 @@ from ..errors import ChiralityError, ClusterSyncError
 from ..gains import n_position_vars
 from ..kinematics import cluster_forward, position_index
 from ..robots import saturate
+from ..safety import FilterResult, safety_filter
 from ..scenario import Scenario
+from ..scenario.safety import CircleObstacle
 from ..trajectories import ClusterTrajectory, eval_trajectory_kernel
 from .labels import MARGIN, label_assignment
 
-__all__ = ["JUMP_HOLD_S", "JUMP_STEADY_M", "BridgeCounters", "ControlCore", "StepOutput"]
+__all__ = ["JUMP_HOLD_S", "JUMP_STEADY_M", "BridgeCounters", "ControlCore", "StepOutput",
+           "check_static_obstacles"]
 
 _NS = 1_000_000_000
 #: Seconds a jumped robot's pose must be consistent (rule 2) or steady (rule 3) (s).
 JUMP_HOLD_S = 0.25
 #: Spread within which a jumped robot's new pose counts as steady (m).
 JUMP_STEADY_M = 0.05
+#: Stop causes raised by the safety filter: the controller (and the filter) keep running
+#: while only these hold, to see whether they are gone.
+FILTER_CAUSES = frozenset({"infeasible", "stalled"})
+
+
+def check_static_obstacles(s: Scenario) -> None:
+    """Refuse a scenario with a moving obstacle: the bridge only knows where the static ones
+    are.
+
+    Parameters
+    ----------
+    s : Scenario
+
+    Raises
+    ------
+    ClusterSyncError
+        ``obstacles.N`` is a circle with a non-zero ``velocity`` or a ``path`` through more
+        than one place (one line, naming it).
+    """
+    for k, ob in enumerate(s.obstacles):
+        if not isinstance(ob, CircleObstacle):
+            continue  # a wall stands still
+        moving = (ob.velocity is not None and any(ob.velocity)) or (
+            ob.path is not None and len({(x, y) for _, x, y in ob.path}) > 1)
+        if moving:
+            how = "a velocity" if ob.path is None else "a path"
+            raise ClusterSyncError(
+                f"obstacles.{k}: {ob.describe()} has {how}: moving obstacles are simulated "
+                "only: the bridge has no tracker for them; give it a fixed center (no velocity"
+                " or path) or leave it out of the scenario for the robots")
 
 
 # ---------------------------------------------------------------------------------------
@@ -52,6 +92,9 @@ class BridgeCounters:
     watchdog_stops, singular_stops, estop_stops, command_stops, jump_stops : int
         Stop episodes (rising edges) per cause: stale pose, near-singular formation, e-stop,
         non-finite command, jumped pose.
+    infeasible_stops, stall_stops : int
+        Stop episodes of the safety filter: no command met every constraint, a robot
+        stalled (``[safety] enabled``).
     confirmed_poses : int
         Jumped poses confirmed by an operator (e-stop cycle, rule 3 of the jump rule).
     periods : int
@@ -64,6 +107,8 @@ class BridgeCounters:
     saturated_commands : int
         Robot commands that saturation changed (the controller's own saturation, or the
         bridge's final one): commands sent at the robot's limits.
+    filtered_commands : int
+        Robot commands the safety filter changed (sent, not stopped).
     """
 
     poses_accepted: list[int]
@@ -74,11 +119,14 @@ class BridgeCounters:
     estop_stops: int = 0
     command_stops: int = 0
     jump_stops: int = 0
+    infeasible_stops: int = 0
+    stall_stops: int = 0
     confirmed_poses: int = 0
     periods: int = 0
     stopped_periods: int = 0
     missed_periods: int = 0
     saturated_commands: int = 0
+    filtered_commands: int = 0
 
     def as_dict(self) -> dict[str, object]:
         """Plain dict (JSON-serialisable).
@@ -96,7 +144,7 @@ class StepOutput:
 
     Parameters
     ----------
-    commands, stopped, diagnostics, events
+    commands, stopped, diagnostics, events, safety
         As the attributes below.
 
     Attributes
@@ -105,21 +153,25 @@ class StepOutput:
         (v m/s, ω rad/s) per robot, saturated; zeros while stopped.
     stopped : tuple of str
         Active stop causes (``"estop"``, ``"watchdog"``, ``"jump"``, ``"singular"``,
-        ``"command"``);
-        empty when the controller drove the robots.
+        ``"command"``, ``"infeasible"``, ``"stalled"``); empty when the controller drove the
+        robots.
     diagnostics : Diagnostics or None
         The controller's signals of this step (None when it did not run).
     events : list of str
         Safety events raised by this step (also sent to the logger).
+    safety : FilterResult or None
+        The safety filter's result of this step (None when it did not run: filter off, or
+        the controller did not run).
     """
 
-    __slots__ = ("commands", "diagnostics", "events", "stopped")
+    __slots__ = ("commands", "diagnostics", "events", "safety", "stopped")
 
-    def __init__(self, commands, stopped, diagnostics, events) -> None:
+    def __init__(self, commands, stopped, diagnostics, events, safety=None) -> None:
         self.commands = commands
         self.stopped = stopped
         self.diagnostics = diagnostics
         self.events = events
+        self.safety = safety
 
 
 def _desired_cluster(traj: ClusterTrajectory, times: np.ndarray) -> np.ndarray:
@@ -151,11 +203,17 @@ class ControlCore:
     Parameters
     ----------
     scenario : Scenario
-        Controller, robot limits, trajectory and ``[ros]`` safety settings.
+        Controller, robot limits, trajectory, ``[ros]`` safety settings, and ``[safety]``
+        with the static ``[[obstacles]]`` for the safety filter.
     logger : object, optional
         Duck-typed logger (see the module docstring); None = no logging.
     names : sequence of str, optional
         Robot names for messages (default the ``[ros]`` namespaces).
+
+    Raises
+    ------
+    ClusterSyncError
+        A moving obstacle (:func:`check_static_obstacles`).
 
     Notes
     -----
@@ -164,6 +222,7 @@ class ControlCore:
     """
 
     def __init__(self, scenario: Scenario, logger=None, names=None) -> None:
+        check_static_obstacles(scenario)
         self.scenario = scenario
         self.n = n = scenario.robots.count
         self.definition = scenario.definition
@@ -191,6 +250,17 @@ class ControlCore:
         self._zero = np.zeros((n, 2))
         self._coeffs = np.ascontiguousarray(self.trajectory.coefficients())
         self._jets = np.zeros((3, n_position_vars(n)))
+        # the safety filter: the engine's parameters (batch.safety_tables), its period and a
+        # stall clock per robot, kept between periods as the engine keeps st.stall
+        sp = scenario.safety
+        self.filter_on = bool(sp.enabled)
+        self._filter_kw = {"robot": self.robot, "lookahead": sp.lookahead,
+                           "margin": sp.margin, "gamma": sp.gamma,
+                           "radius": scenario.robot_radius, "stall_time": sp.stall_time,
+                           "dt": 1.0 / scenario.controller.rate_hz}
+        self.obstacles = np.ascontiguousarray(scenario.obstacle_table())
+        self.stall = np.zeros(n)
+        self._stalled: list[int] = []  # the robots whose stall stopped the team
 
     # -- input ----------------------------------------------------------------------------
 
@@ -346,7 +416,9 @@ class ControlCore:
         ``formations.md`` §3, for every n: swaps, cyclic relabels and mirror images are
         refused, naming the robots); with the paper's unsigned β
         (``controller.signed_beta = false``, triangle) the robots are in counter-clockwise
-        order; the measured formation and the desired trajectory are within the
+        order; the measured formation is within the operational limits; with the safety
+        filter on, it has a safe command at the measured start (no robot so deep inside its
+        safe distance that it cannot get out); the desired trajectory is within the
         operational limits.
 
         Parameters
@@ -393,6 +465,12 @@ class ControlCore:
             raise ClusterSyncError(f"start-up: the measured formation is outside the "
                                    f"operational limits ({'; '.join(rep.reasons())}; "
                                    f"{self._closest(P)}); measured {fmt}")
+        if self.filter_on:
+            fr = self._filter(P, np.zeros((n, 2)), 0.0, np.zeros(n))
+            if bool(fr.infeasible):
+                raise ClusterSyncError(f"start-up: the safety filter has no safe command at "
+                                       f"the measured start ({self._inside(fr)}); measured "
+                                       f"{fmt}")
         times = np.linspace(0.0, s.duration if duration is None else duration, 2001)
         bad = check_operational_limits(_desired_cluster(self.trajectory, times),
                                        name="desired trajectory",
@@ -456,7 +534,26 @@ class ControlCore:
     def start(self) -> None:
         """Initialise the controller at the latest poses (call after :meth:`check_start`)."""
         self.state = controller_init(self.poses, self.config)
+        self.stall[:] = 0.0
         self._active.clear()
+
+    def _filter(self, P: np.ndarray, nominal: np.ndarray, t: float, stall: np.ndarray
+                ) -> FilterResult:
+        """The safety filter on commands ``nominal`` (n, 2) at poses P, advancing ``stall``."""
+        return safety_filter(P, nominal, self.obstacles, t, stall=stall, **self._filter_kw)
+
+    def _who(self, robots) -> str:
+        """Robots by name, with their 1-based numbers when the names do not say them."""
+        return ", ".join(self.names[i] if self.names[i] == f"robot{i + 1}"
+                         else f"{self.names[i]} (robot {i + 1})" for i in robots)
+
+    def _inside(self, fr: FilterResult) -> str:
+        """The robots inside their safe distance (negative barrier) of an infeasible step."""
+        inside = [int(i) for i in np.flatnonzero(fr.barrier < 0)]
+        if not inside:
+            return "no robot inside its safe distance"
+        return "inside the safe distance: " + ", ".join(
+            f"{self._who([i])} by {-float(fr.barrier[i]):.3f} m" for i in inside)
 
     def rehearse(self) -> None:
         """Run this period's kernels once on the latest poses and throw the results away.
@@ -470,7 +567,12 @@ class ControlCore:
             return
         try:
             res = controller_step(self.poses, self._jets, self.state, self.config)
-            saturate(res.commands, self.robot, self.sat_mode)
+            cmd = res.commands
+            if self.filter_on:
+                d = res.diagnostics
+                cmd = self._filter(self.poses, np.column_stack((d.v_raw, d.omega_raw)), 0.0,
+                                   self.stall.copy()).commands
+            saturate(cmd, self.robot, self.sat_mode)
             formation_conditioning(self.poses, definition=self.definition)
         except ClusterSyncError:  # a singular formation: step() will stop the team
             pass
@@ -484,6 +586,8 @@ class ControlCore:
         res = controller_step(P, self._jets, state, self.config)
         saturate(res.commands, self.robot, self.sat_mode)
         formation_conditioning(P, definition=self.definition)
+        if self.filter_on:
+            self._filter(P, res.commands, 0.0, np.zeros(self.n))
 
     # -- one period -----------------------------------------------------------------------
 
@@ -491,7 +595,9 @@ class ControlCore:
                 "jump": "jump: every pose consistent again",
                 "singular": "singular: formation back within the operational limits",
                 "estop": "e-stop: released", "command": "command: controller output finite "
-                                                        "again"}
+                                                        "again",
+                "infeasible": "infeasible: the safety filter has a safe command again",
+                "stalled": "stalled: the stalled robots can make progress again"}
 
     def _set(self, cause: str, on: bool, wall_ns: int, text_on: str, events: list[str]
              ) -> None:
@@ -499,7 +605,8 @@ class ControlCore:
             self._active.add(cause)
             attr = {"watchdog": "watchdog_stops", "singular": "singular_stops",
                     "jump": "jump_stops",
-                    "estop": "estop_stops", "command": "command_stops"}[cause]
+                    "estop": "estop_stops", "command": "command_stops",
+                    "infeasible": "infeasible_stops", "stalled": "stall_stops"}[cause]
             setattr(self.counters, attr, getattr(self.counters, attr) + 1)
             events.append(self.event(wall_ns, text_on))
         elif not on and cause in self._active:
@@ -549,33 +656,117 @@ class ControlCore:
             self._set("singular", near, wall_ns, f"singular: formation near-singular ({why})"
                       ": stopping all robots" if near else "", events)
         diag = None
+        fr = None
         commands = self._zero
-        if not (self._active - {"command"}):
+        # the controller runs unless a cause it cannot judge holds: "command" and the filter's
+        # causes are judged by running it (and the filter) at the current poses
+        if not (self._active - {"command"} - FILTER_CAUSES):
+            announce = was_stopped and "command" not in self._active
             if was_stopped:
                 self.state = controller_init(self.poses, self.config)
-                if "command" not in self._active:
-                    events.append(self.event(wall_ns, "control resumes (controller restarted "
-                                                      "at the current poses)"))
+                self.stall[:] = 0.0
             jets = self._jets
-            eval_trajectory_kernel(self._coeffs, k * self.period_ns / _NS, jets[0], jets[1],
-                                   jets[2])
+            t = k * self.period_ns / _NS
+            eval_trajectory_kernel(self._coeffs, t, jets[0], jets[1], jets[2])
             res = controller_step(self.poses, jets, self.state, self.config)
+            d = res.diagnostics
             raw = res.commands
-            sent, _ = saturate(raw, self.robot, self.sat_mode)  # always, whatever the mode
-            # res.commands are already saturated by the controller (changed is then always
-            # False): its own flag says which commands saturation changed
-            changed = (np.any(np.abs(sent - raw) > 1e-9, axis=-1)
-                       | np.asarray(res.diagnostics.saturated, dtype=bool))
-            self.counters.saturated_commands += int(np.count_nonzero(changed))
-            bad = not (np.all(np.isfinite(sent)) and res.state.is_finite())
+            ctrl_sat = np.asarray(d.saturated, dtype=bool)
+            nominal = np.column_stack((d.v_raw, d.omega_raw))
+            ok = bool(np.all(np.isfinite(nominal)))
+            if self.filter_on and ok:
+                sent, fr, final_sat = self.filter_stage(nominal, t)
+                raw = fr.commands
+            else:
+                sent, final_sat = saturate(raw, self.robot, self.sat_mode)  # whatever the mode
+            # res.commands are already saturated by the controller (the final saturation then
+            # changes nothing): its own flag says which commands saturation changed; with the
+            # filter, it flags a raw command beyond the limits (the QP brings it within)
+            changed = np.any(np.abs(sent - raw) > 1e-9, axis=-1) | ctrl_sat
+            if fr is not None:
+                changed |= final_sat
+            bad = not (ok and np.all(np.isfinite(sent)) and res.state.is_finite())
             self._set("command", bad, wall_ns, "command: non-finite controller output: "
                       "stopping all robots", events)
+            if fr is not None:
+                self._filter_causes(fr, wall_ns, events)
+                # the sent commands in the diagnostics, as the simulator's saturation stage
+                # logs them after the filter
+                d.v[...] = sent[:, 0]
+                d.omega[...] = sent[:, 1]
+                rw, b = self.robot.wheel_radius, self.robot.wheel_separation
+                d.wheels[..., 0] = (sent[:, 0] + 0.5 * b * sent[:, 1]) / rw
+                d.wheels[..., 1] = (sent[:, 0] - 0.5 * b * sent[:, 1]) / rw
+                d.saturated[...] = final_sat
             if not bad:
                 self.state = res.state
+            if not self._active:
                 commands = sent
-            diag = res.diagnostics
+                self.counters.saturated_commands += int(np.count_nonzero(changed))
+                if fr is not None:
+                    self.counters.filtered_commands += int(np.count_nonzero(fr.change > 0))
+                if announce:
+                    events.append(self.event(wall_ns, "control resumes (controller restarted "
+                                                      "at the current poses)"))
+            diag = d
         if self._active:
             self.counters.stopped_periods += 1
-        return StepOutput(commands, tuple(sorted(self._active)), diag, events)
+        return StepOutput(commands, tuple(sorted(self._active)), diag, events, fr)
+
+    def filter_stage(self, nominal: np.ndarray, t: float
+                     ) -> tuple[np.ndarray, FilterResult, np.ndarray]:
+        """The stages after the controller with the safety filter on, in the simulator's
+        order: the filter on the raw commands at the latest poses (advancing the stall
+        clock :attr:`stall` by one control period), then the saturation.
+
+        Parameters
+        ----------
+        nominal : ndarray, shape (n, 2)
+            The controller's raw commands (v m/s, ω rad/s), before any saturation.
+        t : float
+            Control time (s), where the obstacles are.
+
+        Returns
+        -------
+        sent : ndarray, shape (n, 2)
+            The commands to send (zero where the filter is infeasible).
+        safety : FilterResult
+            The filter's result.
+        saturated : ndarray of bool, shape (n,)
+            Where the final saturation changed a filtered command (it should not: the
+            filter keeps the limits).
+        """
+        fr = self._filter(self.poses, nominal, t, self.stall)
+        sent, sat = saturate(fr.commands, self.robot, self.sat_mode)  # always, whatever the mode
+        return sent, fr, sat
+
+    def _filter_causes(self, fr: FilterResult, wall_ns: int, events: list[str]) -> None:
+        """Raise or clear the filter's stop causes from this period's result.
+
+        Infeasible holds while the filter finds no safe command at the current poses. A
+        stall holds while a robot that stalled still makes no progress along its nominal
+        command: judged each stopped period by the controller restarted at the current poses
+        and a fresh stall clock, i.e. by what the robot would do if control resumed now.
+        """
+        if bool(fr.infeasible):
+            text = (f"infeasible: no command meets every safety constraint ({self._inside(fr)})"
+                    ": stopping all robots")
+        else:
+            text = ""
+        self._set("infeasible", bool(fr.infeasible), wall_ns, text, events)
+        if "stalled" in self._active:
+            # the clock was reset before this period: > 0 means no progress this period
+            on = any(self.stall[i] > 0 for i in self._stalled)
+            text = ""
+        else:
+            self._stalled = [int(i) for i in np.flatnonzero(fr.stalled)]
+            on = bool(self._stalled)
+            tau = self.scenario.safety.stall_time
+            text = (f"stalled: {self._who(self._stalled)} made no progress against "
+                    f"{'its' if len(self._stalled) == 1 else 'their'} command for "
+                    f"{tau:g} s (safety.stall_time; the safety filter holds "
+                    f"{'it' if len(self._stalled) == 1 else 'them'} back): stopping all robots"
+                    if on else "")
+        self._set("stalled", on, wall_ns, text, events)
 
 
