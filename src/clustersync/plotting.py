@@ -859,7 +859,8 @@ def plot_clearance(result: SimulationResult, run: int = 0) -> Figure:
 
     κ is drawn with its floor ``kappa_min`` (dashed, gid ``kappa_min``); ψ (clockwise, like
     θ_c) is drawn in **degrees** (its candidates are multiples of 15°), unlike the other
-    figures' radians. Grey spans (gid ``event_k``) are the plan's events, labelled with the
+    figures' radians. Grey spans (gid ``event_k``) are the plan's events (clipped to the
+planned interval), labelled with the
     obstacles they pass (numbered as in ``[[obstacles]]``, from 1) and marked "κ_min
     reached" where even the floor does not clear (the robot-level filter does the rest).
     The values are the plan's own samples (:class:`clustersync.avoidance.ClearancePlan`
@@ -898,14 +899,16 @@ def plot_clearance(result: SimulationResult, run: int = 0) -> Figure:
     p_ax.plot(plan.times, np.degrees(plan.psi), color="C1", lw=1.4, gid="psi",
               label=r"$\psi(t)$")
     p_ax.set_ylabel(r"turn $\psi$ (deg, clockwise)")
+    t0, t1 = float(plan.times[0]), float(plan.times[-1])
     for j, ev in enumerate(plan.events):
+        lo, hi = max(ev.start, t0), min(ev.end, t1)  # an event may outlast the run (end inf)
         for a in (k_ax, p_ax):
-            a.axvspan(ev.start, ev.end, color="0.85", alpha=0.6, lw=0, gid=f"event_{j + 1}")
+            a.axvspan(lo, hi, color="0.85", alpha=0.6, lw=0, gid=f"event_{j + 1}")
         names = ", ".join(str(o + 1) for o in ev.obstacles)
         text = f"obstacle{'s' * (len(ev.obstacles) != 1)} {names}"
         if ev.kappa_min_reached:
             text += r"; $\kappa_{min}$ reached"
-        mid = 0.5 * (max(ev.start, plan.times[0]) + min(ev.end, plan.times[-1]))
+        mid = 0.5 * (lo + hi)
         k_ax.annotate(text, xy=(mid, 1.0), xycoords=("data", "axes fraction"),
                       xytext=(0, -3), textcoords="offset points", ha="center", va="top",
                       fontsize=7, color="#cb181d" if ev.kappa_min_reached else "0.2",
