@@ -294,6 +294,7 @@ def test_safety_figure_of_seven_robots_is_a_summary(wedge):
     assert f"closest: robot {w + 1}" in [t.get_text() for t in fig.axes[0].get_legend()
                                          .get_texts()]
     assert "(7 robots)" in fig._suptitle.get_text()
+    assert "min clearance none (no obstacles)" in fig._suptitle.get_text()
     assert len(fig.axes[0].lines) == 4  # min, worst, median, the zero line
     # the change and active panels are the |x| summaries, the peak robot named
     assert len(_by_gid(fig, "summary_max", fig.axes[1:3])) == 2

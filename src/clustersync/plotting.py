@@ -740,11 +740,11 @@ def _slack_panel(ax, t: np.ndarray, slack: np.ndarray) -> bool:
     return True
 
 
-def _metric_text(value: float, unit: str) -> str:
+def _metric_text(value: float, unit: str, none: str = "none") -> str:
     if math.isnan(value):
         return "–"
     if math.isinf(value):
-        return "none"
+        return none
     return f"{value:.3g} {unit}".rstrip()
 
 
@@ -761,12 +761,14 @@ def safety_title(metrics) -> str:
     -------
     str
         E.g. ``"min pair distance 0.335 m · min clearance 0.095 m · 0 collisions · filter
-        active 26.2 s"`` (min clearance ``none`` without obstacles, ``–`` where unknown).
+        active 26.2 s"`` (min clearance ``none (no obstacles)`` without obstacles, ``–``
+        where unknown).
     """
     col = metrics["collisions"]
     cols = "– collisions" if math.isnan(col) else f"{col:g} collision{'s' * (col != 1)}"
     return (f"min pair distance {_metric_text(metrics['min_pair_distance'], 'm')} · "
-            f"min clearance {_metric_text(metrics['min_clearance'], 'm')} · {cols} · "
+            f"min clearance {_metric_text(metrics['min_clearance'], 'm', 'none (no obstacles)')}"
+            f" · {cols} · "
             f"filter active {_metric_text(metrics['filter_active_time'], 's')}")
 
 
