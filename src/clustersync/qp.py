@@ -21,13 +21,15 @@ forming NᵀN, whose condition number is the square of N's. A constraint is viol
 â·x − b̂ > tol·(‖x‖∞ + |b̂|) (relative to the problem's scale); a new normal counts as
 dependent on the active ones when its part outside their span is shorter than
 ``_DEP_TOL`` = 1e-10 (it is then never added: a dual step drops an active constraint first,
-which handles duplicated, parallel and combined rows; rows within 1e-10 rad of parallel act
-as parallel); a zero row 0·x ≤ b holds iff b ≥ 0, and so does a row of norm < 1e-300.
+which handles duplicated, parallel and combined rows; a normal within ~1e-10 rad of the
+span of the active ones counts as in it); a zero row 0·x ≤ b holds iff b ≥ 0, and so does
+a row of norm < 1e-300.
 Every loop is bounded: after 10·(nv + m) + 10 steps (or ``ws.settings[1]``) the status is
 ``QP_MAX_ITER``.
 
-Speed (benchmarks/qp.py). The scan for the most violated row is the inner loop: the
-normalised rows are kept transposed, so that Â·x runs over rows in vector lanes. Arrays
+Speed (benchmarks/qp.py). The scan for the most violated row is the inner loop: the rows
+are kept transposed, so that A·x runs over rows in vector lanes, and Qᵀâ is summed four
+rows at a time (independent sums; the same order of additions, so the same bits). Arrays
 are taken as borrowed views (no reference counting: that alone was 190 ns of a 3-robot
 call). The kernel is LLVM-inlined into its caller (``inline="always"``): measured against
 a plain kernel called from a compiled loop, the caller compiles as fast and each call saves
@@ -110,9 +112,9 @@ class QPWorkspace(NamedTuple):
     hw: np.ndarray  # (nv,) its product with Qᵀ
     u: np.ndarray  # (nv,) multipliers of the active rows (normalised rows)
     act: np.ndarray  # (nv,) int64: the active rows, in the order of R's columns
-    at: np.ndarray  # (nv, M) the normalised rows âⱼ as columns (the scan vectorises)
+    at: np.ndarray  # (nv, M) the rows aⱼ as columns (the scan over rows vectorises)
     bh: np.ndarray  # (M,) b̂ⱼ = bⱼ/‖aⱼ‖
-    res: np.ndarray  # (M,) âⱼ·x − b̂ⱼ
+    res: np.ndarray  # (M,) ‖aⱼ‖², then aⱼ·x
     inv_norm: np.ndarray  # (M,) 1/‖aⱼ‖
     state: np.ndarray  # (M,) int8: _ST_FREE / _ST_ACTIVE / _ST_IDLE
     settings: np.ndarray  # (2,): the relative tolerance, the iteration cap (≤ 0: default)
@@ -290,7 +292,7 @@ def project_kernel(x0, A, b, m, x, lam, ws):
     for k in range(nv):
         x[k] = x0[k]
         finite = finite and abs(x0[k]) <= 1.8e308
-    # Aᵀ, row norms and the normalised rows, in loops over j that vectorise
+    # Aᵀ, then the rows' squared norms in a loop over rows that vectorises
     for j in range(m):
         res[j] = 0.0
         for k in range(nv):
@@ -317,9 +319,6 @@ def project_kernel(x0, A, b, m, x, lam, ws):
             state[j] = _ST_IDLE
             bh[j] = 0.0
             infeasible = infeasible or bj < 0.0
-    for k in range(nv):
-        for j in range(m):
-            at[k, j] *= inv_norm[j]
     if not finite:
         return QP_BAD_INPUT, 0, 0
     if infeasible:
@@ -339,8 +338,8 @@ def project_kernel(x0, A, b, m, x, lam, ws):
         for k in range(nv):
             xinf = max(xinf, abs(x[k]))
         for j in range(m):
-            res[j] = -bh[j]
-        for k in range(nv):
+            res[j] = 0.0
+        for k in range(nv):  # A·x over rows in vector lanes
             xk = x[k]
             for j in range(m):
                 res[j] += at[k, j] * xk
@@ -348,19 +347,38 @@ def project_kernel(x0, A, b, m, x, lam, ws):
         worst = 0.0
         thr = tol * xinf
         for j in range(m):
-            v = res[j]
+            v = res[j] * inv_norm[j] - bh[j]
             if v > worst and state[j] == _ST_FREE and v > thr + tol * abs(bh[j]):
                 worst = v
                 p = j
         if p < 0:
             break
         viol = worst
-        for i in range(nv):
-            d[i] = 0.0
-        for k in range(nv):  # d = Qᵀâ_p as axpys: nv independent sums, not nv dot chains
-            c = at[k, p]
-            for i in range(nv):
-                d[i] += qt[i, k] * c
+        for k in range(nv):
+            hv[k] = at[k, p] * inv_norm[p]  # â_p
+        i = 0
+        while i + 4 <= nv:  # d = Qᵀâ_p, four rows at a time: four independent sums
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for k in range(nv):
+                c = hv[k]
+                s0 += qt[i, k] * c
+                s1 += qt[i + 1, k] * c
+                s2 += qt[i + 2, k] * c
+                s3 += qt[i + 3, k] * c
+            d[i] = s0
+            d[i + 1] = s1
+            d[i + 2] = s2
+            d[i + 3] = s3
+            i += 4
+        while i < nv:
+            s0 = 0.0
+            for k in range(nv):
+                s0 += qt[i, k] * hv[k]
+            d[i] = s0
+            i += 1
         lam_p = 0.0
         while True:  # steps for p: drop active rows until p can be added, or infeasible
             if it >= max_it:
@@ -416,10 +434,10 @@ def project_kernel(x0, A, b, m, x, lam, ws):
             _drop_active(drop, q, nv, qt, r, rinv, d, u, act, state)
             q -= 1
             if primal:
-                s = -bh[p]
+                s = 0.0
                 for k in range(nv):
                     s += at[k, p] * x[k]
-                viol = s
+                viol = s * inv_norm[p] - bh[p]
     for i in range(q):
         j = act[i]
         lam[j] = u[i] * inv_norm[j]
@@ -509,7 +527,7 @@ def project(x0, A, b, *, tol: float = QP_TOL, max_iter: int | None = None) -> QP
     ShapeError
         Shapes that do not fit together.
     RangeError
-        Non-finite entries, or ``tol`` out of range.
+        Non-finite entries, or ``tol`` or ``max_iter`` out of range.
     """
     x0 = as_float_array(x0, "x0")
     A = as_float_array(A, "A")
