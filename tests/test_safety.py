@@ -192,7 +192,7 @@ def test_a_batch_equals_its_runs():
 def test_parameters_out_of_range_are_named(kwargs, message):
     with pytest.raises(RangeError, match=message.replace("(", r"\(").replace(")", r"\)")
                        .replace("[", r"\[").replace("]", r"\]")):
-        safety_filter([*np.zeros((2, 3)), [0, 0, 0], [1, 0, 0]], np.zeros((2, 2)), **kwargs)
+        safety_filter(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), np.zeros((2, 2)), **kwargs)
 
 
 def test_bad_shapes_and_values_are_named():

@@ -356,6 +356,40 @@ def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarra
     return params, obstacles
 
 
+def filter_shape(batch: CompiledBatch) -> np.ndarray | None:
+    """(n, obstacle rows) of the safety filter's scratch for the engine's advance functions,
+    or None when none of the batch's runs filters.
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+
+    Returns
+    -------
+    ndarray of int64, shape (2,), or None
+    """
+    if not np.any(batch.safety[:, SF.SF_ENABLED] > 0):
+        return None
+    return np.array([batch.n, batch.obstacles.shape[1]], dtype=np.int64)
+
+
+def filter_workspace(batch: CompiledBatch):
+    """The safety filter's scratch for a batch, or None when none of its runs filters (the
+    engine then compiles and runs without the filter stage).
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+
+    Returns
+    -------
+    safety.FilterWorkspace or None
+    """
+    if not np.any(batch.safety[:, SF.SF_ENABLED] > 0):
+        return None
+    return SF.make_filter_workspace(batch.n, batch.obstacles.shape[1])
+
+
 def safety_inputs(batch: CompiledBatch, record: bool) -> E.SafetyInputs:
     """The safety stage's tables for a batch, with room for every step's filter outputs
     when ``record``.

@@ -76,7 +76,7 @@ from .safety import (
     SF_MARGIN,
     SF_RADIUS,
     filter_kernel,
-    make_filter_workspace,
+    fresh_filter_workspace,
 )
 from .trajectories import eval_trajectory_kernel
 
@@ -483,7 +483,7 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
     M.update(acc, t, dt, sig, sat, wpk, V)
 
 
-@kernel(inline="numba")
+@kernel  # its own kernel: with fws None (no run filters) it compiles to nothing
 def safety_step(b, k, t, dt, P, st, sf, record, fws):
     """The safety filter on run ``b``'s raw commands of step ``k`` (stage 3½).
 
@@ -505,9 +505,12 @@ def safety_step(b, k, t, dt, P, st, sf, record, fws):
         Parameters, obstacles and the record of the filter's outputs.
     record : bool
         Keep the step's outputs in ``sf.record[b, k]``.
-    fws : safety.FilterWorkspace
-        Scratch.
+    fws : safety.FilterWorkspace or None
+        Scratch; None when no run of the batch filters (numba then prunes the stage, and
+        the QP is never compiled for a batch without the filter).
     """
+    if fws is None:
+        return
     if sf.params[b, SF_ENABLED] > 0:
         p = b if P.k.shape[0] > 1 else 0
         filter_kernel(st.measured[b], st.cmd[b], t, sf.obstacles[b], sf.params[b], P.v_max[p],
@@ -600,8 +603,8 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
         Controller scratch arrays.
     sf : SafetyInputs
         The safety filter's tables.
-    fws : safety.FilterWorkspace
-        The safety filter's scratch.
+    fws : safety.FilterWorkspace or None
+        The safety filter's scratch; None when no run of the batch filters.
 
     Returns
     -------
@@ -815,8 +818,8 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
         Controller scratch arrays.
     sf : SafetyInputs
         The safety filter's tables.
-    fws : safety.FilterWorkspace
-        The safety filter's scratch.
+    fws : safety.FilterWorkspace or None
+        The safety filter's scratch; None when no run of the batch filters.
     """
     # The caller holds every argument for the whole call, so the loop can use borrowed views
     # (no reference count): a counted array costs two atomic operations per view, NamedTuple
@@ -863,6 +866,10 @@ _ADVANCE_PARAMETERS = """
         Recorded true and measured poses.
     sf : SafetyInputs
         The safety filter's tables.
+    filter_shape : ndarray of int64 or None
+        (n, obstacle rows) of the filter's scratch (:func:`clustersync.batch.filter_shape`),
+        None when no run of the batch filters: the engine is then compiled without the
+        filter stage.
     """
 
 
@@ -878,11 +885,10 @@ def _advance_doc(summary: str):
 
     One compiled call of :func:`run_steps` over all the runs.""")
 def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
-                   st, D, record, rec_poses, rec_measured, sf):
-    n = st.poses.shape[1]
+                   st, D, record, rec_poses, rec_measured, sf, filter_shape):
     run_steps(0, st.poses.shape[0], k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing,
               dists, delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-              make_workspace(n), sf, make_filter_workspace(n, sf.obstacles.shape[1]))
+              make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))
 
 
 @kernel(parallel=True)
@@ -892,11 +898,10 @@ def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
     ``prange`` over the runs, each one call of :func:`run_steps` (the same compiled code as
     :func:`advance_serial`), so a batch's results do not depend on the thread count.""")
 def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
-                     keys, st, D, record, rec_poses, rec_measured, sf):
+                     keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
     # the prange body only calls run_steps: parfor transforms nothing inside it
     for run in prange(st.poses.shape[0]):
         b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
         run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
                   delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-                  make_workspace(st.poses.shape[1]), sf,
-                  make_filter_workspace(st.poses.shape[1], sf.obstacles.shape[1]))
+                  make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))

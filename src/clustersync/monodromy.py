@@ -29,7 +29,7 @@ import numpy as np
 from ._format import fmt, frozen, plain
 from ._validate import positive
 from .angles import wrap_angle
-from .batch import compile_batch, new_state, safety_inputs
+from .batch import compile_batch, filter_shape, new_state, safety_inputs
 from .engine import EngineState, advance_serial
 from .errors import RangeError
 from .period import _horizon_or_period, control_horizon
@@ -158,7 +158,8 @@ def _advance(batch, st, D, k0: int, k1: int) -> None:
     rec = np.zeros((1, 1, n, 3))
     advance_serial(k0, k1, batch.n_steps, batch.dt, batch.n_sub, batch.coeffs,
                      batch.params, batch.plant, batch.sensing, batch.dists, batch.delay,
-                     batch.keys, st, D, False, rec, rec.copy(), safety_inputs(batch, False))
+                     batch.keys, st, D, False, rec, rec.copy(), safety_inputs(batch, False),
+                     filter_shape(batch))
 
 
 def numerical_monodromy(scenario, *, settle: float | None = None, eps: float = 1e-6,

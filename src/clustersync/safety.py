@@ -47,6 +47,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba.core import types as nbtypes
+from numba.extending import overload
 
 from . import obstacles as O
 from ._jit import kernel
@@ -118,6 +120,22 @@ def make_filter_workspace(n, obstacle_rows):
                            np.zeros((n, 4)), make_qp_workspace(nv, m))
 
 
+def fresh_filter_workspace(shape):
+    """A new :class:`FilterWorkspace` for ``shape`` = (n, obstacle rows), or None for None
+    (kernel: each thread of the parallel engine makes its own scratch; None means no run of
+    the batch filters, and the engine then compiles without the filter)."""
+    if shape is None:
+        return None
+    return make_filter_workspace(int(shape[0]), int(shape[1]))
+
+
+@overload(fresh_filter_workspace, jit_options={"cache": True})
+def _fresh_filter_workspace(shape):
+    if isinstance(shape, nbtypes.NoneType):
+        return lambda shape: None
+    return lambda shape: make_filter_workspace(shape[0], shape[1])
+
+
 @kernel(inline="always")
 def _limit_row(ws, r, i, cx, cy, bound):
     """Row r: (cx, cy)·ż_i ≤ bound (a limit of robot i)."""
@@ -129,7 +147,7 @@ def _limit_row(ws, r, i, cx, cy, bound):
     ws.slack[r] = math.inf
 
 
-@kernel(inline="always")
+@kernel  # compiled once on its own: the QP stays out of the engine's loop kernel
 def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, sep, stall, dt,
                   out, ws):
     """Filter one step's commands of one run in place (kernel).

@@ -25,13 +25,19 @@ from typing import TextIO
 import numpy as np
 
 from . import engine as E
-from .batch import check_memory, compile_batch, new_state, safety_inputs
+from .batch import (
+    check_memory,
+    compile_batch,
+    filter_shape,
+    filter_workspace,
+    new_state,
+    safety_inputs,
+)
 from .controllers import (
     make_workspace,
 )
 from .errors import RangeError
 from .results import SimulationResult, _result, merge_results
-from .safety import make_filter_workspace
 from .scenario import Scenario
 
 
@@ -60,7 +66,7 @@ def simulate_stepwise(scenarios: Scenario | Sequence[Scenario],
     sig = np.empty(6)
     ws = make_workspace(batch.n)
     sf = safety_inputs(batch, True)
-    fws = make_filter_workspace(batch.n, batch.obstacles.shape[1])
+    fws = filter_workspace(batch)
     args = (batch.n_sub, batch.coeffs, batch.params, batch.plant, batch.sensing, batch.dists,
             batch.delay, batch.keys, st, D, True, rec_p, rec_m, sig, ws, sf, fws)
     for b in range(B):
@@ -185,6 +191,7 @@ def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | Non
     rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))
     rec_m = np.zeros_like(rec_p)
     sf = safety_inputs(batch, record)
+    fshape = filter_shape(batch)
     par = B >= 64 if parallel is None else parallel
     advance = E.advance_parallel if par else E.advance_serial
     show = B * T > 200_000 if progress is None else progress
@@ -198,7 +205,7 @@ def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | Non
         k1 = min(T, k0 + int(chunk_steps))
         advance(k0, k1, T, batch.dt, batch.n_sub, batch.coeffs, batch.params, batch.plant,
                 batch.sensing, batch.dists, batch.delay, batch.keys, st, D, record, rec_p,
-                rec_m, sf)
+                rec_m, sf, fshape)
         if bar is not None:
             bar.update(B * (k1 - k0))
     if bar is not None:

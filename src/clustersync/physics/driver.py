@@ -18,7 +18,6 @@ from ..controllers import make_workspace
 from ..errors import RangeError
 from ..metrics import note_applied_wheels
 from ..results import SimulationResult
-from ..safety import make_filter_workspace
 from ..scenario import (
     Scenario,
 )
@@ -158,7 +157,9 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar, sf) -> Conta
              np.minimum(1.0, (np.arange(n_sub) + 1.0) * h / ramp))
     sig = np.empty(6)
     ws = make_workspace(n)
-    fws = make_filter_workspace(n, batch.obstacles.shape[1])
+    from ..batch import filter_workspace
+
+    fws = filter_workspace(batch)
     coeffs, params, sensing, key = (batch.coeffs[b], batch.params, batch.sensing[b],
                                     batch.keys[b])
     for k in range(T):
