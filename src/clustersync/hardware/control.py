@@ -672,8 +672,10 @@ class ControlCore:
             d = res.diagnostics
             raw = res.commands
             ctrl_sat = np.asarray(d.saturated, dtype=bool)
-            nominal = np.column_stack((d.v_raw, d.omega_raw))
-            ok = bool(np.all(np.isfinite(nominal)))
+            ok = True
+            if self.filter_on:
+                nominal = np.column_stack((d.v_raw, d.omega_raw))
+                ok = bool(np.all(np.isfinite(nominal)))
             if self.filter_on and ok:
                 sent, fr, final_sat = self.filter_stage(nominal, t)
                 raw = fr.commands
