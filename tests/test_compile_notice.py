@@ -113,7 +113,7 @@ def test_inline_kernels_and_numba_internals_are_not_counted(cache_dir):
 
 
 def test_warm_up_is_silent_when_nothing_is_cold(monkeypatch):
-    monkeypatch.setattr(_jit, "cold_kernels", lambda roots=None, parallel=False: [])
+    monkeypatch.setattr(_jit, "cold_kernels", lambda roots=None, parallel=False, exclude=(): [])
     out = io.StringIO()
     from clustersync import sim
 
@@ -129,6 +129,19 @@ def test_engine_kernels_are_found_by_the_walk():
     assert {"engine.run_steps", "controllers.step_kernel", "controllers._init_batch"} <= names
     assert "engine.sense_and_control" in names  # reached, never compiled alone (inline="numba")
     assert "engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
+
+
+def test_the_filter_kernels_count_only_for_a_scenario_that_filters():
+    # a run without the filter never compiles the QP (numba prunes the stage), so a warm
+    # cache must not look cold because of it: warm_up excludes it then
+    from clustersync.safety import FILTER_ONLY_KERNELS
+    from clustersync.sim import simulate
+
+    every = {_jit._name(d) for d in _jit._reachable([simulate])}
+    plain = {_jit._name(d) for d in _jit._reachable([simulate], exclude=FILTER_ONLY_KERNELS)}
+    assert {"safety.filter_kernel", "qp.project_kernel"} <= every
+    assert not {n for n in plain if n.startswith(("qp.", "safety.filter"))}
+    assert "engine.run_steps" in plain
 
 
 _WARM_UP = ("import sys; from clustersync.sim import warm_up; "

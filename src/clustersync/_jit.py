@@ -187,13 +187,15 @@ def is_cached(disp: Dispatcher) -> bool:
         return False
 
 
-def _reachable(roots: Iterable[object]) -> list[Dispatcher]:
+def _reachable(roots: Iterable[object], exclude: Iterable[object] = ()) -> list[Dispatcher]:
     """Kernels that ``roots`` (package functions or kernels) may call, transitively.
 
     A walk over the names each function's bytecode uses (``E.run_steps`` counts through
     the module ``E``); it may overshoot (a branch never taken) but misses no direct call.
+    The walk does not enter ``exclude`` (kernels a run will not compile, e.g. the safety
+    filter's when no run filters).
     """
-    seen: set[int] = set()
+    seen: set[int] = {id(x) for x in exclude}
     found: list[Dispatcher] = []
     stack = list(roots)
 
@@ -226,7 +228,8 @@ def _reachable(roots: Iterable[object]) -> list[Dispatcher]:
     return found
 
 
-def cold_kernels(roots: Iterable[object], parallel: bool = False) -> list[str]:
+def cold_kernels(roots: Iterable[object], parallel: bool = False,
+                 exclude: Iterable[object] = ()) -> list[str]:
     """Kernels a simulation would compile now: no usable on-disk cache entry.
 
     Parameters
@@ -235,13 +238,15 @@ def cold_kernels(roots: Iterable[object], parallel: bool = False) -> list[str]:
         Entry points (package functions or kernels), e.g. :func:`clustersync.sim.simulate`.
     parallel : bool
         Count the ``parallel=True`` kernels (batches of ≥ 64 runs use them).
+    exclude : iterable
+        Kernels not to count, nor what only they call.
 
     Returns
     -------
     list of str
         ``"module.function"`` of each cold kernel; empty when the cache is warm.
     """
-    return [_name(d) for d in _reachable(roots)
+    return [_name(d) for d in _reachable(roots, exclude)
             if (parallel or not d.targetoptions.get("parallel")) and not is_cached(d)]
 
 

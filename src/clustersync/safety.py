@@ -501,3 +501,8 @@ def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float
                         out[..., F_ACTIVE].astype(np.int64).reshape((*batch, n)),
                         (status != QP_OK).reshape(batch),
                         (out[..., F_STALLED] > 0.5).reshape((*batch, n)))
+
+
+#: The kernels only a filtering run compiles (the engine prunes the stage otherwise): what
+#: :func:`clustersync.sim.warm_up` leaves out of its cold-cache check for other runs.
+FILTER_ONLY_KERNELS = (filter_kernel, make_filter_workspace)

@@ -246,7 +246,12 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     roots: list[object] = [simulate, default_scenario, load_scenario]
     if scenario is not None and scenario.plant == "mujoco":
         roots.append(_driver("mujoco"))
-    cold = cold_kernels(roots, parallel=parallel)
+    from .safety import FILTER_ONLY_KERNELS
+
+    # the filter's kernels compile only for a scenario that filters (numba prunes the stage;
+    # the default scenario does not filter)
+    filters = scenario is not None and scenario.safety.enabled
+    cold = cold_kernels(roots, parallel=parallel, exclude=() if filters else FILTER_ONLY_KERNELS)
     if not cold:
         return []
     with compile_notice(len(cold), progress=progress, stream=stream) as compiled:
