@@ -278,3 +278,19 @@ def test_the_closed_loop_with_obstacles_out_of_reach_has_no_contacts(s1_runs):
     c = far.contacts[0]
     assert c.total == 0 and c.steps_robot_obstacle == 0 and c.steps_robot_robot == 0
     np.testing.assert_array_equal(far.poses, free.poses)
+
+
+def test_the_filter_on_leaves_mujoco_no_contact_with_the_same_post(s1_runs):
+    """The same post as above, the safety filter on: MuJoCo's contact list stays empty."""
+    from clustersync.io import metrics_document
+
+    _, post, _ = s1_runs
+    s = dataclasses.replace(post.scenarios[0],
+                            safety=dataclasses.replace(post.scenarios[0].safety, enabled=True))
+    safe = simulate(s)
+    assert post.contacts[0].total > 0
+    assert safe.contacts[0].total == 0
+    assert safe.metrics[0].collisions == 0 and safe.metrics[0].filter_active_time > 0
+    doc = metrics_document(safe)
+    assert doc["contacts"]["contacts_robot_obstacle"] == 0
+    assert metrics_document(post)["contacts"]["contacts_robot_obstacle"] >= 1

@@ -100,7 +100,8 @@ class ClearanceEvent:
     Attributes
     ----------
     start, end : float
-        First blend starts, last blend ends (s).
+        First blend starts, last blend ends (s); end is inf when the run ends before the
+        formation has recovered (κ back to 1, ψ to 0).
     kappa : float
         Smallest scale κ held (1 if only turned).
     psi : float

@@ -57,8 +57,9 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
         "robots", "definition", "metrics": {...}}`` (``robots``: the robot count n,
         ``definition``: the cluster definition, ``"triangle"``, ``"pair"`` or ``"frame"``,
         which names the shape variables of the time series); non-finite metrics (e.g. an
-        unsettled settling time) are None, ``converged`` and ``diverged`` are booleans
-        (JSON true / false).
+        unsettled settling time, or ``min_clearance`` without obstacles) are None,
+        ``converged`` and ``diverged`` are booleans (JSON true / false). A MuJoCo run adds
+        ``"contacts"``: the contact counts from MuJoCo's contact list.
     """
     from ._version import __version__
 
@@ -74,7 +75,17 @@ def metrics_document(result: SimulationResult, run: int = 0) -> dict:
         "robots": result.scenarios[run].robots.count,
         "definition": result.scenarios[run].definition,
         "metrics": mets,
-    }
+    } | _contacts(result, run)
+
+
+def _contacts(result: SimulationResult, run: int) -> dict:
+    """MuJoCo's contact counts of the run (a physics result's ``contacts``), if any."""
+    contacts = getattr(result, "contacts", None)
+    if contacts is None:
+        return {}
+    doc = contacts[run].as_dict()
+    return {"contacts": {k: (v if not isinstance(v, float) or np.isfinite(v) else None)
+                         for k, v in doc.items()}}
 
 
 def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
