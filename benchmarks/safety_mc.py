@@ -6,10 +6,19 @@ each run with the robot-level CBF filter on and the same run with it off.
     python benchmarks/safety_mc.py --case 4711        # one case: its TOML and its metrics
 
 A *case* is a random scenario drawn from ``numpy.random.default_rng([seed, index])``, so
-``(seed, index)`` alone reproduces it (``--case``). Even indices are 3-robot cases, odd ones
-6-robot cases. Each case is simulated in four variants: filter on and off with the
-scenario's synchronized coupling, and filter on and off with the uncoupled baseline
-(μ̄ = β̄ = 0, or the diagonal of an explicit S_G: :meth:`clustersync.Gains.uncoupled`).
+``(seed, index)`` alone reproduces it (``--case``; ``--minimize`` also drops the obstacles a
+failure does not need). Even indices are 3-robot cases, odd ones 6-robot cases. Each case is
+simulated in four variants (:data:`VARIANTS`): filter on and off with the scenario's
+synchronized coupling, and filter on and off with the uncoupled baseline (μ̄ = β̄ = 0, or the
+diagonal of an explicit S_G: :meth:`clustersync.Gains.uncoupled`).
+
+The output: the table (:data:`COLUMNS`, per n and variant), the filter-on runs broken down
+by field (:func:`field_class`: static, moving posts that keep a robot's width from every
+other obstacle, moving posts that squeeze), every failed filter-on run replayed with its
+record (:func:`anatomy`: when the QP became infeasible, whether SciPy's HiGHS agrees on the
+constraint set written out from the spec, :func:`constraints`, and what the robot hit), a
+minimal reproduction of the first failure, the shape-IAE cost of the filter and the
+synchronized-vs-uncoupled ratios with the filter on and off.
 
 What is drawn (all 90 s at 50 Hz, mode A, TurtleBot3 Burger, ``[safety]`` defaults
 ℓ = 0.05 m, margin 0.05 m, γ = 2 1/s):
@@ -74,6 +83,7 @@ from clustersync.obstacles import (
     OB_Y,
     circle_rows,
     clearance,
+    obstacle_states,
     path_rows,
     wall_rows,
 )
@@ -628,7 +638,7 @@ def field_class(s: Scenario, gap: float | None = None) -> str:
     return FIELD_CLASSES[1 if gap >= 2.0 * s.safety.obstacle_offset(s.robot_radius) else 2]
 
 
-def summarize(cases: list[Case], results: dict) -> dict:
+def summarize(cases: list[Case], results: dict, explain: bool = True) -> dict:
     """The table, the field-class breakdown and the cost ratios.
 
     Parameters
@@ -636,6 +646,9 @@ def summarize(cases: list[Case], results: dict) -> dict:
     cases : list of Case
     results : dict
         :func:`simulate`'s output (any of :data:`VARIANTS`).
+    explain : bool
+        Simulate every failed filter-on run again with its record for its
+        :func:`anatomy` (stored in its ``failures`` entry under ``"anatomy"``).
 
     Returns
     -------
@@ -648,7 +661,8 @@ def summarize(cases: list[Case], results: dict) -> dict:
         shape-IAE ratios (on/off; synchronized/uncoupled with the filter on and off):
         median, 10th and 90th percentiles and the share below 1, over the cases that
         complete in both. ``failures``: the filter-on runs with a collision or a clearance
-        violation (seed, index, n, family, variant, counts, squeeze gap, field class).
+        violation (seed, index, n, family, variant, counts, squeeze gap, field class, and
+        with ``explain`` its anatomy).
         ``refused``: draws refused. ``families``: cases per family. ``obstacles``:
         obstacles per case.
     """
@@ -693,6 +707,8 @@ def summarize(cases: list[Case], results: dict) -> dict:
                                  "min_clearance": m.min_clearance,
                                  "min_pair_distance": m.min_pair_distance,
                                  "squeeze_gap": gaps[i], "field": kinds[i]})
+                if explain:
+                    failures[-1]["anatomy"] = anatomy(c.scenario, lb == "on")
     families: dict[str, int] = {}
     for c in cases:
         families[c.family] = families.get(c.family, 0) + 1
@@ -770,6 +786,67 @@ def machine() -> str:
     return (f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, "
             f"Python {platform.python_version()}, NumPy {np.__version__}, numba "
             f"{numba.__version__}")
+
+
+def why(fails: list[dict], classes: list[dict]) -> str:
+    """The paragraph that says why the filter-on runs failed, from their anatomies.
+
+    Parameters
+    ----------
+    fails : list of dict
+        ``summarize(...)["failures"]``.
+    classes : list of dict
+        ``summarize(...)["classes"]``.
+
+    Returns
+    -------
+    str
+    """
+    N = len(fails)
+    an = [f["anatomy"] for f in fails if "anatomy" in f]
+    through = sum(f["squeeze_gap"] < 0 for f in fails)
+    squeezed = sum(f["field"] == FIELD_CLASSES[2] for f in fails)
+    text = (f"**Why.** {squeezed} of the {N:,} failed runs are in squeezing fields "
+            f"({through:,} where a moving post passes through another obstacle or a wall); "
+            f"{sum(f['infeasible'] > 0 for f in fails):,} had infeasible QP steps.")
+    if not an:
+        return text
+    ov = [a for a in an if math.isfinite(a["t_overlap"])]
+    first = [a for a in ov if math.isfinite(a["t_infeasible"])
+             and a["t_infeasible"] <= a["t_overlap"]]
+    ref = [a for a in an if "reference_feasible" in a]
+    lead = [a["t_overlap"] - a["t_infeasible"] for a in first]
+    text += (
+        f" Replayed with their records: in {len(first):,} of the {len(ov):,} runs whose "
+        "bodies overlapped, the first infeasible step came before the overlap (by "
+        + (f"{min(lead):.2f}–{max(lead):.2f} s" if lead else "–") + "), and the robot that "
+        f"overlapped was standing still when it did in {sum(a['stopped'] for a in ov):,}; "
+        f"it met an obstacle in {sum(a['with'].startswith('obstacle') for a in ov):,} and "
+        f"another robot in {sum(a['with'].startswith('robot') for a in ov):,}. At the first "
+        "infeasible step the constraint set, written out from the spec and given to SciPy's "
+        f"HiGHS, has no solution in {sum(not a['reference_feasible'] for a in ref):,} of "
+        f"{len(ref):,} runs (the step before: a solution in "
+        f"{sum(a['reference_feasible_before'] for a in ref):,}), so the filter's solver is "
+        "right: the QP really is infeasible. Without the wheel and speed limits it would be "
+        f"feasible in {sum(a['feasible_without']['limits'] for a in ref):,} of them, without "
+        f"the robot-pair rows in {sum(a['feasible_without']['pairs'] for a in ref):,}. The "
+        "sequence: a moving post closes on a robot that has a second obstacle (or a wall) "
+        "near it; its barrier asks the point ahead to back away at the post's speed while "
+        "the other barrier forbids that direction"
+        + (", and the unicycle cannot deliver the sideways escape within its wheel limits"
+           if 2 * sum(a["feasible_without"]["limits"] for a in ref) > len(ref) else "")
+        + "; the QP is infeasible, the fallback stops every robot, and the post runs into "
+        "the standing robot. ")
+    calm = [r for r in classes if r["field"] != FIELD_CLASSES[2]]
+    runs = [v for r in calm for k, v in r.items() if k.startswith("on")]
+    text += (f"In static fields and fields whose moving posts keep 0.41 m from everything "
+             f"({sum(r['cases'] for r in calm):,} cases): "
+             f"{sum(v['infeasible'] for v in runs):,} runs with an infeasible step, "
+             f"{sum(v['collided'] for v in runs):,} with a collision, "
+             f"{sum(v['violated'] for v in runs):,} with a violation. A barrier filter sees "
+             "only the present, not a gap that is closing, and its stop is no defence "
+             "against an obstacle that keeps moving.")
+    return text
 
 
 def report(summary: dict, runs: int, seed: int, wall: float, command: str,
@@ -854,20 +931,7 @@ def report(summary: dict, runs: int, seed: int, wall: float, command: str,
         *class_lines(s["classes"]), "",
     ]
     if fails:
-        feasible = sum(f["infeasible"] == 0 for f in fails)
-        through = sum(f["squeeze_gap"] < 0 for f in fails)
-        lines += [
-            f"**Why.** Every failed run {'had' if not feasible else 'but ' + str(feasible)} "
-            "infeasible QP steps before it failed, and "
-            f"{sum(f['field'] == FIELD_CLASSES[2] for f in fails)} of {len(fails)} are in "
-            f"squeezing fields ({through} where the moving post passes through another "
-            "obstacle or a wall). The sequence: a moving post pushes a robot (its barrier "
-            "asks the robot to move away at the post's speed) against a static post, a "
-            "wall or another robot; the constraints then admit no velocity, the QP is "
-            "infeasible, the fallback stops every robot, and the post runs into the stopped "
-            "robot. Static fields and moving posts that keep their distance gave no "
-            "infeasible step and no failure. A myopic CBF cannot see the gap closing; "
-            "stopping is the worst answer to a moving obstacle.", "",
+        lines += [why(fails, s["classes"]), "",
             "Filter-on runs with a collision or a violation (the first 10):", "",
             "| index | n | family | variant | collisions | violation steps | infeasible "
             "steps | min clearance (m) | squeeze gap (m) |", "|---|---|---|---|---|---|---|"
@@ -945,6 +1009,180 @@ def minimize(s: Scenario, synchronized: bool = True) -> Scenario:
     return s
 
 
+def constraints(s: Scenario, poses: np.ndarray, t: float,
+                groups: tuple[str, ...] = ("pairs", "obstacles", "limits")
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's constraint set at one step, written out from the spec (safety-filter
+    §1), independently of :mod:`clustersync.safety`: A ż ≤ b over the points-ahead
+    velocities ż (2n: ż_1x, ż_1y, ż_2x, …).
+
+    Parameters
+    ----------
+    s : Scenario
+        Its robot model, ``[safety]`` and obstacles.
+    poses : ndarray, shape (n, 3)
+        The poses the filter saw (m, m, rad).
+    t : float
+        Time (s).
+    groups : tuple of str
+        The rows to include: ``"pairs"``, ``"obstacles"``, ``"limits"`` (wheels, |v|, |ω|).
+
+    Returns
+    -------
+    A : ndarray, shape (m, 2n)
+    b : ndarray, shape (m,)
+    """
+    sp, rob, rad = s.safety, s.robot(), s.robot_radius
+    ell, g = sp.lookahead, sp.gamma
+    n = len(poses)
+    c, si = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    z = poses[:, :2] + ell * np.column_stack([c, si])
+    rows, rhs = [], []
+
+    def row(i: int, a: np.ndarray, j: int | None = None, aj: np.ndarray | None = None):
+        r = np.zeros(2 * n)
+        r[2 * i:2 * i + 2] = a
+        if j is not None:
+            r[2 * j:2 * j + 2] = aj
+        rows.append(r)
+
+    D = sp.pair_distance(rad)
+    for i in range(n if "pairs" in groups else 0):
+        for j in range(i + 1, n):
+            dz = z[i] - z[j]  # −2 dzᵀ(ż_i − ż_j) ≤ γ h
+            row(i, -2 * dz, j, 2 * dz)
+            rhs.append(g * (dz @ dz - D * D))
+    for ob in obstacle_states(s.obstacle_table(), t) if s.obstacles and \
+            "obstacles" in groups else ():
+        kind, ox, oy, vx, vy, ro = ob
+        for i in range(n):
+            if kind == OB_CIRCLE:
+                dz = z[i] - (ox, oy)
+                row(i, -2 * dz)
+                rhs.append(g * (dz @ dz - (ro + sp.obstacle_offset(rad)) ** 2)
+                           - 2 * dz @ (vx, vy))
+            elif kind == OB_WALL:
+                nrm = np.array([vx, vy])
+                row(i, -nrm)
+                rhs.append(g * (nrm @ (z[i] - (ox, oy)) - sp.obstacle_offset(rad)))
+    half = rob.wheel_separation / 2
+    for i in range(n if "limits" in groups else 0):  # v = c ż_x + s ż_y, ω = (−s ż_x + c ż_y)/ℓ
+        v = np.array([c[i], si[i]])
+        w = np.array([-si[i], c[i]]) / ell
+        for a, bound in ((v + half * w, rob.v_max), (v - half * w, rob.v_max),
+                         (v, rob.v_max), (w, rob.omega_max)):
+            row(i, a)
+            rhs.append(bound)
+            row(i, -a)
+            rhs.append(bound)
+    return np.array(rows), np.array(rhs)
+
+
+def reference_feasible(A: np.ndarray, b: np.ndarray) -> bool:
+    """Whether some x has A x ≤ b, by SciPy's HiGHS linear programming (a reference solver
+    independent of the filter's).
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, k)
+    b : ndarray, shape (m,)
+
+    Returns
+    -------
+    bool
+    """
+    from scipy.optimize import linprog
+
+    res = linprog(np.zeros(A.shape[1]), A_ub=A, b_ub=b, bounds=(None, None), method="highs")
+    return bool(res.status == 0)
+
+
+def anatomy(s: Scenario, synchronized: bool = True) -> dict:
+    """What happened in a failed filter-on run: it is simulated again with its record.
+
+    Parameters
+    ----------
+    s : Scenario
+        A case's scenario (filter on).
+    synchronized : bool
+        Which coupling's run.
+
+    Returns
+    -------
+    dict
+        ``t_infeasible`` (s, first infeasible step; NaN if none), ``t_overlap`` (s, first
+        body overlap; NaN if none), ``robot`` (1-based, the one that overlapped),
+        ``with`` ("obstacle N" 0-based, or "robot N"), ``speed`` (m/s, that robot's speed
+        over the step into the overlap), ``stopped`` (it stood, < 1 mm/s), ``gaps`` (its
+        body gaps, m, to the two nearest obstacles at ``t_infeasible``), ``approach``
+        (m/s, the speed at which each of them closed on it then), ``rim_gap`` (m, between
+        those two obstacles' rims then; a wall counts as a rim), ``reference_feasible``
+        and ``reference_feasible_before`` (the constraint set of that step and of the one
+        before, by :func:`reference_feasible`), ``feasible_without`` (that step's set
+        without the robot-pair rows / without the limit rows), ``min_clearance``.
+    """
+    v = variant(s, True, synchronized)
+    r = cs.simulate(v, record=True, progress=False)
+    dt, P = v.controller.dt, r.poses[0]
+    ts = np.arange(P.shape[0]) * dt
+    tab, rad = v.obstacle_table(), v.robot_radius
+    ids = tab[:, OB_ID].astype(int)
+    n_ob = len(v.obstacles)
+    gap_rows = clearance(P[:, :, :2], tab, ts[:, None]) - rad  # (T, n, R)
+    gap = np.stack([gap_rows[:, :, ids == j].min(axis=-1) for j in range(n_ob)], axis=-1)
+    d = np.linalg.norm(P[:, :, None, :2] - P[:, None, :, :2], axis=-1)
+    d[:, np.arange(v.robots.count), np.arange(v.robots.count)] = np.inf
+    pair = d - 2.0 * rad  # body gap between robots (T, n, n)
+    bad = (gap < 0).any(axis=(1, 2)) | (pair < 0).any(axis=(1, 2))
+    inf = np.flatnonzero(r.safety.infeasible[0])
+    out = {"t_infeasible": ts[inf[0]] if inf.size else math.nan,
+           "t_overlap": math.nan, "min_clearance": r.metrics[0].min_clearance}
+    if not bad.any():
+        return out
+    kc = int(np.flatnonzero(bad)[0])
+    ob_i, ob_j = np.unravel_index(np.argmin(gap[kc]), gap[kc].shape)
+    pr_i, pr_j = np.unravel_index(np.argmin(pair[kc]), pair[kc].shape)
+    if gap[kc, ob_i, ob_j] <= pair[kc, pr_i, pr_j]:
+        i, other = int(ob_i), f"obstacle {int(ob_j)}"
+    else:
+        i, other = int(pr_i), f"robot {int(pr_j) + 1}"
+    speed = float(np.linalg.norm(P[kc, i, :2] - P[kc - 1, i, :2]) / dt) if kc else 0.0
+    out.update(t_overlap=ts[kc], robot=i + 1, speed=speed, stopped=speed < 1e-3,
+               **{"with": other})
+    if inf.size:
+        k = int(inf[0])
+        M = r.measured[0]
+        out["reference_feasible"] = reference_feasible(*constraints(v, M[k], ts[k]))
+        out["reference_feasible_before"] = reference_feasible(*constraints(v, M[k - 1],
+                                                                           ts[k - 1]))
+        out["feasible_without"] = {
+            g: reference_feasible(*constraints(v, M[k], ts[k], tuple(
+                x for x in ("pairs", "obstacles", "limits") if x != g)))
+            for g in ("pairs", "limits")}
+        near = np.argsort(gap[k, i])[:2]
+        out["gaps"] = [float(gap[k, i, j]) for j in near]
+        state = obstacle_states(tab, ts[k])
+        app, rims = [], []
+        for j in near:
+            row = state[(ids == j) & (state[:, 0] != 0)][0]
+            u = P[k, i, :2] - row[1:3]
+            if row[0] == OB_WALL:
+                app.append(0.0)
+                rims.append(row)
+                continue
+            app.append(float(row[3:5] @ u / np.linalg.norm(u)))
+            rims.append(row)
+        out["approach"] = app
+        if len(rims) == 2:
+            a, b = rims
+            if a[0] == OB_WALL:
+                a, b = b, a
+            out["rim_gap"] = float(
+                (a[1:3] - b[1:3]) @ b[3:5] - a[5] if b[0] == OB_WALL
+                else np.hypot(*(a[1:3] - b[1:3])) - a[5] - b[5])
+    return out
+
+
 def show_case(seed: int, index: int, reduce: bool = False) -> int:
     """Print one case's scenario (TOML) and the safety metrics of its four variants."""
     c = draw_case(seed, index)
@@ -968,22 +1206,38 @@ def show_case(seed: int, index: int, reduce: bool = False) -> int:
 
 
 def _minimal_text(fails: list[dict], seed: int) -> str | None:
-    """A minimal reproduction of the first failure with the fewest obstacles left."""
+    """A minimal reproduction of the first failure (:func:`minimize`) and what happens in it."""
     if not fails:
         return None
     f = fails[0]
+    sync = f["variant"] == "on"
     c = draw_case(f["seed"], f["index"])
-    s = minimize(c.scenario, synchronized=f["variant"] == "on")
-    m = cs.simulate(variant(s, True, f["variant"] == "on"), record=False,
-                    progress=False).metrics[0]
-    obs = "; ".join(ob.describe() for ob in s.obstacles)
-    return (f"Minimal reproduction: case {f['index']} (seed {seed}, n = {f['n']}, "
+    s = minimize(c.scenario, synchronized=sync)
+    m = cs.simulate(variant(s, True, sync), record=False, progress=False).metrics[0]
+    a = anatomy(s, sync)
+    obs = "; ".join(f"{i}: {ob.describe()}" for i, ob in enumerate(s.obstacles))
+    text = (f"**Minimal reproduction.** Case {f['index']} (seed {seed}, n = {f['n']}, "
             f"{f['family']}, filter {f['variant']}) still fails with {len(s.obstacles)} of "
-            f"its {len(c.scenario.obstacles)} obstacles ({obs}): {int(m.collisions)} "
-            f"collision(s), {int(m.clearance_violations)} violation steps, "
-            f"{int(m.infeasible_steps)} infeasible steps, min clearance "
-            f"{m.min_clearance:.3f} m. `python benchmarks/safety_mc.py --seed {seed} --case "
-            f"{f['index']} --minimize` prints its TOML.")
+            f"its {len(c.scenario.obstacles)} obstacles (obstacle {obs}): "
+            f"{int(m.collisions)} collision(s), {int(m.clearance_violations)} violation "
+            f"steps, {int(m.infeasible_steps)} infeasible steps, min clearance "
+            f"{m.min_clearance:.3f} m.")
+    if math.isfinite(a["t_infeasible"]) and "gaps" in a:
+        text += (f" At t = {a['t_infeasible']:.2f} s the QP becomes infeasible (HiGHS "
+                 f"agrees: {'no' if not a['reference_feasible'] else 'a'} solution; "
+                 f"without the wheel and speed limits "
+                 f"{'a' if a['feasible_without']['limits'] else 'no'} solution): robot "
+                 f"{a['robot']}'s body is {a['gaps'][0]:.3f} m from the nearest obstacle, "
+                 f"which closes on it at {a['approach'][0]:.3f} m/s, and "
+                 f"{a['gaps'][1]:.3f} m from the next (closing at {a['approach'][1]:.3f} m/s"
+                 + (f"; their rims {a['rim_gap']:.3f} m apart" if "rim_gap" in a else "")
+                 + ").")
+    if math.isfinite(a["t_overlap"]):
+        text += (f" Every robot stops; at t = {a['t_overlap']:.2f} s robot {a['robot']} "
+                 f"({'standing' if a['stopped'] else 'moving at ' + format(a['speed'], '.3f')}"
+                 f") touches {a['with']}.")
+    return text + (f" `python benchmarks/safety_mc.py --seed {seed} --case {f['index']} "
+                   "--minimize` prints the scenario as TOML.")
 
 
 def main(argv: list[str] | None = None) -> int:

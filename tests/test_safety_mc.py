@@ -75,7 +75,8 @@ def test_the_table_has_every_column_and_is_reproducible(sample):
     lines = mc.table_lines(rows)
     assert all(line.count("|") == len(mc.COLUMNS) + 1 for line in lines)
     again = mc.summarize(mc.generate(RUNS, SEED, DURATION),
-                         mc.simulate(mc.generate(RUNS, SEED, DURATION), variants=ON_OFF))
+                         mc.simulate(mc.generate(RUNS, SEED, DURATION), variants=ON_OFF),
+                         explain=False)
     assert again["rows"] == rows and again["classes"] == summary["classes"]
     on = results["on"]
     assert rows[0]["min distance (m)"] == min(m.min_pair_distance for m, c in
@@ -95,6 +96,10 @@ def test_the_filter_keeps_every_field_it_can_free_of_collisions(sample):
             assert m.min_clearance >= sp.margin - 1e-3
         elif mc.failed(m):  # the stated cause: an infeasible QP, then the stop
             assert m.infeasible_steps > 0, c.index
+    for f in summary["failures"]:  # the anatomy the report states, run by run
+        a = f["anatomy"]
+        assert a["t_infeasible"] <= a["t_overlap"] and a["stopped"]
+        assert not a["reference_feasible"] and a["reference_feasible_before"]
     assert summary["safety_cost"] and not summary["coupling_on"]
     off = results["off"]
     assert sum(m.collisions > 0 for m in off) >= RUNS // 4  # without it they do collide
