@@ -391,25 +391,39 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
 def _check_points(base: Scenario, fields: tuple[str, ...], values: Mapping[str, list],
                   points: tuple[tuple[Any, ...], ...]) -> dict[str, list[Scenario]]:
     """Validate every distinct value alone on the base (fast, precise errors), then every
-    point; return the base with each valid value of each field, for the notes.
+    point; return the base with each valid value of each field (up to
+    :data:`_EFFECT_PROBES` of them), for the notes.
 
     A value that fails alone is an error at once when it is the only field. With several
     fields it may need the others (``robots.count = 6`` with six ``formation.positions``):
     the first point holding it is checked at once (its error, if any, names the point),
     and the value is accepted when every point holding it is valid.
+
+    Column fields (:mod:`clustersync.lowering`) are checked as arrays; a value or point
+    those checks do not pass is built by the per-run path, which accepts it or raises its
+    own error, so the errors and their order are those of building every point.
     """
     data0 = _materialize(base, fields)
+    low = _lowering(base, data0, fields)
     built: dict[str, list[Scenario]] = {}
     alone_bad: list[tuple[int, Any, SweepError]] = []
     for i, (f, vals) in enumerate(values.items()):
-        for key in dict.fromkeys(json.dumps(v) for v in vals):  # each distinct value once
+        keys = list(dict.fromkeys(json.dumps(v) for v in vals))  # each distinct value once
+        decoded = [json.loads(k) for k in keys]
+        sure = None if low is None else low.check_alone(f, decoded)
+        for j, v in enumerate(decoded):
+            have = built.setdefault(f, [])
+            if sure is not None and sure[j] and len(have) >= _EFFECT_PROBES:
+                continue  # valid, and enough probes for the notes
             try:
-                built.setdefault(f, []).append(_apply(base, data0, {f: json.loads(key)}, None,
-                                                      base.name))
+                s = _apply(base, data0, {f: v}, None, base.name)
             except SweepError as exc:
                 if len(fields) == 1:
                     raise
-                alone_bad.append((i, json.loads(key), exc))
+                alone_bad.append((i, v, exc))
+                continue
+            if sure is None or len(have) < _EFFECT_PROBES:
+                have.append(s)
     for i, v, alone in alone_bad:
         p = next(p for p in points if json.dumps(p[i]) == json.dumps(v))
         try:
@@ -417,9 +431,30 @@ def _check_points(base: Scenario, fields: tuple[str, ...], values: Mapping[str, 
         except SweepError as exc:  # wrong whatever the others: the value's own error
             raise (alone if exc.field == alone.field else exc) from None
     if len(fields) > 1:
-        for p in points:
-            _apply(base, data0, dict(zip(fields, p, strict=True)), None, base.name)
+        sure = np.zeros(len(points), dtype=bool) if low is None else low.check(points)
+        for j in np.flatnonzero(~sure).tolist():
+            _apply(base, data0, dict(zip(fields, points[j], strict=True)), None, base.name)
     return built
+
+
+def _per_run() -> bool:
+    """Whether the environment asks for the per-run lowering (the reference path)."""
+    return os.environ.get("CLUSTERSYNC_SWEEP_LOWERING", "") == "per-run"
+
+
+def _lowering(base: Scenario, data0: dict[str, Any], fields: tuple[str, ...]):
+    """The sweep's column lowering over the per-run path, or None when no field is a
+    column field (or ``CLUSTERSYNC_SWEEP_LOWERING=per-run``)."""
+    from .lowering import SweepLowering
+
+    if _per_run():
+        return None
+
+    def build(over, seed, name):
+        return _apply(base, data0, over, seed, base.name if name is None else name)
+
+    low = SweepLowering(fields, build)
+    return low if low.has_columns else None
 
 
 #: Most values of a field compiled to tell whether the field changes the runs at all.
@@ -542,12 +577,18 @@ def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
         (robot count, control rate Hz, duration s, cluster definition): a chunk is
         simulated as one batch per distinct key, so a sweep may vary any of them.
     """
-    return (scenario.robots.count, scenario.controller.rate_hz, scenario.duration,
-            scenario.definition)
+    from .lowering import batch_key as key
+
+    return key(scenario)
 
 
 def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     """Simulate one chunk (metrics only) and return its rows as columns.
+
+    When a varied field is a column field, the chunk's runs are lowered to the engine's
+    arrays at once (:class:`clustersync.lowering.SweepLowering`); otherwise, or with
+    ``CLUSTERSYNC_SWEEP_LOWERING=per-run`` in the environment, each run's scenario is built
+    and simulated. Both give the same rows bit for bit.
 
     Parameters
     ----------
@@ -564,27 +605,61 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
 
     runs = list(chunk_runs(spec, chunk))
     data0 = _materialize(spec.base, spec.fields)
-    scen = []
-    for r in runs:
-        over, seed = spec.run_overrides(r)
-        scen.append(_apply(spec.base, data0, over, seed, f"{spec.base.name}-run{r}"))
-    # one engine batch per robot count, rate, duration and cluster definition
-    groups: dict[tuple, list[int]] = {}
-    for j, s in enumerate(scen):
-        groups.setdefault(batch_key(s), []).append(j)
-    metrics: list[Metrics | None] = [None] * len(scen)
-    for idx in groups.values():
-        res = simulate([scen[j] for j in idx], record=False, progress=False, parallel=False)
+    seeds = [spec.base.seed + r % spec.seeds for r in runs]
+    metrics: list[Metrics | None] = [None] * len(runs)
+    low = _lowering(spec.base, data0, spec.fields)
+    if low is None:
+        scen = [_apply(spec.base, data0, spec.run_overrides(r)[0], seed,
+                       f"{spec.base.name}-run{r}") for r, seed in zip(runs, seeds, strict=True)]
+        # one engine batch per robot count, rate, duration and cluster definition
+        groups: dict[tuple, list[int]] = {}
+        for j, s in enumerate(scen):
+            groups.setdefault(batch_key(s), []).append(j)
+        parts = [(idx, [scen[j] for j in idx]) for idx in groups.values()]
+    else:
+        lowered = low.lower([spec.points[r // spec.seeds] for r in runs], seeds,
+                            [f"{spec.base.name}-run{r}" for r in runs])
+        for rows, batch in lowered.batches:
+            for j, m in zip(rows.tolist(), _batch_metrics(batch), strict=True):
+                metrics[j] = m
+        parts = [(rows.tolist(), list(s)) for rows, s in lowered.scenarios]
+    for idx, group in parts:
+        res = simulate(group, record=False, progress=False, parallel=False)
         for j, m in zip(idx, res.metrics, strict=True):
             metrics[j] = m
     cols: dict[str, list] = {"run": runs, "point": [r // spec.seeds for r in runs],
-                             "seed": [spec.run_overrides(r)[1] for r in runs]}
+                             "seed": seeds}
     for i, f in enumerate(spec.fields):
         vals = [spec.points[r // spec.seeds][i] for r in runs]
         cols[f] = [json.dumps(v) for v in vals] if f in spec.json_fields else vals
     for k in metrics[0]:  # converged / diverged: a bool column
         cols[k] = [m[k] for m in metrics]
     return cols
+
+
+#: Control steps per compiled call of :func:`_batch_metrics` (as simulate's chunk_steps).
+_CHUNK_STEPS = 1500
+
+
+def _batch_metrics(batch) -> tuple[Metrics, ...]:
+    """The metrics of a lowered kinematic batch: the loop of
+    :func:`clustersync.sim.simulate_kinematic` without recording, on one core (as
+    ``simulate(..., record=False, parallel=False)``), from the batch instead of scenarios."""
+    from . import engine as E
+    from .batch import filter_shape, new_state, safety_inputs
+    from .results import _result
+
+    B, T = len(batch.scenarios), batch.n_steps
+    st, D = new_state(batch, B)
+    rec_p = np.zeros((1, 1, batch.n, 3))
+    rec_m = np.zeros_like(rec_p)
+    sf = safety_inputs(batch, False)
+    fshape = filter_shape(batch)
+    for k0 in range(0, T, _CHUNK_STEPS):
+        E.advance_serial(k0, min(T, k0 + _CHUNK_STEPS), T, batch.dt, batch.n_sub,
+                         batch.coeffs, batch.params, batch.plant, batch.sensing, batch.dists,
+                         batch.delay, batch.keys, st, D, False, rec_p, rec_m, sf, fshape)
+    return _result(batch, st, D, False, rec_p, rec_m, sf).metrics
 
 
 def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
