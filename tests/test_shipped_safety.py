@@ -84,7 +84,8 @@ def test_with_the_filter_the_run_is_safe_and_completes(runs, name):
     assert on.min_pair_distance >= 2 * r + margin - M.CLEARANCE_TOLERANCE
     if s.obstacles:
         assert on.min_clearance >= margin - M.CLEARANCE_TOLERANCE
-    assert on.filter_active_time > 0  # the filter had something to do
+    # the filter had something to do, unless the cluster policy made room beforehand (gap3)
+    assert on.filter_active_time > 0 or s.safety.cluster.enabled
     assert not on.diverged
     assert on.centroid_final < CENTROID_DONE
     assert on.orientation_final < ORIENTATION_DONE
@@ -127,6 +128,7 @@ def test_gap3_shrinks_to_pass_and_recovers_and_beats_the_filter_alone(runs):
           f"{alone.shape_iae:.3f}; kappa min {plan.kappa.min():.2f}, back to 1 at "
           f"{event.end:.1f} s")
     assert alone.collisions == 0 and alone.infeasible_steps == 0
+    assert on.filter_active_time < alone.filter_active_time
     assert on.shape_iae < 0.2 * alone.shape_iae  # the policy keeps the formation together
     assert on.converged and not alone.converged
 
