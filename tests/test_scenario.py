@@ -39,9 +39,11 @@ from clustersync.trajectories import paper_trajectory, robot_references
 
 from conftest import SCENARIOS_DIR, SHIPPED
 
-EXPECTED = ["blocked", "far-start", "hex6", "morph6", "noisy-mocap", "pair", "paper",
-            "pentagon5", "ring10", "s1", "s1-frame", "s2", "s3", "s4", "s5", "s6", "square4",
-            "wedge7"]
+EXPECTED = ["blocked", "crossing6", "far-start", "forest6", "gap3", "hex6", "morph6",
+            "moving-obstacle", "noisy-mocap", "pair", "paper", "pentagon5", "ring10", "s1",
+            "s1-frame", "s2", "s3", "s4", "s5", "s6", "square4", "swap4", "wedge7"]
+#: The obstacle scenarios of issue 13 run as long as their encounter needs.
+SAFETY_SHIPPED = ("crossing6", "forest6", "gap3", "moving-obstacle", "swap4")
 
 
 def shipped_text(name: str) -> str:
@@ -67,7 +69,10 @@ def test_every_shipped_scenario_loads_and_is_documented(name):
     assert "\n" not in s.description
     assert text.lstrip().startswith("#"), f"{name}.toml has no leading comment"
     # perturbation scenarios run longer so modes A and B both recover in the run
-    assert s.duration == (240.0 if name in ("s6", "blocked") else 150.0)
+    if name in SAFETY_SHIPPED:
+        assert s.safety.enabled and 10.0 <= s.duration <= 150.0
+    else:
+        assert s.duration == (240.0 if name in ("s6", "blocked") else 150.0)
     assert load_scenario(SCENARIOS_DIR.joinpath(f"{name}.toml")) == s  # by path too
     s.trajectory_object()
     assert s.initial_poses().shape == (s.robots.count, 3)

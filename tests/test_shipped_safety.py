@@ -180,3 +180,25 @@ def test_under_mujoco_no_contact_with_the_filter_and_contacts_without(name):
     assert c_on.robot_robot + c_on.robot_obstacle == 0
     assert c_off.robot_robot + c_off.robot_obstacle > 0
     assert on.metrics[0].infeasible_steps == 0
+
+
+def test_the_policy_never_shrinks_below_the_distance_the_filter_holds():
+    """A narrower gap than gap3's: the plan stops at the floor where the filter keeps the
+    robots' points ahead D apart, instead of a shape the robots cannot take."""
+    import dataclasses as dc
+
+    from clustersync.kinematics import robot_positions_jet
+    from clustersync.scenario import CircleObstacle
+
+    s = cs.load_scenario("gap3")
+    posts = (CircleObstacle(center=(0.0, 1.25), radius=s.obstacles[0].radius),
+             CircleObstacle(center=(0.0, 0.43), radius=s.obstacles[1].radius))
+    s = dc.replace(s, obstacles=posts)
+    plan = s.clearance_plan()
+    assert plan is not None and plan.kappa.min() < 1.0
+    c0, c1, c2 = plan.trajectory.evaluate(plan.times)
+    pos = robot_positions_jet(c0, c1, c2, definition=plan.trajectory.definition)[0]
+    d = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)
+    d[:, np.arange(3), np.arange(3)] = np.inf
+    D = s.safety.pair_distance(s.robot_radius)
+    assert d.min() >= D - 1e-9

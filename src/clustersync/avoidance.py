@@ -25,7 +25,8 @@ result like any other reference.
    ``kappa_min_reached``: the robot-level filter handles the rest.
 3. Samples that need a change at κ = 1, ψ = 0 form *events* (close ones merge). With
    ``rotate``, each event holds one turn ψ_e: the candidate that clears the most samples,
-   then needs the least shrinking, then turns least.
+   then leaves the most clearance where none clears, then needs the least shrinking, then
+   turns least.
 4. The level is the windowed minimum L(t) = min κ_req over [t − horizon, t + T + horizon]
    (T the transition), so each change is complete ``horizon`` seconds before it is needed
    and lasts ``horizon`` after. Runs of L shorter than T, and neighbouring levels closer than
@@ -561,9 +562,10 @@ def plan_clearance(trajectory: ClusterTrajectory, table: np.ndarray, *, clearanc
             def score(p, sl=sl):
                 bad = ~ok[sl, p]
                 worst = float(at_floor[sl, p][bad].min()) if bad.any() else 0.0
-                return (int(bad.sum()), -round(float(kreq[sl, p].min()), 9),
-                        -round(float(kreq[sl, p].mean()), 9), -round(worst, 6),
-                        abs(psis[p]))
+                # where nothing clears, the turn that leaves the most clearance first: a
+                # larger κ with less clearance is no gain
+                return (int(bad.sum()), -round(worst, 6), -round(float(kreq[sl, p].min()), 9),
+                        -round(float(kreq[sl, p].mean()), 9), abs(psis[p]))
 
             p = min(range(psis.size), key=score)
             if psis[p] != 0.0:

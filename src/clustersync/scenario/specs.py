@@ -902,11 +902,12 @@ class Scenario(_Spec):
             return None
         r = self.robot_radius
         sp = self.safety
+        # never shrink below what the filter holds robots apart at (points ahead D apart)
         try:
             return plan_clearance(
                 traj, self.obstacle_table(), clearance=r + sp.lookahead + sp.margin,
                 kappa_min=pol.kappa_min, horizon=pol.horizon, rotate=pol.rotate,
-                duration=self.duration, min_distance=2.0 * r + sp.margin)
+                duration=self.duration, min_distance=sp.pair_distance(r))
         except ClusterSyncError as exc:
             raise ScenarioError(f"the cluster policy cannot plan this trajectory: {exc}",
                                 "safety.cluster") from None
