@@ -7,22 +7,19 @@ Most varied fields are **column fields**: all they change in a
 :class:`~clustersync.batch.CompiledBatch` is a known column of its arrays, and the only
 rules of the scenario that read them are their own range and a few cross-field rules:
 
-========================================================  ==================================
-field                                                     what it writes / which rule
-========================================================  ==================================
-``controller.k``, ``mu``, ``mu_bar``, ``beta_g``,          ``ControllerParams`` k, S_G (the
-``beta_bar``, ``k_q``, ``K``, ``ref_speed_fraction``,      paper pattern, or the scaled one of
-``v_min``, ``omega_filter_tau``, ``reference_leash``,      ``auto`` for n ≥ 4), k_q, K (one
-``mode``, ``saturation``, ``L``                            value or one per robot / variable)
-``sensing.*``                                              ``sensing`` columns, history length
-``actuation.limits``, ``motor_lag``, ``command_delay``     ``plant``, ``n_sub``, ``delay``;
-                                                           the delay a multiple of dt
-``disturbances.<i>.<field>``                               ``dists`` row i; robot ≤ count,
-                                                           times within the duration
-``safety.gamma``, ``stall_time``, ``lookahead``,           ``safety`` columns; γ·dt ≤ 1 with
-``margin``, ``robot_radius``                               the filter on; bodies apart at t=0
-the run's seed                                             ``keys``
-========================================================  ==================================
+- ``controller.k``, ``mu``, ``mu_bar``, ``beta_g``, ``beta_bar``, ``k_q``, ``K``,
+  ``ref_speed_fraction``, ``v_min``, ``omega_filter_tau``, ``reference_leash``, ``mode``,
+  ``saturation``, ``L``: the ``ControllerParams`` columns, S_G among them (the paper
+  pattern, or the one ``auto`` scales for n ≥ 4); k_q and K as one value or one per robot
+  / cluster variable;
+- ``sensing.*``: the ``sensing`` columns and the history length;
+- ``actuation.limits``, ``motor_lag``, ``command_delay``: ``plant``, ``n_sub`` and
+  ``delay``; the delay a multiple of the control period;
+- ``disturbances.<i>.<field>``: row i of ``dists``; the robot within the count, the times
+  within the duration, end after start;
+- ``safety.gamma``, ``stall_time``, ``lookahead``, ``margin``, ``robot_radius``: the
+  ``safety`` columns; γ·dt ≤ 1 with the filter on, bodies apart at the start;
+- the run's seed: ``keys``.
 
 Every other field is **structural** (the trajectory, the formation, the robot count, the
 start, obstacles, the rate, the duration …). A chunk's runs are grouped by their structural
@@ -50,7 +47,7 @@ import json
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, fields
-from functools import partial
+from functools import cached_property, partial
 from typing import Any
 
 import numpy as np
@@ -279,11 +276,27 @@ class _Template:
 
     def __init__(self, scenario: Scenario) -> None:
         self.s = scenario
-        self.batch = compile_batch([scenario])
+        self._batch: CompiledBatch | None = None
         self.n = scenario.robots.count
         self.robot = scenario.robot()
-        self.plan = scenario.clearance_plan() is not None
-        self.start_gap = float(pair_distances(scenario.initial_poses())[0])
+
+    @cached_property
+    def plan(self) -> bool:
+        """Whether the cluster policy plans the trajectory (with the lookahead, margin
+        and radius)."""
+        return self.s.clearance_plan() is not None
+
+    @cached_property
+    def start_gap(self) -> float:
+        """Smallest distance (m) between two robots at the start."""
+        return float(pair_distances(self.s.initial_poses())[0])
+
+    @property
+    def batch(self) -> CompiledBatch:
+        """The template lowered alone (compiled when first needed: checks do not)."""
+        if self._batch is None:
+            self._batch = compile_batch([self.s])
+        return self._batch
 
     def applies(self, path: str) -> bool:
         """Whether column field ``path`` changes only its columns in this template."""
@@ -313,7 +326,8 @@ class _Template:
             size = {"k_q": n, "K": 2 * n}.get(attr) if sec == "controller" else None
             cols[path] = c = _column(kind, values, size)
             ok &= c.ok
-        rate, dt = s.controller.rate_hz, self.batch.dt
+        rate = s.controller.rate_hz
+        dt = 1.0 / rate  # compile_batch's control period
 
         def eff(path: str, default: float) -> np.ndarray:
             c = cols.get(path)
@@ -534,12 +548,17 @@ class SweepLowering:
         return bool(self.column)
 
     def _template(self, key: str, over: Mapping[str, Any]) -> _Template | None:
-        if key not in self._templates:
-            try:
-                self._templates[key] = _Template(self._build(over, None, None))
-            except ScenarioError:
-                self._templates[key] = None  # its runs go the per-run path
-        return self._templates[key]
+        """The group's template, None when the scenario refuses it (its runs then go the
+        per-run path); only the base's is kept (a sweep may have a group per point)."""
+        if key in self._templates:
+            return self._templates[key]
+        try:
+            tpl = _Template(self._build(over, None, None))
+        except ScenarioError:
+            tpl = None
+        if not over:
+            self._templates[key] = tpl
+        return tpl
 
     def _groups(self, points: Sequence[tuple]) -> dict[str, tuple[dict, list[int]]]:
         """Rows by structural values: key → (structural overrides, rows)."""
