@@ -40,6 +40,13 @@ only the combination is wrong. A varied field whose values give identical runs o
 (a formation parameter on the 3-robot triangle without ``formation.shape``) is reported in
 :attr:`SweepSpec.notes`.
 
+Fields whose whole effect is a column of the engine's arrays (gains, sensing, actuation,
+disturbance times and sizes, safety parameters: :mod:`clustersync.lowering`) are checked as
+arrays, and a chunk's runs are lowered to the engine's arrays at once, over one validated
+scenario per combination of the other (structural) fields; the rows, and every error, are
+those of building each run's scenario, which ``CLUSTERSYNC_SWEEP_LOWERING=per-run`` in the
+environment restores (the reference of the tests and benchmarks).
+
 Runs are simulated in chunks with metrics only (no trajectories), so memory is bounded by
 the chunk size. Each finished chunk is written to ``chunks/chunk-NNNNNN.parquet`` at once;
 rerunning the same sweep skips chunks already on disk, so a killed sweep loses at most the
