@@ -212,6 +212,9 @@ def test_one_row_per_run_with_values_seeds_and_metrics(reference):
         col = table[name].to_numpy(float)
         if name.endswith("_settling_time"):
             col = col[~np.isnan(col)]  # NaN = not settled at the end
+        if name == "min_clearance":  # no obstacles: no clearance, honestly infinite
+            assert np.all(col == np.inf), name
+            continue
         assert np.all(np.isfinite(col)), name
     assert set(table.diverged) <= {0.0, 1.0} and set(table.converged) <= {0.0, 1.0}
     assert not table.diverged.any()
@@ -500,6 +503,20 @@ def _spy_simulate(monkeypatch) -> list:
     return calls
 
 
+def _spy_engine(monkeypatch) -> list:
+    """Every batch the sweep runs: scenarios through simulate(), lowered arrays through
+    simulate_compiled() (a sweep over controller gains lowers its chunks to arrays)."""
+    calls = _spy_simulate(monkeypatch)
+    real = clustersync.sim.simulate_compiled
+
+    def spy(batch, *args, **kwargs):
+        calls.append((list(batch.scenarios), kwargs))
+        return real(batch, *args, **kwargs)
+
+    monkeypatch.setattr(clustersync.sim, "simulate_compiled", spy)
+    return calls
+
+
 def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
@@ -561,7 +578,7 @@ def test_varying_the_start_offset_changes_the_run():
 
 def test_run_chunk_returns_only_metric_columns_of_the_chunk_length(reference, monkeypatch):
     spec, _, _ = reference
-    calls = _spy_simulate(monkeypatch)
+    calls = _spy_engine(monkeypatch)
     expected = ["run", "point", "seed", *spec.fields, *metric_names()]
     for chunk, length in ((0, 5), (3, 1)):  # 16 runs in chunks of 5: the last holds 1
         cols = run_chunk(spec, chunk)

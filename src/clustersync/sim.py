@@ -26,6 +26,7 @@ import numpy as np
 
 from . import engine as E
 from .batch import (
+    CompiledBatch,
     check_memory,
     compile_batch,
     filter_shape,
@@ -185,7 +186,27 @@ def simulate_kinematic(scenarios: Sequence[Scenario], seeds: Sequence[int] | Non
     SimulationResult
     """
     scen = list(scenarios)
-    batch = compile_batch(scen, seeds)
+    return simulate_compiled(compile_batch(scen, seeds), record=record, progress=progress,
+                             parallel=parallel, chunk_steps=chunk_steps)
+
+
+def simulate_compiled(batch: CompiledBatch, *, record: bool = True,
+                      progress: bool | None = None, parallel: bool | None = None,
+                      chunk_steps: int = 1500) -> SimulationResult:
+    """The kinematic engine over a batch already lowered to arrays
+    (:func:`clustersync.batch.compile_batch`, or a sweep's array lowering).
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+        The runs' arrays.
+    record, progress, parallel, chunk_steps
+        As for :func:`simulate`.
+
+    Returns
+    -------
+    SimulationResult
+    """
     B, T = len(batch.scenarios), batch.n_steps
     st, D = new_state(batch, B * T if record else B)
     rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))

@@ -644,29 +644,12 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     return cols
 
 
-#: Control steps per compiled call of :func:`_batch_metrics` (as simulate's chunk_steps).
-_CHUNK_STEPS = 1500
-
-
 def _batch_metrics(batch) -> tuple[Metrics, ...]:
-    """The metrics of a lowered kinematic batch: the loop of
-    :func:`clustersync.sim.simulate_kinematic` without recording, on one core (as
-    ``simulate(..., record=False, parallel=False)``), from the batch instead of scenarios."""
-    from . import engine as E
-    from .batch import filter_shape, new_state, safety_inputs
-    from .results import _result
+    """The metrics of a lowered kinematic batch, on one core (as ``simulate(...,
+    record=False, parallel=False)``), from the batch instead of scenarios."""
+    from .sim import simulate_compiled
 
-    B, T = len(batch.scenarios), batch.n_steps
-    st, D = new_state(batch, B)
-    rec_p = np.zeros((1, 1, batch.n, 3))
-    rec_m = np.zeros_like(rec_p)
-    sf = safety_inputs(batch, False)
-    fshape = filter_shape(batch)
-    for k0 in range(0, T, _CHUNK_STEPS):
-        E.advance_serial(k0, min(T, k0 + _CHUNK_STEPS), T, batch.dt, batch.n_sub,
-                         batch.coeffs, batch.params, batch.plant, batch.sensing, batch.dists,
-                         batch.delay, batch.keys, st, D, False, rec_p, rec_m, sf, fshape)
-    return _result(batch, st, D, False, rec_p, rec_m, sf).metrics
+    return simulate_compiled(batch, record=False, progress=False, parallel=False).metrics
 
 
 def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
