@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
+import json
 import math
 import os
 import platform
@@ -1252,6 +1253,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", default=None, metavar="FILE",
                     help="the Markdown file for the section (default docs/results.md; "
                          "not with --quick unless given)")
+    ap.add_argument("--json", default=None, metavar="FILE",
+                    help="also write the summary (table, field classes, every failed "
+                         "filter-on run with its anatomy, ratios) as JSON")
     args = ap.parse_args(argv)
     if args.case is not None:
         return show_case(args.seed, args.case, args.minimize)
@@ -1271,6 +1275,9 @@ def main(argv: list[str] | None = None) -> int:
     text = report(summary, runs, args.seed, wall, cmd, minimal)
     print()
     print(text[text.index("**Safety"):])
+    if args.json:
+        Path(args.json).write_text(json.dumps({"runs": runs, "seed": args.seed, **summary},
+                                              indent=1, default=float), encoding="utf-8")
     if not args.quick or args.write:
         path = Path(args.write) if args.write else ROOT / "docs" / "results.md"
         write_section(path, text)

@@ -368,6 +368,9 @@ def test_compare_writes_overlay_and_metrics_csv(compare_run):
         vals = numeric[col].to_numpy(dtype=float)
         if col.endswith("_settling_time"):  # empty = never settled within 20 s
             vals = vals[~np.isnan(vals)]
+        if col == "min_clearance":  # no obstacles: honestly infinite
+            assert (vals == np.inf).all(), col
+            continue
         assert np.isfinite(vals).all(), col
     # the variants really differ in the coupling, and the table printed the csv's numbers
     assert table["sync_iae"][0] != table["sync_iae"][1]

@@ -534,8 +534,8 @@ class SweepLowering:
     false): the caller keeps its per-run path.
     """
 
-    def __init__(self, fields_: Sequence[str], build: Build) -> None:
-        self.fields = tuple(fields_)
+    def __init__(self, fields: Sequence[str], build: Build) -> None:
+        self.fields = tuple(fields)
         self.column, self.structural = split_fields(self.fields)
         self._build = build
         self._ci = [self.fields.index(f) for f in self.column]

@@ -101,7 +101,27 @@ def _borrowed(typingctx, x):
 
 
 class QPWorkspace(NamedTuple):
-    """Scratch arrays of :func:`project_kernel` (make with :func:`make_qp_workspace`)."""
+    """Scratch arrays of :func:`project_kernel` (kernel storage; make with
+    :func:`make_qp_workspace`). nv variables, M constraint rows.
+
+    Attributes
+    ----------
+    qt, r : ndarray, shape (nv, nv)
+        Qᵀ (rows 0..q−1 span the active normals) and R, upper triangular.
+    rinv, d, step, hv, hw, u : ndarray, shape (nv,)
+        1/R[i, i], Qᵀâ_p, the dual step R⁻¹d₁, a Householder vector and its product with
+        Qᵀ, the active rows' multipliers.
+    act : ndarray of int64, shape (nv,)
+        The active rows, in the order of R's columns.
+    at : ndarray, shape (nv, M)
+        The rows as columns (the scan over rows vectorises).
+    bh, res, inv_norm : ndarray, shape (M,)
+        b̂ⱼ = bⱼ/‖aⱼ‖, ‖aⱼ‖² then aⱼ·x, and 1/‖aⱼ‖.
+    state : ndarray of int8, shape (M,)
+        Each row free, active or idle.
+    settings : ndarray
+        Tolerance and step cap.
+    """
 
     qt: np.ndarray  # (nv, nv) Qᵀ: rows 0..q−1 span the active normals
     r: np.ndarray  # (nv, nv) R, upper triangular, columns 0..q−1 used

@@ -53,13 +53,33 @@ class SafetyRecord:
     stalled: np.ndarray
 
     def map(self, f: Callable[[np.ndarray], np.ndarray]) -> SafetyRecord:
-        """The same record with ``f`` applied to every field (e.g. a slice)."""
+        """The same record with ``f`` applied to every field (e.g. a slice).
+
+        Parameters
+        ----------
+        f : callable
+            Takes one field's array, returns its replacement.
+
+        Returns
+        -------
+        SafetyRecord
+        """
         return SafetyRecord(*(f(getattr(self, k)) for k in
                               ("change", "barrier", "active", "infeasible", "stalled")))
 
     @classmethod
     def from_outputs(cls, out: np.ndarray) -> SafetyRecord:
-        """From the engine's filter outputs, shape (B, T, n, safety.F_COLS)."""
+        """The record of the engine's filter outputs.
+
+        Parameters
+        ----------
+        out : ndarray, shape (B, T, n, safety.F_COLS)
+            :attr:`clustersync.engine.SafetyInputs.record`.
+
+        Returns
+        -------
+        SafetyRecord
+        """
         return cls(out[..., F_CHANGE].copy(), out[..., F_BARRIER].copy(),
                    out[..., F_ACTIVE].astype(np.int64), out[..., 0, F_INFEASIBLE] > 0.5,
                    out[..., F_STALLED] > 0.5)

@@ -78,7 +78,25 @@ LIMIT_ROWS = 8
 
 
 class FilterWorkspace(NamedTuple):
-    """Scratch arrays of :func:`filter_kernel` (kernel storage; :func:`make_filter_workspace`)."""
+    """Scratch arrays of :func:`filter_kernel` (kernel storage; :func:`make_filter_workspace`).
+
+    Attributes
+    ----------
+    A, b : ndarray, shapes (M, 2n) and (M,)
+        The step's constraint rows A ż ≤ b.
+    rows : ndarray of int64, shape (M, 2)
+        The robots of each row (j = −1 for an obstacle or a limit).
+    slack : ndarray, shape (M,)
+        Each row's barrier slack in metres (inf for limits).
+    x0, x : ndarray, shape (2n,)
+        Nominal and filtered point-ahead velocities.
+    lam : ndarray, shape (M,)
+        The QP's multipliers.
+    z : ndarray, shape (n, 4)
+        Points ahead and cos q, sin q of each robot.
+    qp : clustersync.qp.QPWorkspace
+        The solver's scratch.
+    """
 
     A: np.ndarray
     b: np.ndarray
@@ -111,8 +129,19 @@ def max_rows(n: int, obstacle_rows: int) -> int:
 
 @kernel
 def make_filter_workspace(n, obstacle_rows):
-    """Allocate the scratch of :func:`filter_kernel` for ``n`` robots and a table of
-    ``obstacle_rows`` rows (kernel)."""
+    """Allocate the scratch of :func:`filter_kernel` (kernel).
+
+    Parameters
+    ----------
+    n : int
+        Robots.
+    obstacle_rows : int
+        Rows of the obstacle table.
+
+    Returns
+    -------
+    FilterWorkspace
+    """
     m = n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
     nv = 2 * n
     return FilterWorkspace(np.zeros((m, nv)), np.zeros(m), np.full((m, 2), -1, np.int64),
@@ -121,9 +150,19 @@ def make_filter_workspace(n, obstacle_rows):
 
 
 def fresh_filter_workspace(shape):
-    """A new :class:`FilterWorkspace` for ``shape`` = (n, obstacle rows), or None for None
-    (kernel: each thread of the parallel engine makes its own scratch; None means no run of
-    the batch filters, and the engine then compiles without the filter)."""
+    """A new :class:`FilterWorkspace`, or None for None (kernel: each thread of the parallel
+    engine makes its own scratch; None means no run of the batch filters, and the engine
+    then compiles without the filter).
+
+    Parameters
+    ----------
+    shape : ndarray of int64, shape (2,), or None
+        (n, obstacle rows).
+
+    Returns
+    -------
+    FilterWorkspace or None
+    """
     if shape is None:
         return None
     return make_filter_workspace(int(shape[0]), int(shape[1]))

@@ -303,10 +303,16 @@ class PhysicsWorld:
         return self.steps * self.h
 
     def obstacle_positions(self) -> np.ndarray:
-        """Positions of the moving obstacles' bodies in the last computed state, (m, 3), m.
+        """Positions of the moving obstacles' bodies in the last computed state.
 
         After :meth:`step` these are where the last step's collisions saw them (at the
-        time that step started)."""
+        time that step started).
+
+        Returns
+        -------
+        ndarray, shape (m, 3)
+            One row (m) per moving obstacle, in the order of :attr:`moving`.
+        """
         ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, ob.name)
                for ob in self.moving]
         return self.data.xpos[ids].copy()
