@@ -863,7 +863,8 @@ def plot_clearance(result: SimulationResult, run: int = 0) -> Figure:
     θ_c) is drawn in **degrees** (its candidates are multiples of 15°), unlike the other
     figures' radians. Grey spans (gid ``event_k``) are the plan's events (clipped to the
     planned interval), labelled with the obstacles they pass (numbered as in
-    ``[[obstacles]]``, from 1) and marked "κ_min reached" where even the floor does not clear (the robot-level filter does the rest).
+    ``[[obstacles]]``, from 1) and marked "κ_min reached" where even the floor does not
+    clear (the robot-level filter does the rest).
     The values are the plan's own samples (:class:`clustersync.avoidance.ClearancePlan`
     ``times``, ``kappa``, ``psi``; gids ``kappa`` and ``psi``).
 
