@@ -235,7 +235,7 @@ def osqp_solve(x0, A, b):
     prob.setup(sp.identity(nv, format="csc"), -x0, sp.csc_matrix(A), np.full(A.shape[0], -np.inf),
                b, eps_abs=1e-12 * sc, eps_rel=1e-12, eps_prim_inf=1e-9, polishing=True,
                max_iter=200000, verbose=False)
-    res = prob.solve()
+    res = prob.solve(raise_error=False)  # infeasible instances are a status, not an error
     status = str(res.info.status).lower()
     return (res.x, True) if "solved" in status and "inaccurate" not in status else (None, False)
 
@@ -445,7 +445,9 @@ def test_kernel_statuses_and_padding():
     project_kernel(np.array([5.0, 5.0]), A, b, 2, x, lam, ws)
     assert x.tobytes() == first[0].tobytes() and lam.tobytes() == first[1].tobytes()
     # non-finite input, sizes the workspace does not fit
-    for bad in ((np.array([np.nan, 0.0]), A, b, 3), (np.array([0.0, 0.0]), A * np.inf, b, 3),
+    with np.errstate(invalid="ignore"):  # 0 · inf: a NaN on purpose
+        a_inf = A * np.inf
+    for bad in ((np.array([np.nan, 0.0]), A, b, 3), (np.array([0.0, 0.0]), a_inf, b, 3),
                 (np.array([0.0, 0.0]), A, np.where(b < 0, np.nan, b), 3),
                 (np.array([0.0, 0.0]), A, b, 6), (np.zeros(3), np.zeros((5, 3)), b, 3)):
         st, n_active, it = project_kernel(*bad, np.empty(bad[0].size), np.empty(5), ws)
