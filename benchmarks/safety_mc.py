@@ -69,6 +69,7 @@ from pathlib import Path
 import numpy as np
 
 import clustersync as cs
+from clustersync.metrics import CLEARANCE_TOLERANCE
 from clustersync.obstacles import (
     OB_CIRCLE,
     OB_ID,
@@ -831,16 +832,35 @@ def why(fails: list[dict], classes: list[dict]) -> str:
         "right: the QP really is infeasible. Without the wheel and speed limits it would be "
         f"feasible in {sum(a['feasible_without']['limits'] for a in ref):,} of them, without "
         f"the robot-pair rows in {sum(a['feasible_without']['pairs'] for a in ref):,}. The "
-        "sequence: a moving post closes on a robot that has a second obstacle (or a wall) "
-        "near it; its barrier asks the point ahead to back away at the post's speed while "
-        "the other barrier forbids that direction"
-        + (", and the unicycle cannot deliver the sideways escape within its wheel limits"
-           if 2 * sum(a["feasible_without"]["limits"] for a in ref) > len(ref) else "")
-        + "; the QP is infeasible, the fallback stops every robot, and the post runs into "
-        "the standing robot. ")
+        "sequence: a moving post closes on a robot that has a second obstacle, a wall or "
+        "another robot near it; the robot's barrier against the post asks its point ahead "
+        "to back away at the post's speed, the other barrier forbids that direction, and "
+        "what is left is either beyond the wheel and speed limits (the runs that are "
+        "feasible without them) or nothing at all; the QP is infeasible, the fallback stops "
+        "every robot, and the post runs into the standing robot.")
+    quiet = [f for f in fails if f["infeasible"] == 0 and "depth" in f.get("anatomy", {})]
+    if quiet:
+        depth = [1e3 * f["anatomy"]["depth"] for f in quiet]
+        corner = [f for f in quiet if f["anatomy"]["corner"]]
+        rest = [f for f in quiet if not f["anatomy"]["corner"]]
+        text += (
+            f"\n\n{len(quiet)} failed run{'s' if len(quiet) > 1 else ''} had no infeasible step "
+            f"({sum(f['collisions'] > 0 for f in quiet)} with a collision): the gap dipped "
+            f"{min(depth):.2f}–{max(depth):.2f} mm below the margin at the control instants, "
+            f"more than the {1e3 * CLEARANCE_TOLERANCE:g} mm the count tolerates. "
+            + (f"{len(corner)} came within three steps of a moving post turning a corner of "
+               "its path: the filter takes the velocity of the segment that holds at the "
+               "sample instant, so the new velocity can close up to |Δv|·dt unseen within one "
+               "step (4 mm for a reversal at 0.1 m/s and 50 Hz). " if corner else "")
+            + (f"{len(rest)} came with the robot turning at up to "
+               f"{max(f['anatomy']['turn_rate'] for f in rest):.2f} rad/s while pressed "
+               "against a barrier, consistent with the sampled-data loss: the condition is "
+               "imposed on ż at the sample instant, ż turns with ω during the 20 ms step, and "
+               "the γ term balances that second-order loss only about a millimetre inside "
+               "the barrier." if rest else "")).rstrip()
     calm = [r for r in classes if r["field"] != FIELD_CLASSES[2]]
     runs = [v for r in calm for k, v in r.items() if k.startswith("on")]
-    text += (f"In static fields and fields whose moving posts keep 0.41 m from everything "
+    text += (f"\n\nIn static fields and fields whose moving posts keep 0.41 m from everything "
              f"({sum(r['cases'] for r in calm):,} cases): "
              f"{sum(v['infeasible'] for v in runs):,} runs with an infeasible step, "
              f"{sum(v['collided'] for v in runs):,} with a collision, "
@@ -1120,7 +1140,11 @@ def anatomy(s: Scenario, synchronized: bool = True) -> dict:
         those two obstacles' rims then; a wall counts as a rim), ``reference_feasible``
         and ``reference_feasible_before`` (the constraint set of that step and of the one
         before, by :func:`reference_feasible`), ``feasible_without`` (that step's set
-        without the robot-pair rows / without the limit rows), ``min_clearance``.
+        without the robot-pair rows / without the limit rows); with a clearance violation
+        ``t_violation`` (s, its first step), ``depth`` (m, the deepest gap below the
+        margin), ``violator`` (1-based), ``corner`` (a moving post's path turned a corner
+        within the three steps before it) and ``turn_rate`` (rad/s, the violator's fastest
+        turn in the 0.5 s before it); ``min_clearance``.
     """
     v = variant(s, True, synchronized)
     r = cs.simulate(v, record=True, progress=False)
@@ -1138,6 +1162,18 @@ def anatomy(s: Scenario, synchronized: bool = True) -> dict:
     inf = np.flatnonzero(r.safety.infeasible[0])
     out = {"t_infeasible": ts[inf[0]] if inf.size else math.nan,
            "t_overlap": math.nan, "min_clearance": r.metrics[0].min_clearance}
+    # the metric's violation: a gap below the margin less CLEARANCE_TOLERANCE
+    tol, margin = CLEARANCE_TOLERANCE, v.safety.margin
+    short = np.minimum(gap.min(axis=2, initial=np.inf), pair.min(axis=2)) - margin  # (T, n)
+    viol = np.flatnonzero((short < -tol).any(axis=1))
+    if viol.size:
+        kv = int(viol[0])
+        i = int(np.argmin(short[kv]))
+        turns = np.abs(np.angle(np.exp(1j * np.diff(P[max(kv - 25, 0):kv + 1, i, 2])))) / dt
+        corner = (np.isfinite(tab[:, OB_T0]) & (tab[:, OB_T0] > ts[kv] - 3 * dt)
+                  & (tab[:, OB_T0] <= ts[kv] + 1e-9)) if len(tab) else np.zeros(0, bool)
+        out.update(t_violation=ts[kv], depth=float(-short.min()), violator=i + 1,
+                   corner=bool(corner.any()), turn_rate=float(turns.max(initial=0.0)))
     if not bad.any():
         return out
     kc = int(np.flatnonzero(bad)[0])

@@ -19,7 +19,8 @@ Every post is a row of the QP of every robot at every step, whether near or not.
 
 Figures: a single 120 s run (serial engine) and a batch of B = 1,000 runs of 10 s (every
 core, as :func:`clustersync.simulate` does for B ≥ 64), the compiled loop alone (the batch
-is lowered before the clock starts: :func:`clustersync.batch.compile_batch`), CPU ns per
+is lowered before the clock starts by :func:`clustersync.batch.compile_batch`, then
+:func:`clustersync.sim.simulate_compiled` runs it), CPU ns per
 run-step (the thread's for the single run, every thread's for the batch) and steps/s (wall
 clock), medians of several repetitions interleaved across the cases. Also the whole
 ``clustersync.simulate`` call of the filtered 3-robot 120 s run (lowering included), against
@@ -44,6 +45,7 @@ import numpy as np
 
 import clustersync as cs
 from clustersync import sim
+from clustersync.batch import compile_batch
 from clustersync.scenario import CircleObstacle, Scenario
 from clustersync.trajectories import robot_references
 
@@ -131,25 +133,18 @@ def scenario(n: int, duration: float, config: str) -> Scenario:
     return s if config == "plain" else dc.replace(s, obstacles=posts(s))
 
 
-def engine_seconds(scen: list[Scenario], batch, parallel: bool) -> tuple[float, float]:
-    """Wall and CPU time (s) of the kinematic driver over an already lowered batch.
-
-    :func:`clustersync.sim.simulate_kinematic` runs as it is, with its ``compile_batch``
-    answered by ``batch``: the lowering is outside the clock, every other part of the call
-    (state, the filter's tables, the compiled loop in one chunk) inside. CPU time is the
-    calling thread's for the serial engine (workers of an earlier parallel call may still
-    spin), every thread's for the parallel one.
+def engine_seconds(batch, parallel: bool) -> tuple[float, float]:
+    """Wall and CPU time (s) of the kinematic engine over an already lowered batch
+    (:func:`clustersync.sim.simulate_compiled`, metrics only, the whole run in one chunk):
+    state, the filter's tables and the compiled loop inside the clock, the lowering
+    outside. CPU time is the calling thread's for the serial engine (workers of an earlier
+    parallel call may still spin), every thread's for the parallel one.
     """
     clock = time.process_time if parallel else time.thread_time
-    lower = sim.compile_batch
-    sim.compile_batch = lambda *_a, **_k: batch
-    try:
-        t, c = time.perf_counter(), clock()
-        sim.simulate_kinematic(scen, record=False, progress=False, parallel=parallel,
-                               chunk_steps=batch.n_steps)
-        return time.perf_counter() - t, clock() - c
-    finally:
-        sim.compile_batch = lower
+    t, c = time.perf_counter(), clock()
+    sim.simulate_compiled(batch, record=False, progress=False, parallel=parallel,
+                          chunk_steps=batch.n_steps)
+    return time.perf_counter() - t, clock() - c
 
 
 def measure(counts: tuple[int, ...], B: int, reps: int, single_s: float = SINGLE_S
@@ -179,19 +174,19 @@ def measure(counts: tuple[int, ...], B: int, reps: int, single_s: float = SINGLE
     for key in keys:
         s1 = scenario(key[0], single_s, key[1])
         sb = scenario(key[0], BATCH_S, key[1])
-        singles[key] = ([s1], sim.compile_batch([s1]))
-        bigs[key] = ([sb] * B, sim.compile_batch([sb] * B))
+        singles[key] = ([s1], compile_batch([s1]))
+        bigs[key] = ([sb] * B, compile_batch([sb] * B))
     for key in keys:  # warm-up: load the kernels, touch the memory
-        engine_seconds(*singles[key], False)
-        engine_seconds(*bigs[key], True)
+        engine_seconds(singles[key][1], False)
+        engine_seconds(bigs[key][1], True)
     t1: dict = {k: [] for k in keys}
     tb: dict = {k: [] for k in keys}
     for r in range(reps):
         for key in keys:
-            t1[key].append(engine_seconds(*singles[key], False))
+            t1[key].append(engine_seconds(singles[key][1], False))
         if r < max(1, reps - 2):
             for key in keys:
-                tb[key].append(engine_seconds(*bigs[key], True))
+                tb[key].append(engine_seconds(bigs[key][1], True))
         print(f"  repetition {r + 1}/{reps}", file=sys.stderr, flush=True)
     out: dict = {}
     for key in keys:
