@@ -222,3 +222,36 @@ def test_a_robot_held_at_a_wall_stalls_after_the_stall_time():
     assert clock[0] == 0.0
     with pytest.raises(ShapeError, match="stall: expected"):
         safety_filter(poses, np.zeros((1, 2)), stall=np.zeros(2))
+
+
+def test_relax_sends_the_least_violating_command_within_the_limits():
+    # deep inside a post with a fast barrier: no command meets it (see the test above)
+    poses = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    table = O.circle_rows(0, (0.1, 0.0), 0.5)
+    cmd = np.array([[0.1, 0.5], [0.1, 0.0]])
+    stop = safety_filter(poses, cmd, table, gamma=100.0)
+    relax = safety_filter(poses, cmd, table, gamma=100.0, infeasible="relax")
+    assert stop.infeasible and relax.infeasible  # counted as infeasible either way
+    v, w = relax.commands[0]
+    assert v < -0.2  # backs straight out of the post (it faces its centre) at nearly v_max
+    b, W = BURGER.wheel_separation, BURGER.wheel_radius * BURGER.wheel_speed_max
+    assert abs(v) + abs(w) * b / 2 <= W * (1 + 1e-9) and abs(v) <= BURGER.v_max
+    # the far robot keeps its command: no barrier row binds it
+    np.testing.assert_allclose(relax.commands[1], cmd[1], atol=1e-9)
+    with pytest.raises(RangeError, match="infeasible: expected 'stop' or 'relax'"):
+        safety_filter(poses, cmd, table, infeasible="flee")
+
+
+def test_a_path_turning_within_the_step_is_seen_with_its_new_velocity():
+    # a post stands still until t = 0.01 s, then rushes at the robot: the step at t = 0
+    # (dt = 0.02 s) must already see the new velocity
+    D = R + ELL + MARGIN
+    table = O.path_rows(0, [[0.01, 0.5, 0.0], [1.01, 0.2, 0.0]], 0.1)  # 0.3 m/s towards -x
+    poses = np.array([[0.0, 0.0, 0.0]])
+    ahead = ELL  # the point ahead at x = ℓ: 0.5 − 0.1 − ℓ from the rim
+    assert 0.5 - 0.1 - ahead > D  # safe now
+    still = safety_filter(poses, np.zeros((1, 2)), table, t=0.0, dt=0.0)
+    seen = safety_filter(poses, np.zeros((1, 2)), table, t=0.0, dt=0.02)
+    assert np.array_equal(still.commands, np.zeros((1, 2)))  # nothing moves yet
+    assert seen.commands[0, 0] < 0  # already backing away from the coming post
+    assert not seen.infeasible

@@ -105,3 +105,19 @@ def test_safety_cost_compares_the_same_runs_with_safety_off(s1_post):
     assert c.shape_iae_safe == cs.simulate(on, record=False).metrics[0].shape_iae
     assert c.collisions_safe == 0 < c.collisions_unsafe
     assert c.shape_ratio == c.shape_iae_safe / c.shape_iae_unsafe
+
+
+def test_a_squeezed_robot_is_run_over_when_stopped_and_gives_way_when_relaxed():
+    """Two moving posts close on robot 2 (the Monte-Carlo's case 80): the QP turns
+    infeasible; the spec's stop leaves the robot standing in a post's way, the relaxed
+    command moves it as far as its wheels allow."""
+    from pathlib import Path
+
+    s = cs.load_scenario(Path(__file__).parent / "data" / "squeeze.toml")
+    stop = cs.simulate(cs.with_overrides(s, {"safety.infeasible": "stop"}),
+                       record=False).metrics[0]
+    relax = cs.simulate(cs.with_overrides(s, {"safety.infeasible": "relax"}),
+                        record=False).metrics[0]
+    assert stop.infeasible_steps > 0 and stop.collisions > 0
+    assert relax.collisions == 0 and relax.min_clearance > 0
+    assert 0 < relax.infeasible_steps < stop.infeasible_steps

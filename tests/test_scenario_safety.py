@@ -503,3 +503,12 @@ def test_the_cluster_policy_needs_the_robot_level_filter():
                                    {"safety.cluster.enabled": True,
                                     "safety.enabled": True})
     assert s.safety.cluster.enabled
+
+
+def test_infeasible_is_stop_or_relax():
+    s = clustersync.load_scenario("s1")
+    assert s.safety.infeasible == "stop"
+    assert clustersync.with_overrides(s, {"safety.infeasible": "relax"}).safety.infeasible \
+        == "relax"
+    with pytest.raises(ScenarioError, match=r"safety\.infeasible: .*'stop'.*'relax'"):
+        clustersync.with_overrides(s, {"safety.infeasible": "flee"})

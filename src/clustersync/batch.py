@@ -346,7 +346,8 @@ def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarra
     for b, (s, r) in enumerate(zip(scen, robots, strict=True)):
         sp = s.safety
         params[b] = SF.safety_params(lookahead=sp.lookahead, margin=sp.margin, gamma=sp.gamma,
-                                     radius=sp.radius_for(r), stall_time=sp.stall_time)
+                                     radius=sp.radius_for(r), stall_time=sp.stall_time,
+                                     infeasible=sp.infeasible)
         params[b, SF.SF_ENABLED] = 1.0 if sp.enabled else 0.0
         tables.append(s.obstacle_table())
     R = max(t.shape[0] for t in tables)

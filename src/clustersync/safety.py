@@ -24,14 +24,20 @@ constraint normals are unit vectors and its multipliers comparable. The QP is
 
 **Infeasible** (no ż meets every constraint, the solver fails, or a barrier has no
 gradient because two points ahead coincide or one sits on a circle's centre): every robot
-gets the zero command and the step is flagged. **Stall**: a robot whose nominal point-ahead speed is
-above ``STALL_NOMINAL`` while its filtered velocity makes less than ``STALL_FILTERED`` of
-progress along the nominal direction accumulates stall time; at ``stall_time`` the step is
-flagged stalled. **Deadlock policy** (ours): once a
-robot has stalled for a quarter of ``stall_time``, its nominal ż is turned by
-``NUDGE_ANGLE`` (clockwise: "keep right") before the QP, which breaks the symmetric
-standstills of head-on and diagonal-swap encounters; the guarantee is untouched, as the QP
-still filters the nudged command.
+gets the zero command and the step is flagged. That is the spec's rule and the default
+(``infeasible = "stop"``). With ``infeasible = "relax"`` (ours) the step instead sends the
+command of least barrier violation within the limits (:func:`_relaxed_solve`): a stop is
+no defence against an obstacle that keeps moving (the Monte-Carlo of docs/results.md:
+every collision with the filter on began with robots stopped in a moving post's way).
+The step counts as infeasible either way, and the bridge stops real robots on it.
+
+**Stall**: a robot whose nominal point-ahead speed is above ``STALL_NOMINAL`` while its
+filtered velocity makes less than ``STALL_FILTERED`` of progress along the nominal
+direction accumulates stall time; at ``stall_time`` the step is flagged stalled.
+**Deadlock policy** (ours): once a robot has stalled for a quarter of ``stall_time``, its
+nominal ż is turned by ``NUDGE_ANGLE`` (clockwise: "keep right") before the QP, which
+breaks the symmetric standstills of head-on and diagonal-swap encounters; the guarantee is
+untouched, as the QP still filters the nudged command.
 
 Why these distances keep bodies apart: ‖p_i − p_j‖ ≥ ‖z_i − z_j‖ − 2ℓ ≥ 2r + margin, and a
 robot's centre stays r + margin from a circle's rim or a wall.
@@ -58,8 +64,8 @@ from .qp import QP_INFEASIBLE, QP_OK, make_qp_workspace, project_kernel
 from .robots import BURGER, RobotParams
 
 # safety parameter columns (kernel storage, one row per run)
-SF_ENABLED, SF_ELL, SF_MARGIN, SF_GAMMA, SF_RADIUS, SF_STALL_TIME = range(6)
-SAFETY_COLS = 6
+SF_ENABLED, SF_ELL, SF_MARGIN, SF_GAMMA, SF_RADIUS, SF_STALL_TIME, SF_RELAX = range(7)
+SAFETY_COLS = 7
 # per-robot filter outputs of a step (kernel storage)
 F_CHANGE, F_BARRIER, F_ACTIVE, F_INFEASIBLE, F_STALLED = range(5)
 F_COLS = 5
@@ -75,6 +81,12 @@ NUDGE_ANGLE = math.pi / 4
 LIMIT_SHRINK = 1.0 - 1e-9
 #: Rows per robot for its limits: wheels (4), |v| (2), |ω| (2).
 LIMIT_ROWS = 8
+#: The relaxed QP of an infeasible step (``infeasible = "relax"``) softens the barrier rows
+#: with the smallest slack, this many per robot; the others are dropped for that step.
+RELAX_ROWS_PER_ROBOT = 4
+#: Weight of a barrier violation against a change of command in the relaxed QP: the
+#: violation s (m/s) costs (RELAX_WEIGHT · s)².
+RELAX_WEIGHT = 100.0
 
 
 class FilterWorkspace(NamedTuple):
@@ -96,6 +108,8 @@ class FilterWorkspace(NamedTuple):
         Points ahead and cos q, sin q of each robot.
     qp : clustersync.qp.QPWorkspace
         The solver's scratch.
+    A2, b2, x02, x2, lam2, soft, qp2 : ndarray or QPWorkspace
+        The same for the relaxed QP of an infeasible step (2n + K variables, K soft rows).
     """
 
     A: np.ndarray
@@ -107,6 +121,13 @@ class FilterWorkspace(NamedTuple):
     lam: np.ndarray
     z: np.ndarray
     qp: tuple
+    A2: np.ndarray
+    b2: np.ndarray
+    x02: np.ndarray
+    x2: np.ndarray
+    lam2: np.ndarray
+    soft: np.ndarray
+    qp2: tuple
 
 
 def max_rows(n: int, obstacle_rows: int) -> int:
@@ -144,9 +165,14 @@ def make_filter_workspace(n, obstacle_rows):
     """
     m = n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
     nv = 2 * n
+    K = RELAX_ROWS_PER_ROBOT * n
+    nv2 = nv + K
+    m2 = 2 * K + LIMIT_ROWS * n
     return FilterWorkspace(np.zeros((m, nv)), np.zeros(m), np.full((m, 2), -1, np.int64),
                            np.zeros(m), np.zeros(nv), np.zeros(nv), np.zeros(m),
-                           np.zeros((n, 4)), make_qp_workspace(nv, m))
+                           np.zeros((n, 4)), make_qp_workspace(nv, m), np.zeros((m2, nv2)),
+                           np.zeros(m2), np.zeros(nv2), np.zeros(nv2), np.zeros(m2),
+                           np.zeros(K, np.int64), make_qp_workspace(nv2, m2))
 
 
 def fresh_filter_workspace(shape):
@@ -270,6 +296,11 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     reach = radius + ell + margin
     for r in range(table.shape[0]):
         kind, ox, oy, ovx, ovy, orad = O.row_state(table[r], t)
+        t0 = table[r, O.OB_T0]
+        if kind == O.OB_NONE and t < t0 <= t + dt:
+            # a path's next segment starts within this step: its velocity counts now (at its
+            # waypoint), or the turn closes up to |Δv|·dt unseen
+            kind, ox, oy, ovx, ovy, orad = O.row_state(table[r], t0)
         if kind == O.OB_NONE:
             continue
         for i in range(n):
@@ -334,6 +365,9 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     else:
         status, n_active, _ = project_kernel(ws.x0, ws.A, ws.b, m, ws.x, ws.lam, ws.qp)
     solved = status == QP_OK
+    relaxed = False
+    if not solved and not degenerate and params[SF_RELAX] > 0:
+        relaxed = _relaxed_solve(ws, m, 2 * n)
     # nothing binds and no nudge: the nominal command passes bit for bit (the ż round trip
     # would change it by an ulp)
     untouched = solved and n_active == 0
@@ -350,8 +384,8 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
                 out[j, F_ACTIVE] += 1.0
     for i in range(n):
         c, s = ws.z[i, 2], ws.z[i, 3]
-        zx = ws.x[2 * i] if solved else 0.0
-        zy = ws.x[2 * i + 1] if solved else 0.0
+        zx = ws.x[2 * i] if solved else ws.x2[2 * i] if relaxed else 0.0
+        zy = ws.x[2 * i + 1] if solved else ws.x2[2 * i + 1] if relaxed else 0.0
         v0, w0 = cmd[i, 0], cmd[i, 1]
         nx = c * v0 - ell * s * w0
         ny = s * v0 + ell * c * w0
@@ -368,6 +402,63 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
             cmd[i, 0] = c * zx + s * zy
             cmd[i, 1] = (-s * zx + c * zy) / ell
     return status
+
+
+@kernel(inline="always")
+def _relaxed_solve(ws, m, nv):
+    """The command of least barrier violation within the limits, into ws.x2 (kernel).
+
+    min ‖ż − ż_nom‖² + Σ_k (W s_k)² over ż and s ≥ 0, subject to the limit rows and, for
+    the K barrier rows of smallest slack, A_r ż − s_k ≤ b_r (the other barrier rows are far
+    and dropped for the step). Always feasible (ż = 0, s large), so a failure is the
+    solver's. Returns True when solved.
+    """
+    K = ws.soft.shape[0]
+    nv2 = nv + K
+    # the K barrier rows (finite slack) of smallest slack, by repeated selection
+    k = 0
+    while k < K:
+        best = -1
+        for r in range(m):
+            if ws.slack[r] < math.inf:
+                taken = False
+                for j in range(k):
+                    if ws.soft[j] == r:
+                        taken = True
+                        break
+                if not taken and (best < 0 or ws.slack[r] < ws.slack[best]):
+                    best = r
+        if best < 0:
+            break
+        ws.soft[k] = best
+        k += 1
+    rows = 0
+    for j in range(k):
+        r = ws.soft[j]
+        for c in range(nv2):
+            ws.A2[rows, c] = 0.0
+            ws.A2[rows + 1, c] = 0.0
+        for c in range(nv):
+            ws.A2[rows, c] = ws.A[r, c]
+        ws.A2[rows, nv + j] = -1.0 / RELAX_WEIGHT  # A ż − s ≤ b, s = s'/W
+        ws.b2[rows] = ws.b[r]
+        ws.A2[rows + 1, nv + j] = -1.0  # s' ≥ 0
+        ws.b2[rows + 1] = 0.0
+        rows += 2
+    for r in range(m):
+        if ws.slack[r] == math.inf:  # a limit row: hard
+            for c in range(nv2):
+                ws.A2[rows, c] = 0.0
+            for c in range(nv):
+                ws.A2[rows, c] = ws.A[r, c]
+            ws.b2[rows] = ws.b[r]
+            rows += 1
+    for c in range(nv):
+        ws.x02[c] = ws.x0[c]
+    for c in range(nv, nv2):  # slack columns of unused soft rows stay at their optimum, 0
+        ws.x02[c] = 0.0
+    status, _, _ = project_kernel(ws.x02, ws.A2, ws.b2, rows, ws.x2, ws.lam2, ws.qp2)
+    return status == QP_OK
 
 
 @kernel
@@ -410,7 +501,8 @@ class FilterResult:
 
 
 def safety_params(*, lookahead: float = 0.05, margin: float = 0.05, gamma: float = 2.0,
-                  radius: float = BURGER.robot_radius, stall_time: float = 2.0) -> np.ndarray:
+                  radius: float = BURGER.robot_radius, stall_time: float = 2.0,
+                  infeasible: str = "stop") -> np.ndarray:
     """Pack the filter's parameters for the kernels (one row).
 
     Parameters
@@ -425,6 +517,9 @@ def safety_params(*, lookahead: float = 0.05, margin: float = 0.05, gamma: float
         Robot radius (m), in (0, 1].
     stall_time : float
         Standstill time (s) that counts as a stall, in (0, 60].
+    infeasible : {"stop", "relax"}
+        An infeasible step stops every robot (the spec), or sends the command of least
+        barrier violation within the limits (ours: :func:`_relaxed_solve`).
 
     Returns
     -------
@@ -449,6 +544,9 @@ def safety_params(*, lookahead: float = 0.05, margin: float = 0.05, gamma: float
     p[SF_GAMMA] = within(gamma, "gamma", 0.0, 100.0)
     p[SF_RADIUS] = within(radius, "radius", 0.0, 1.0)
     p[SF_STALL_TIME] = within(stall_time, "stall_time", 0.0, 60.0)
+    if infeasible not in ("stop", "relax"):
+        raise RangeError(f"infeasible: expected 'stop' or 'relax', got {infeasible!r}")
+    p[SF_RELAX] = 1.0 if infeasible == "relax" else 0.0
     return p
 
 
@@ -456,7 +554,7 @@ def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float
                   robot: RobotParams = BURGER, lookahead: float = 0.05, margin: float = 0.05,
                   gamma: float = 2.0, radius: float | None = None,
                   stall: np.ndarray | None = None, dt: float = 0.0,
-                  stall_time: float = 2.0) -> FilterResult:
+                  stall_time: float = 2.0, infeasible: str = "stop") -> FilterResult:
     """Filter one control step's commands so no two robots, and no robot and obstacle, come
     closer than the safe distance (the QP of the module notes).
 
@@ -485,6 +583,8 @@ def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float
         Time (s) since the previous call, for the stall clock.
     stall_time : float
         Standstill (s) that counts as a stall, in (0, 60].
+    infeasible : {"stop", "relax"}
+        What an infeasible step sends, as :func:`safety_params`.
 
     Returns
     -------
@@ -514,7 +614,7 @@ def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float
     B = int(np.prod(batch, dtype=np.int64))
     params = safety_params(lookahead=lookahead, margin=margin, gamma=gamma,
                            radius=robot.robot_radius if radius is None else radius,
-                           stall_time=stall_time)
+                           stall_time=stall_time, infeasible=infeasible)
     if stall is None:
         clock = np.zeros((B, n))
     else:

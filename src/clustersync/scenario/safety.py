@@ -363,6 +363,12 @@ class SafetySpec(_Spec):
     stall_time : float
         A robot whose nominal command is nonzero but whose filtered command stays about zero
         for longer than this (s) is reported as stalled, in (0, 60].
+    infeasible : {"stop", "relax"}
+        What a step with no safe command does: ``"stop"`` (the spec's rule, the default)
+        stops every robot; ``"relax"`` (ours) sends the command of least barrier violation
+        within the wheel limits (:mod:`clustersync.safety`), so a robot flees a moving
+        obstacle instead of standing in its way. Either way the step counts as infeasible,
+        and the bridge stops real robots on it.
     robot_radius : float or None
         Body radius r (m), in (0, 1]; None = the robot model's
         (:attr:`clustersync.robots.RobotParams.robot_radius`: burger 0.105, waffle_pi 0.220).
@@ -381,6 +387,7 @@ class SafetySpec(_Spec):
     margin: float = _num(0.05, _Range(0.0, 0.5))
     gamma: float = _num(2.0, _Range(0.0, 100.0, lo_open=True))
     stall_time: float = _num(2.0, _Range(0.0, 60.0, lo_open=True))
+    infeasible: str = _field("stop", partial(_choice, options=("stop", "relax")))
     robot_radius: float | None = _field(
         None, _optional(partial(_number, rng=_Range(0.0, 1.0, lo_open=True))))
     cluster: ClusterPolicySpec = field(default_factory=ClusterPolicySpec,
