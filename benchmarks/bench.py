@@ -247,14 +247,15 @@ def main() -> int:
     # single run
     single_dur = 30.0 if q else 120.0
     eng_1 = engine_rate(1, single_dur, reps)
-    loop_1, loop_1_cpu = loop_rate(1, single_dur, reps)
+    loop_1, loop_1_cpu = loop_rate(1, single_dur, 3 * reps)  # short: more repetitions
     np_1 = numpy_rate(1, 4.0 if q else 10.0, reps)
     print(f"single run: engine {eng_1:,.0f} (loop alone {loop_1:,.0f}), numpy loop "
           f"{np_1:,.0f} steps/s", flush=True)
     rows.append(("single 3-robot run, steps/s", "3.7e5 – 5.3e5", "≥ 1e6",
                  f"{eng_1:,.0f} (`simulate`, {single_dur:g} s run; loop alone {loop_1:,.0f}, "
                  f"{loop_1_cpu:,.0f} per CPU-second)", f"{np_1:,.0f} (numpy loop, B = 1)",
-                 _cmp(eng_1, 1e6, True)))
+                 f"{_cmp(eng_1, 1e6, True)} by wall; {_cmp(loop_1_cpu, 1e6, True)} by the "
+                 "loop's CPU time"))
     # the sweep
     n_sweep = 400 if q else SWEEP_RUNS
     sw = sweep(n_sweep, 100 if q else 500, cores)
@@ -313,7 +314,9 @@ def main() -> int:
         md += ["",
                f"- Throughput: `clustersync.simulate` (metrics only, the whole call including "
                f"lowering), medians of 3 at B = {B_big:,} and of {reps} for the single run, "
-               "wall clock. The baseline is `benchmarks/numpy_loop.py`, the same closed loop "
+               "wall clock; the compiled loop alone (lowered before the clock starts) by wall "
+               f"and CPU time (every thread's), medians of 3 and {3 * reps}. The baseline is "
+               "`benchmarks/numpy_loop.py`, the same closed loop "
                "(S1, mode A, ideal sensing, curvature saturation, exact arc plant) as whole-"
                "array NumPy operations over runs, one core; it agrees with `simulate` to "
                f"{diff:.1e} m in the final poses after 60 s (asserted ≤ 1e-9 m each run). "
