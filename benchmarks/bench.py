@@ -39,7 +39,6 @@ import scale
 
 import clustersync as cs
 from clustersync import batch as cb
-from clustersync import engine as E
 from clustersync.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,32 +71,12 @@ def engine_rate(batch: int, duration: float, reps: int) -> float:
     return batch * steps(duration) / t
 
 
-def engine_seconds(batch: cb.CompiledBatch, parallel: bool) -> tuple[float, float]:
-    """``scale.engine_seconds`` with the safety filter's two arguments, which the advance
-    functions take since issue 13 (scale.py still passes 17): wall time and CPU time of the
-    compiled loop over a lowered batch, metrics only."""
-    st, D = cb.new_state(batch, len(batch.scenarios))
-    rec = np.zeros((1, 1, batch.n, 3))
-    sf, fshape = cb.safety_inputs(batch, False), cb.filter_shape(batch)
-    advance = E.advance_parallel if parallel else E.advance_serial
-    clock = time.process_time if parallel else time.thread_time
-    t, c = time.perf_counter(), clock()
-    advance(0, batch.n_steps, batch.n_steps, batch.dt, batch.n_sub, batch.coeffs, batch.params,
-            batch.plant, batch.sensing, batch.dists, batch.delay, batch.keys, st, D, False, rec,
-            rec, sf, fshape)
-    return time.perf_counter() - t, clock() - c
-
-
-if "safety_inputs" not in scale.engine_seconds.__code__.co_names:  # until scale.py is fixed
-    scale.engine_seconds = engine_seconds  # scale.run looks it up in its module
-
-
 def loop_rate(batch: int, duration: float, reps: int) -> tuple[float, float]:
     """Median run-steps/s of the compiled loop alone over a lowered batch (wall, CPU time),
     on the path ``simulate`` takes (parallel for B ≥ 64)."""
     lowered = cb.compile_batch([scenario(duration)] * batch)
-    engine_seconds(lowered, batch >= 64)  # warm-up
-    t = [engine_seconds(lowered, batch >= 64) for _ in range(reps)]
+    scale.engine_seconds(lowered, batch >= 64)  # warm-up
+    t = [scale.engine_seconds(lowered, batch >= 64) for _ in range(reps)]
     wall, cpu = (statistics.median(x) for x in zip(*t, strict=True))
     return batch * lowered.n_steps / wall, batch * lowered.n_steps / cpu
 

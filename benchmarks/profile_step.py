@@ -89,7 +89,7 @@ def profile(n: int, definition: str = "auto", warm: float = 1.0, calls: int = 20
     # fill the state and the diagnostics with real steps of the loop itself
     E.advance_serial(0, max(1, round(warm / b.dt)), b.n_steps, b.dt, b.n_sub, b.coeffs,
                      b.params, b.plant, b.sensing, b.dists, b.delay, b.keys, st, D, False,
-                     rec, rec)
+                     rec, rec, batch.safety_inputs(b, False), batch.filter_shape(b))
     k = max(1000, calls * 3 // n)
     stages = {
         "controller step (FK, J⁻¹, references, sync law, diagnostics)":

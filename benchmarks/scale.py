@@ -62,7 +62,7 @@ def engine_seconds(batch: cb.CompiledBatch, parallel: bool) -> tuple[float, floa
     t, c = time.perf_counter(), clock()
     advance(0, batch.n_steps, batch.n_steps, batch.dt, batch.n_sub, batch.coeffs, batch.params,
             batch.plant, batch.sensing, batch.dists, batch.delay, batch.keys, st, D, False, rec,
-            rec)
+            rec, cb.safety_inputs(batch, False), cb.filter_shape(batch))
     return time.perf_counter() - t, clock() - c
 
 
