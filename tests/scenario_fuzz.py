@@ -286,6 +286,14 @@ class Generator:
         data.pop("ros", None) if r.random() < 0.5 else None
         if data.get("disturbances") and isinstance(data["disturbances"], list):
             data["disturbances"] = [self.disturbance(ctx) for _ in data["disturbances"]]
+        sf = data.get("safety")
+        if isinstance(sf, dict) and isinstance(sf.get("cluster"), dict) and \
+                sf["cluster"].get("enabled") is True and r.random() > self.p_bad:
+            sf["enabled"] = True  # the cluster policy needs the filter, mostly kept
+        if isinstance(sf, dict) and sf.get("enabled") is True and \
+                isinstance(sf.get("gamma"), float) and sf["gamma"] > rate and \
+                r.random() > self.p_bad:
+            sf["gamma"] = rate * r.uniform(0.1, 1.0)  # γ·dt ≤ 1 with the filter on, mostly
         return data
 
 
@@ -326,8 +334,10 @@ def check_run(s: specs.Scenario) -> str | None:
     m = r.metrics[0]
     dt = r.dt
     unbounded = s.controller.saturation == "none" and not s.actuation.limits
+    # without obstacles min_clearance is honestly inf: not a blow-up
     blew_up = not np.all(np.isfinite(r.poses)) or not all(
-        math.isfinite(v) for k, v in m.items() if not k.endswith("_settling_time"))
+        math.isfinite(v) for k, v in m.items() if not k.endswith("_settling_time")
+        and not (k == "min_clearance" and not s.obstacles))
     if unbounded and blew_up:
         # neither the controller nor the plant limits anything: an unstable loop grows to
         # inf, and the only honest report is that it diverged

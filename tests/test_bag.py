@@ -354,6 +354,7 @@ def diag_row(k: float) -> Diagnostics:
     return row
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_logger_topics_times_events_and_twist_stamped(tmp_path):
     s = default_scenario()
     s = replace(s, ros=replace(s.ros, namespaces=("tb3_0", "tb3_1", "tb3_2"),
@@ -426,6 +427,7 @@ def test_background_flush_when_the_caller_falls_silent(tmp_path):
         log.close()
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_recover_cuts_a_torn_write_back_to_the_last_flush(tmp_path):
     """A write cut short (the one moment a kill damages the file) is repaired by
     ``analyze --recover``: every flush before it is kept."""

@@ -482,6 +482,7 @@ def test_absolute_per_robot_topic_is_refused(field):
     assert issubclass(TopicError, ClusterSyncError)
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_absolute_topic_cli_error_line():
     r = subprocess.run(cli_argv("bridge", "s1", "--set", "ros.pose_topic=/mocap/pose",
                             "--no-bag"), capture_output=True, text=True, timeout=60)

@@ -257,6 +257,7 @@ def test_run_default_output_directory_is_named_after_the_scenario(tmp_path, monk
     assert "clustersync-out/short-s2/" in stdout
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_run_writes_the_scenario_formats(tmp_path):
     path = tmp_path / "svg.toml"
     path.write_text('name = "svg-only"\nduration = 20.0\n[outputs]\nformats = ["svg"]\n'
@@ -300,6 +301,7 @@ def test_run_video_is_a_playable_mp4(tmp_path):
     assert not list(out.glob("*.png"))
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_video_falls_back_to_a_gif_without_ffmpeg(tmp_path, no_ffmpeg):
     """`[outputs] video = true` in the file writes the animation without --video; with no
     ffmpeg it is an animated GIF."""

@@ -207,6 +207,7 @@ def test_closed_loop_converges_on_s1(mode):
     assert np.abs(d.e_q).max() < 1e-3
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_classic_and_uncoupled_converge_on_s1():
     pos = list(POSITION_INDEX[3])
     for cfg in (C.ControllerConfig(mode="classic"),

@@ -66,6 +66,7 @@ def test_sin_cos_agree_with_libm_within_an_ulp(hi):
     assert np.array_equal(_fsin(x), s) and np.array_equal(_fcos(x), c)
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_sin_cos_at_the_doubles_nearest_to_multiples_of_half_pi():
     """The hardest arguments for the reduction: x − k·π/2 cancels to a few ulp of x."""
     k = np.arange(-(2**20) + 1, 2**20, dtype=LD)

@@ -174,6 +174,7 @@ def _n_frames(res, fps, speedup):
     return len(range(0, len(res.t), max(1, round(speedup / fps / res.dt))))
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_animate_shows_frame_progress_only_when_asked(kicked, tmp_path, capsys):
     import imageio_ffmpeg
 
@@ -199,6 +200,7 @@ def test_animate_falls_back_to_gif(kicked, tmp_path, no_ffmpeg, capsys):
     assert capsys.readouterr().err == ""
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_render_video_shows_frame_progress_only_when_asked(kicked, tmp_path, capsys):
     from clustersync.errors import ClusterSyncError
     from clustersync.render import render_video

@@ -41,8 +41,11 @@ def test_generated_valid_scenarios_survive_a_toml_round_trip(seed):
     assert scenario_from_dict(tomllib.loads(text)) == s
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_the_generator_reaches_every_class():
-    counts = F.fuzz(400, seed=11, p_bad=0.05)
+    # 600 tables: every present field is drawn wrong with p = 0.05, so each new table of the
+    # schema (issue 13 added [safety] and [[obstacles]]) leaves fewer all-valid ones
+    counts = F.fuzz(600, seed=11, p_bad=0.05)
     assert counts["ran"] > 50
     assert sum(v for k, v in counts.items() if k.startswith("refused")) > 50
     assert not [k for k in counts if k.startswith("VIOLATION")], counts

@@ -279,6 +279,7 @@ def test_lookahead_with_the_cluster_policy_is_lowered_run_by_run():
     assert low.lower([(2.0,), (10.0,)], [0, 0], ["a", "b"]).fallback == 0
 
 
+@pytest.mark.slow  # ~1 s: out of the edit-test loop
 def test_every_column_field_alone_is_lowered_without_fallback():
     # one valid value of each column field on a base where it applies: the checks pass it
     # (the fast path is not silently the per-run path) and the arrays equal the reference
@@ -387,6 +388,7 @@ def test_safety_rules_are_those_of_the_scenario(monkeypatch):
         assert fast_err is not None and str(fast_err) == str(ref_err), grid
 
 
+@pytest.mark.slow  # ~1 s: out of the edit-test loop
 def test_random_refusals_match_the_per_run_path(monkeypatch):
     g = np.random.default_rng(12)
     for base_name in ("paper", "dists", "square4-auto"):

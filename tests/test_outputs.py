@@ -183,6 +183,7 @@ def test_plot_method_and_pdf(tri, tmp_path):
         assert path.read_bytes()[:5] == b"%PDF-"
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_plot_overlay_saves(batch, tmp_path):
     fig = plot_overlay([("coupled", batch, 0), ("uncoupled", batch, 1)])
     assert len(fig.axes) == 4
@@ -284,6 +285,7 @@ def test_feasibility_speed_fraction_is_checked_and_named():
 # write_run
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_write_run_writes_the_chosen_run(batch, tmp_path):
     out = tmp_path / "run1"
     written = write_run(batch, out, run=1, formats=("png",))

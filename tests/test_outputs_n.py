@@ -365,6 +365,7 @@ def _saves(res, kinds, directory):
         (assert_png(p, min_bytes=5_000) if nm.endswith(".png") else assert_svg(p))
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_figures_of_20_robots_save(runs, tmp_path):
     _saves(runs["n20"], ["paths", "cluster_errors", "wheel_speeds"], tmp_path)
 

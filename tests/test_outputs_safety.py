@@ -357,6 +357,7 @@ def test_run_prints_the_safety_lines(runs, tmp_path):
     assert f"planned min clearance {plan.min_clearance:.3g} m" in policy
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_run_writes_the_safety_figures(runs, tmp_path):
     rc, _, err = cli("run", _toml(runs["full"], tmp_path, "full"), "--out", tmp_path / "o")
     assert rc == 0, err

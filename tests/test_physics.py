@@ -254,6 +254,7 @@ def test_both_plants_write_comparable_result_directories(tmp_path):
                                                           rel=0.1)
 
 
+@pytest.mark.slow  # ~1 s: out of the edit-test loop
 def test_physics_runs_are_seeded_and_reproducible():
     s = phys("noisy-mocap", duration=8.0)
     one, two = simulate(s), simulate(s)
@@ -329,6 +330,7 @@ def decode(path) -> tuple[dict, list[np.ndarray]]:
     return meta, frames
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_render_video_writes_a_playable_top_view(tmp_path):
     r = simulate(phys("s1", duration=6.0))
     path = render_video(r, tmp_path / "top", fps=10, speedup=2.0, size=320)
@@ -340,6 +342,7 @@ def test_render_video_writes_a_playable_top_view(tmp_path):
     assert not np.array_equal(frames[0], frames[-1])  # the robots moved
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_run_video_of_a_physics_run_is_a_mujoco_render(tmp_path, capsys, monkeypatch):
     from clustersync import render as physics_render
     from clustersync.cli import main

@@ -65,6 +65,7 @@ def test_fields_and_starts_follow_the_stated_rules(sample):
         assert mc.goal_margin(s) >= mc.GOAL_BUFFER
 
 
+@pytest.mark.slow  # ~1 s: out of the edit-test loop
 def test_the_table_has_every_column_and_is_reproducible(sample):
     cases, results, summary = sample
     rows = summary["rows"]

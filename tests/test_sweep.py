@@ -469,6 +469,7 @@ def test_summary_figures_are_valid_png_and_svg(reference):
         (assert_png if name.endswith(".png") else assert_svg)(path)
 
 
+@pytest.mark.slow  # ~1-2 s: out of the edit-test loop
 def test_figures_without_a_second_field_and_by_default(tmp_path):
     one = load_sweep(write(tmp_path, TINY + GRID_K.replace("[1.0]", "[0.8, 1.2]"), "one.toml"))
     res = run_sweep(one, tmp_path / "one", workers=1, progress=False)
