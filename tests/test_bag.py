@@ -216,16 +216,19 @@ def test_fast_serialization_equals_typestore():
 
 
 NOT_IN_A_BAG = "peak_wheel_speed_applied"  # a robot's wheel speeds are not logged
+#: Nor are the safety filter's signals: unknown in a bag, NaN (issue 13)
+NOT_LOGGED = (NOT_IN_A_BAG, "filter_active_time", "infeasible_steps", "stalls")
 
 
 def assert_metrics_equal(a: dict, b: dict, tol=1e-9):
     """a: metrics read back from a bag; b: the simulator's."""
     assert a.keys() == b.keys()
-    assert math.isnan(a[NOT_IN_A_BAG]) and math.isfinite(b[NOT_IN_A_BAG])
-    for k in a.keys() - {NOT_IN_A_BAG}:
+    for k in NOT_LOGGED:
+        assert math.isnan(a[k]) and math.isfinite(b[k]), k
+    for k in a.keys() - set(NOT_LOGGED):
         x, y = a[k], b[k]
-        assert (math.isnan(x) and math.isnan(y)) or abs(x - y) <= tol * max(1.0, abs(x)), \
-            (k, x, y)
+        assert (math.isnan(x) and math.isnan(y)) or x == y or \
+            abs(x - y) <= tol * max(1.0, abs(x)), (k, x, y)  # x == y: inf min_clearance
 
 
 @pytest.mark.slow
@@ -274,7 +277,7 @@ def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, expor
     rc, stdout, stderr = cli("analyze", exported, "--out", out)
     assert rc == 0, stderr
     # the table `clustersync run` prints, without the applied wheel speed a bag lacks
-    assert metrics_summary({**sim.metrics[0], NOT_IN_A_BAG: math.nan}) in stdout
+    assert metrics_summary({**sim.metrics[0], **dict.fromkeys(NOT_LOGGED, math.nan)}) in stdout
     for kind in FIGURE_KINDS:
         assert (out / f"{kind}.png").stat().st_size > 1000
         assert (out / f"{kind}.svg").exists()
@@ -285,9 +288,10 @@ def test_analyze_prints_the_run_table_and_writes_the_result_directory(sim, expor
     want = json.loads((ref / "metrics.json").read_text())
     assert got["scenario"] == want["scenario"] and got["seed"] == want["seed"]
     assert got["metrics"].keys() == want["metrics"].keys()
-    assert got["metrics"].pop(NOT_IN_A_BAG) is None
+    for k in NOT_LOGGED:
+        assert got["metrics"].pop(k) is None, k
     for k, v in want["metrics"].items():
-        if k == NOT_IN_A_BAG:
+        if k in NOT_LOGGED:
             continue
         assert (v is None and got["metrics"][k] is None) or abs(got["metrics"][k] - v) < 1e-9
 

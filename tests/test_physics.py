@@ -244,7 +244,9 @@ def test_both_plants_write_comparable_result_directories(tmp_path):
     tb = pd.read_parquet(b["timeseries"])
     assert list(ta.columns) == list(tb.columns) and len(ta) == len(tb)
     ja, jb = (json.loads(p.read_text()) for p in (a["metrics"], b["metrics"]))
-    assert ja.keys() == jb.keys() and ja["metrics"].keys() == jb["metrics"].keys()
+    # the MuJoCo run's metrics.json adds MuJoCo's contact counts (issue 13)
+    assert ja.keys() | {"contacts"} == jb.keys() and jb["contacts"]["contacts_robot_robot"] == 0
+    assert ja["metrics"].keys() == jb["metrics"].keys()
     saved = scenario_from_dict(__import__("tomllib").loads(b["scenario"].read_text()))
     assert saved == ph.scenarios[0] and saved.plant == "mujoco"
     # comparable, not equal: the same controller on a plant with contact and inertia
