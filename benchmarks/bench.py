@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -33,9 +32,9 @@ import time
 from pathlib import Path
 
 import coldstart  # benchmarks/*.py: benchmarks/ is on sys.path when this file is run
-import numpy as np
 import numpy_loop
 import scale
+from machine import machine
 
 import clustersync as cs
 from clustersync import batch as cb
@@ -121,22 +120,6 @@ def cold_start() -> dict:
     cells = [c.strip() for c in row.strip("|").split("|")]
     return {"sha": cells[0], "cold": float(cells[1]), "cold_cpu": float(cells[2]),
             "warm": float(cells[3]), "warm_cpu": float(cells[4])}
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numba
-
-    return (f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} "
-            f"{platform.release()}, Python {platform.python_version()}, NumPy {np.__version__},"
-            f" numba {numba.__version__}")
 
 
 def load() -> str:

@@ -58,7 +58,6 @@ import dataclasses as dc
 import json
 import math
 import os
-import platform
 import re
 import statistics
 import sys
@@ -67,6 +66,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from machine import machine  # benchmarks/ is on sys.path when this file is run
 
 import clustersync as cs
 from clustersync.metrics import CLEARANCE_TOLERANCE
@@ -782,23 +782,6 @@ def _ratio_text(r: dict) -> str:
         return "no case completed in both"
     return (f"median {r['median']:.3g} (10–90 %: {r['p10']:.3g}–{r['p90']:.3g}; below 1 in "
             f"{100 * r['below 1']:.0f} % of {r['cases']:,} cases)")
-
-
-def machine() -> str:
-    """CPU model, cores, OS and the versions that matter."""
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numba
-
-    return (f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}, NumPy {np.__version__}, numba "
-            f"{numba.__version__}")
 
 
 def why(fails: list[dict], classes: list[dict]) -> str:

@@ -34,7 +34,6 @@ import argparse
 import dataclasses as dc
 import math
 import os
-import platform
 import re
 import statistics
 import sys
@@ -42,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine import machine  # benchmarks/ is on sys.path when this file is run
 
 import clustersync as cs
 from clustersync import sim
@@ -206,23 +206,6 @@ def measure(counts: tuple[int, ...], B: int, reps: int, single_s: float = SINGLE
         walls.append(time.perf_counter() - t)
     out["simulate_3_on"] = steps / statistics.median(walls)
     return out
-
-
-def machine() -> str:
-    """CPU model, cores, OS and the versions that matter."""
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numba
-
-    return (f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}, NumPy {np.__version__}, numba "
-            f"{numba.__version__}")
 
 
 def markdown(res: dict, counts: tuple[int, ...], B: int, reps: int, command: str,
