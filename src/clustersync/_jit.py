@@ -32,9 +32,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from numba import njit
+from numba.core import cgutils
 from numba.core import event as ev
+from numba.core import types as nbtypes
 from numba.core.dispatcher import Dispatcher
 from numba.core.registry import CPUDispatcher
+from numba.extending import intrinsic
 
 if TYPE_CHECKING:  # pragma: no cover
     pass
@@ -351,3 +354,34 @@ def compile_notice(total: int | None = None, *, progress: bool | None = None,
     finally:
         ev.unregister("numba:compile", listener)
         listener.close()
+
+
+def _detach(context, builder, ty, value):
+    """``value`` (of numba type ``ty``) with every array's meminfo and parent set to NULL."""
+    if isinstance(ty, nbtypes.Array):
+        ary = context.make_array(ty)(context, builder, value=value)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    if isinstance(ty, nbtypes.BaseTuple):  # NamedTuples of arrays (EngineState, ...)
+        for i, member in enumerate(ty):
+            item = _detach(context, builder, member, builder.extract_value(value, i))
+            value = builder.insert_value(value, item, i)
+    return value
+
+
+@intrinsic
+def borrowed(typingctx, x):
+    """``x`` (an array, or a tuple of arrays and tuples) as borrowed views (kernel only).
+
+    The same data, shapes and strides, without a reference count: meminfo NULL, as numba's
+    parallel gufuncs pass arrays to their bodies. A counted array costs an atomic increment
+    and decrement for every view, NamedTuple attribute and call argument taken from it (NRT
+    skips both for NULL): the engine's step ran 2× slower, and 14 of them made up 190 of the
+    200 ns of a QP call with nothing to solve. Only for arrays someone else keeps alive
+    while the views are used (the arguments of the calling kernel); never return a borrowed
+    view to Python.
+    """
+    def codegen(context, builder, signature, args):
+        return _detach(context, builder, x, args[0])
+    return x(x), codegen

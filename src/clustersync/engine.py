@@ -40,7 +40,7 @@ Compilation (:mod:`clustersync._jit`): the stage kernels here are inlined by num
 :func:`run_steps` (``inline="numba"``, thin wrappers); the math they call (controller step,
 kinematics, trajectories, angles) by LLVM (``inline="always"``), each compiled and cached
 once on its own. Inside :func:`run_steps` the arrays are borrowed views without reference
-counts (:func:`_borrowed`).
+counts (:func:`clustersync._jit.borrowed`).
 
 Layer: engine, above the core math and the scenario package (it imports the core only);
 the batch lowering (:mod:`clustersync.batch`) builds its tables.
@@ -57,12 +57,10 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import prange
-from numba.core import cgutils
-from numba.core import types as nbtypes
-from numba.extending import intrinsic
 
 from . import metrics as M
 from . import obstacles as O
+from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from .angles import wrap
 from .controllers import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
@@ -160,35 +158,6 @@ class SafetyInputs(NamedTuple):
     params: np.ndarray
     obstacles: np.ndarray
     record: np.ndarray
-
-
-def _detach(context, builder, ty, value):
-    """``value`` (of numba type ``ty``) with every array's meminfo and parent set to NULL."""
-    if isinstance(ty, nbtypes.Array):
-        ary = context.make_array(ty)(context, builder, value=value)
-        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
-        ary.parent = cgutils.get_null_value(ary.parent.type)
-        return ary._getvalue()
-    if isinstance(ty, nbtypes.BaseTuple):  # NamedTuples of arrays (EngineState, ...)
-        for i, member in enumerate(ty):
-            item = _detach(context, builder, member, builder.extract_value(value, i))
-            value = builder.insert_value(value, item, i)
-    return value
-
-
-@intrinsic
-def _borrowed(typingctx, x):
-    """``x`` (an array, or a tuple of arrays and tuples) as borrowed views (kernel only).
-
-    The same data, shapes and strides, without a reference count: meminfo NULL, as numba's
-    parallel gufuncs pass arrays to their bodies. A counted array costs an atomic increment
-    and decrement for every view, NamedTuple attribute and call argument taken from it (NRT
-    skips both for NULL). Only for arrays someone else keeps alive while the views are used
-    (the arguments of the calling kernel); never return a borrowed view to Python.
-    """
-    def codegen(context, builder, signature, args):
-        return _detach(context, builder, x, args[0])
-    return x(x), codegen
 
 
 @kernel(inline="always")

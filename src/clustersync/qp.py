@@ -49,10 +49,8 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba.core import cgutils
-from numba.core import types as nbtypes
-from numba.extending import intrinsic
 
+from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from ._validate import as_float_array, require_finite
 from .errors import RangeError, ShapeError
@@ -69,35 +67,6 @@ _DEP_TOL = 1e-10  # |part of a unit normal outside the active span| below which 
 _POS_TOL = 1e-12  # dual-step coefficients r_k at most this count as ≤ 0
 _TINY_ROW = 1e-300  # a row of smaller norm is a zero row
 _ST_FREE, _ST_ACTIVE, _ST_IDLE = 0, 1, 2  # per row: may enter / active / never binding
-
-
-def _detach(context, builder, ty, value):
-    """``value`` (of numba type ``ty``) with every array's meminfo and parent set to NULL."""
-    if isinstance(ty, nbtypes.Array):
-        ary = context.make_array(ty)(context, builder, value=value)
-        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
-        ary.parent = cgutils.get_null_value(ary.parent.type)
-        return ary._getvalue()
-    if isinstance(ty, nbtypes.BaseTuple):
-        for i, member in enumerate(ty):
-            item = _detach(context, builder, member, builder.extract_value(value, i))
-            value = builder.insert_value(value, item, i)
-    return value
-
-
-@intrinsic
-def _borrowed(typingctx, x):
-    """``x`` (a tuple of arrays and tuples) as views without a reference count (kernel).
-
-    Every array view, NamedTuple field and call argument costs an atomic increment and
-    decrement of its reference count otherwise: measured, 14 of them made up 190 of the
-    200 ns of an n = 3 call that had nothing to solve. Only for arrays the caller keeps
-    alive during the call (the arguments); never returned. (The engine has the same
-    intrinsic; this module's layer cannot import it.)
-    """
-    def codegen(context, builder, signature, args):
-        return _detach(context, builder, x, args[0])
-    return x(x), codegen
 
 
 class QPWorkspace(NamedTuple):
