@@ -130,7 +130,8 @@ class FilterWorkspace(NamedTuple):
     qp2: tuple
 
 
-def max_rows(n: int, obstacle_rows: int) -> int:
+@kernel(inline="always")
+def max_rows(n, obstacle_rows):
     """Most QP constraints of one step: pairs, every robot against every obstacle row, and
     the limits.
 
@@ -163,7 +164,7 @@ def make_filter_workspace(n, obstacle_rows):
     -------
     FilterWorkspace
     """
-    m = n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
+    m = max_rows(n, obstacle_rows)
     nv = 2 * n
     K = RELAX_ROWS_PER_ROBOT * n
     nv2 = nv + K
