@@ -19,17 +19,16 @@ from matplotlib.figure import Figure
 
 from .angles import yaw_to_quaternion
 from .errors import ClusterSyncError
-from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
-from .plotting import (
-    _check,
+from .obstacleplot import (
     _obstacle_box,
     _safe_circles,
     _wall_band,
     draw_obstacles,
-    formation_positions,
     obstacle_centres,
     points_ahead,
 )
+from .physics.world import PhysicsWorld, mujoco  # mujoco set up for headless rendering
+from .plotting import _check, formation_positions
 from .robotstyle import closed_outline, outline_order, robot_color, robot_rgb, summarised
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -276,7 +275,7 @@ class TopView:
     formation polygons join the robots in the desired formation's order around its centroid
     (actual: dark, desired: grey dashed); above six robots each robot's number moves with
     it. A scenario's obstacles are drawn as on the paths figure
-    (:func:`~clustersync.plotting.draw_obstacles`): static circles and walls (a hatched
+    (:func:`~clustersync.obstacleplot.draw_obstacles`): static circles and walls (a hatched
     band on the obstacle side) in the background, a moving circle with its faint track and
     its disc where it is at each frame's time; the view then holds them. With
     ``safe_circles`` each robot carries its faint safe-distance circle around its point
