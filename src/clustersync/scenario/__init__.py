@@ -27,10 +27,11 @@ The shipped scenarios live in ``clustersync/scenarios/*.toml`` (:func:`list_scen
 ``paper.toml`` equals :func:`default_scenario`. Copy one as a template.
 
 Layer: scenario, above the core math. The package holds the schema kit (``_schema``), the
-section specs and :class:`Scenario` (``specs``), the safety settings and obstacles
-(``safety``), file I/O and the shipped scenarios (``files``) and the override language
+section specs and :class:`Scenario` (``specs``), the safety settings, obstacles and the
+cluster policy's plan (``safety``), the ``[ros]`` and ``[physics]`` plant settings
+(``plants``), file I/O and the shipped scenarios (``files``) and the override language
 (``overrides``). It may import the core math modules (angles, robots, kinematics, gains,
-trajectories, controllers, obstacles, errors), never the engine,
+trajectories, controllers, obstacles, avoidance, errors), never the engine,
 the drivers, the outputs, the hardware or the CLI.
 
 Errors are :class:`ScenarioError`: one line naming the field by its dotted path, the value

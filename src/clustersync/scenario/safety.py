@@ -25,8 +25,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..obstacles import circle_rows, obstacle_states, path_rows, wall_rows
+from ..avoidance import ClearancePlan, plan_clearance
+from ..errors import ClusterSyncError
+from ..obstacles import (
+    OB_COLS,
+    OB_ID,
+    circle_rows,
+    clearance,
+    obstacle_states,
+    path_rows,
+    wall_rows,
+)
 from ..robots import RobotParams
+from ..trajectories import ClusterTrajectory
 from ._schema import (
     ScenarioError,
     _at,
@@ -468,3 +479,102 @@ class SafetySpec(_Spec):
                                 f"controller.rate_hz = {rate_hz:g} Hz (the sampled barrier "
                                 f"keeps h >= 0 only then), got {self.gamma:g} 1/s: lower "
                                 "gamma or raise controller.rate_hz", "gamma")
+
+
+def obstacle_table(obstacles: tuple[Obstacle, ...]) -> np.ndarray:
+    """The rows of the obstacle table (:mod:`clustersync.obstacles`) of ``[[obstacles]]``.
+
+    Parameters
+    ----------
+    obstacles : tuple of CircleObstacle or WallObstacle
+        In their order in the scenario.
+
+    Returns
+    -------
+    ndarray, shape (R, OB_COLS)
+        Each obstacle's rows with ``OB_ID`` = its index; R = 0 without obstacles.
+    """
+    if not obstacles:
+        return np.zeros((0, OB_COLS))
+    return np.vstack([ob.rows(i) for i, ob in enumerate(obstacles)])
+
+
+def check_start_obstacles(obstacles: tuple[Obstacle, ...], start: np.ndarray, radius: float,
+                          source: str) -> None:
+    """Refuse a start whose robot bodies touch an obstacle at t = 0, naming both.
+
+    Parameters
+    ----------
+    obstacles : tuple of CircleObstacle or WallObstacle
+    start : ndarray, shape (n, 3)
+        Start poses (m, m, rad).
+    radius : float
+        Body radius (m).
+    source : str
+        Where the start comes from, for the message; ``{i}`` is replaced by the robot's
+        0-based index.
+
+    Raises
+    ------
+    ScenarioError
+        Field ``obstacles.k`` of the first obstacle that touches a start.
+    """
+    if not obstacles:
+        return
+    table = obstacle_table(obstacles)
+    gap = clearance(start[:, :2], table, 0.0) - radius  # (n, R); inf where a row is off
+    for k, ob in enumerate(obstacles):
+        mine = gap[:, table[:, OB_ID] == k].min(axis=1)
+        i = int(np.argmin(mine))
+        if float(mine[i]) > 0.0:
+            continue
+        x, y = start[i, :2]
+        src = source.format(i=i)
+        at = f"robot {i + 1}'s start at ({x:.2f}, {y:.2f})"
+        if isinstance(ob, WallObstacle):
+            what = (f"has {at} behind it or touching it ({src}; body radius {radius:g} m; "
+                    "the normal points into the free side)")
+        else:
+            what = f"overlaps {at} ({src}; body radius {radius:g} m)"
+        raise ScenarioError(f"the {ob.describe()}, {what}: move one of them", f"obstacles.{k}")
+
+
+def cluster_plan(safety: SafetySpec, obstacles: tuple[Obstacle, ...],
+                 trajectory: ClusterTrajectory, radius: float,
+                 duration: float) -> ClearancePlan | None:
+    """The cluster-level policy's plan of a scenario, or None when it is off or there is
+    nothing to avoid (:func:`clustersync.avoidance.plan_clearance`).
+
+    Parameters
+    ----------
+    safety : SafetySpec
+    obstacles : tuple of CircleObstacle or WallObstacle
+    trajectory : ClusterTrajectory
+        The desired trajectory before the policy.
+    radius : float
+        Body radius (m).
+    duration : float
+        Simulated time (s).
+
+    Returns
+    -------
+    ClearancePlan or None
+
+    Raises
+    ------
+    ScenarioError
+        Field ``safety.cluster`` when the planner refuses the trajectory.
+    """
+    pol = safety.cluster
+    if not (safety.enabled and pol.enabled and obstacles):
+        return None
+    # never shrink below what the filter holds robots apart at (points ahead D apart)
+    try:
+        return plan_clearance(
+            trajectory, obstacle_table(obstacles),
+            clearance=radius + safety.lookahead + safety.margin, kappa_min=pol.kappa_min,
+            horizon=pol.horizon, rotate=pol.rotate, duration=duration,
+            min_distance=safety.pair_distance(radius))
+    except ClusterSyncError as exc:
+        raise ScenarioError(f"the cluster policy cannot plan this trajectory: {exc}",
+                            "safety.cluster") from None

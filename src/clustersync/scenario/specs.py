@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 
 from ..angles import wrap_angle
-from ..avoidance import ClearancePlan, plan_clearance
+from ..avoidance import ClearancePlan
 from ..conditioning import pair_distances
 from ..controllers import MODES, ControllerConfig
 from ..defaults import DEFAULTS as _D
-from ..errors import ChiralityError, ClusterSyncError, SingularFormationError
+from ..errors import ChiralityError, SingularFormationError
 from ..formations import MIN_DISTANCE
 from ..gains import (
     CLUSTER_GAIN_MAX,
@@ -29,7 +29,6 @@ from ..gains import (
     n_position_vars,
 )
 from ..kinematics import cluster_forward, shape_names
-from ..obstacles import OB_COLS, OB_ID, clearance
 from ..robots import ROBOT_MODELS, SATURATION_MODES, RobotParams
 from ..trajectories import ClusterTrajectory, Signal, paper_trajectory, robot_references
 from ._schema import (
@@ -44,7 +43,6 @@ from ._schema import (
     _integer,
     _listing,
     _name,
-    _namespaces,
     _num,
     _number,
     _number_or_numbers,
@@ -54,13 +52,20 @@ from ._schema import (
     _string,
     _suggest,
     _table,
-    _topic,
     _translated,
     _triples,
 )
 from .disturbances import Disturbance, _disturbances
 from .formation import CouplingSpec, FormationSpec
-from .safety import Obstacle, SafetySpec, WallObstacle, _obstacles
+from .plants import PhysicsSpec, RosSpec
+from .safety import (
+    Obstacle,
+    SafetySpec,
+    _obstacles,
+    check_start_obstacles,
+    cluster_plan,
+    obstacle_table,
+)
 
 #: Offsets (dx m, dy m, dheading rad) added to the desired formation at t = 0 when a
 #: scenario gives neither ``initial_poses`` nor ``initial_offset`` (spec §3.5: "about
@@ -597,125 +602,6 @@ class OutputsSpec(_Spec):
     video: bool = _flag(False)
 
 
-@dataclass(frozen=True)
-class RosSpec(_Spec):
-    """``[ros]``: how the DDS bridge reaches the robots (ROS 2 names, safety limits).
-
-    Parameters
-    ----------
-    namespaces : tuple of str or None
-        One namespace per robot, in the scenario's robot order; None means ``robot1`` …
-        ``robotN``. Topics are ``/<namespace>/<topic>``.
-    input : str
-        ``"pose"`` (``geometry_msgs/PoseStamped`` from motion capture) or ``"odometry"``
-        (``nav_msgs/Odometry``).
-    pose_topic, odom_topic, cmd_topic : str
-        Topic names under each namespace (defaults ``pose``, ``odom``, ``cmd_vel``).
-    twist_stamped : bool
-        Publish ``geometry_msgs/TwistStamped`` instead of ``Twist``.
-    estop_topic : str
-        Absolute topic of the ``std_msgs/Bool`` emergency stop (true = stop).
-    frame_id : str
-        Frame of the poses (``header.frame_id``).
-    domain_id : int or None
-        DDS domain, in [0, 232]; None = the ``ROS_DOMAIN_ID`` environment variable, else 0.
-    watchdog_periods : float
-        A pose older than this many control periods stops every robot, in (0, 1000].
-    max_jump : float
-        A pose farther than this (m) from the previous one of that robot is rejected as
-        physically impossible, in (0, 100].
-    startup_timeout : float
-        Seconds to wait for every robot at start-up, in (0, 3600].
-
-    Raises
-    ------
-    ScenarioError
-        A field has the wrong type or range.
-    """
-
-    namespaces: tuple[str, ...] | None = _field(None, _optional(_namespaces))
-    input: str = _field("pose", partial(_choice, options=("pose", "odometry")))
-    pose_topic: str = _field("pose", _topic)
-    odom_topic: str = _field("odom", _topic)
-    cmd_topic: str = _field("cmd_vel", _topic)
-    twist_stamped: bool = _flag(False)
-    estop_topic: str = _field("/clustersync/estop", _topic)
-    frame_id: str = _field("world", _string)
-    domain_id: int | None = _field(None, _optional(partial(_integer, rng=_Range(0, 232))))
-    watchdog_periods: float = _num(3.0, _Range(0.0, 1000.0, lo_open=True))
-    max_jump: float = _num(0.5, _Range(0.0, 100.0, lo_open=True))
-    startup_timeout: float = _num(10.0, _Range(0.0, 3600.0, lo_open=True))
-
-    def robot_namespaces(self, n: int) -> tuple[str, ...]:
-        """The namespace of each of ``n`` robots.
-
-        Parameters
-        ----------
-        n : int
-            Robot count.
-
-        Returns
-        -------
-        tuple of str
-            ``ros.namespaces`` when given, else ``robot1`` … ``robot<n>`` (any n).
-
-        Raises
-        ------
-        ScenarioError
-            ``ros.namespaces`` is given with a length other than ``n``.
-        """
-        if self.namespaces is None:
-            return tuple(f"robot{i + 1}" for i in range(n))
-        if len(self.namespaces) != n:
-            raise ScenarioError(f"expected {n} namespaces (robots.count), got "
-                                f"{len(self.namespaces)}", "ros.namespaces")
-        return self.namespaces
-
-
-@dataclass(frozen=True)
-class PhysicsSpec(_Spec):
-    """``[physics]``: settings of the MuJoCo plant (used when ``plant = "mujoco"``).
-
-    Parameters
-    ----------
-    timestep : float
-        Physics step (s), in [1e-5, 0.001].
-    actuator_kv : float
-        Velocity-actuator gain kv (N·m·s/rad), in (0, 1000].
-    torque_limit : float
-        Wheel torque limit (N·m), in (0, 100].
-    impratio : float
-        Ratio of frictional to normal constraint impedance (elliptic cones), in [1, 1000].
-    friction : float
-        Sliding friction coefficient of the wheels, in (0, 10].
-    command_ramp : float
-        Time (s) over which a new wheel-speed command is ramped in, in [0, 1].
-    wheel_mass : float
-        Mass (kg) of each drive wheel, in (0, 10]; the chassis carries the rest of the
-        robot's mass (two wheels must weigh less than the robot).
-    wheel_armature : float
-        Reflected rotor inertia (kg·m²) of each wheel's gear motor, in [0, 1].
-    contact_timeconst : float
-        Time constant (s) of the wheel–ground contact (MuJoCo solref), in (0, 1]; at least
-        2 × timestep.
-
-    Raises
-    ------
-    ScenarioError
-        A field has the wrong type or range.
-    """
-
-    timestep: float = _num(0.001, _Range(1e-5, 0.001))
-    actuator_kv: float = _num(3.0, _Range(0.0, 1000.0, lo_open=True))
-    torque_limit: float = _num(0.5, _Range(0.0, 100.0, lo_open=True))
-    impratio: float = _num(10.0, _Range(1.0, 1000.0))
-    friction: float = _num(1.0, _Range(0.0, 10.0, lo_open=True))
-    command_ramp: float = _num(0.02, _Range(0.0, 1.0))
-    wheel_mass: float = _num(0.03, _Range(0.0, 10.0, lo_open=True))
-    wheel_armature: float = _num(0.003, _Range(0.0, 1.0))
-    contact_timeconst: float = _num(0.005, _Range(0.0, 1.0, lo_open=True))
-
-
 def _length(value: float | tuple[float, ...], size: int, what: str) -> None:
     if isinstance(value, tuple) and len(value) != size:
         raise ScenarioError(f"expected a number or {size} values ({what}), got {len(value)} "
@@ -897,20 +783,8 @@ class Scenario(_Spec):
         return traj
 
     def _plan(self, traj):
-        pol = self.safety.cluster
-        if not (self.safety.enabled and pol.enabled and self.obstacles):
-            return None
-        r = self.robot_radius
-        sp = self.safety
-        # never shrink below what the filter holds robots apart at (points ahead D apart)
-        try:
-            return plan_clearance(
-                traj, self.obstacle_table(), clearance=r + sp.lookahead + sp.margin,
-                kappa_min=pol.kappa_min, horizon=pol.horizon, rotate=pol.rotate,
-                duration=self.duration, min_distance=sp.pair_distance(r))
-        except ClusterSyncError as exc:
-            raise ScenarioError(f"the cluster policy cannot plan this trajectory: {exc}",
-                                "safety.cluster") from None
+        return cluster_plan(self.safety, self.obstacles, traj, self.robot_radius,
+                            self.duration)
 
     def clearance_plan(self) -> ClearancePlan | None:
         """The cluster-level policy's plan (κ(t), ψ(t), the events), when
@@ -939,9 +813,7 @@ class Scenario(_Spec):
             index in ``obstacles``: one row per static or moving circle and per wall, K + 1
             rows per path of K waypoints. R = 0 without obstacles. A new array every call.
         """
-        if not self.obstacles:
-            return np.zeros((0, OB_COLS))
-        return np.vstack([ob.rows(i) for i, ob in enumerate(self.obstacles)])
+        return obstacle_table(self.obstacles)
 
     def gains(self) -> Gains:
         """The controller gains for ``robots.count`` robots (S_G as the coupling builds it).
@@ -1010,26 +882,9 @@ class Scenario(_Spec):
                 raise ScenarioError(f"robots {i} and {j} start {float(dist):.3g} m apart: "
                                     f"their bodies (radius {radius:g} m, safety.robot_radius "
                                     "or the robot model's) overlap", where)
-        if not self.obstacles:
-            return
-        table = self.obstacle_table()
-        gap = clearance(start[:, :2], table, 0.0) - radius  # (n, R); inf where a row is off
-        for k, ob in enumerate(self.obstacles):
-            mine = gap[:, table[:, OB_ID] == k].min(axis=1)
-            i = int(np.argmin(mine))
-            if float(mine[i]) > 0.0:
-                continue
-            x, y = start[i, :2]
-            src = (f"robots.initial_poses.{i}" if where == "robots.initial_poses"
-                   else "desired formation + offset")
-            at = f"robot {i + 1}'s start at ({x:.2f}, {y:.2f})"
-            if isinstance(ob, WallObstacle):
-                what = (f"has {at} behind it or touching it ({src}; body radius {radius:g} m; "
-                        "the normal points into the free side)")
-            else:
-                what = f"overlaps {at} ({src}; body radius {radius:g} m)"
-            raise ScenarioError(f"the {ob.describe()}, {what}: move one of them",
-                                f"obstacles.{k}")
+        check_start_obstacles(self.obstacles, start, radius,
+                              "robots.initial_poses.{i}" if where == "robots.initial_poses"
+                              else "desired formation + offset")
 
     def _check_start_spacing(self, start: np.ndarray, where: str) -> None:
         """Refuse a start with two robots closer than the operational minimum (0.3 m)."""
