@@ -135,11 +135,9 @@ def write_run(result: SimulationResult, directory: str | Path, run: int = 0, *,
         timeseries_frame(result, run).to_parquet(p, index=False)
         written["timeseries"] = p
     if o.figures if figures is None else figures:
-        from .plotting import figures as make_figures
-        from .plotting import save_figures
+        from .figurefiles import write_figures
 
-        figs = make_figures(result, run=run)
-        written |= save_figures(figs, out, formats or o.formats)
+        written |= write_figures(result, out, run, formats=formats or o.formats)
     if o.video if video is None else video:
         from .render import animate
 
