@@ -7,6 +7,7 @@ cold compile of the engine (~50 s) runs in subprocesses and is marked slow.
 from __future__ import annotations
 
 import io
+import json
 import os
 import subprocess
 import sys
@@ -46,6 +47,40 @@ def test_cold_kernel_is_announced_once_and_warm_one_is_silent(cache_dir):
         assert warm(3.0) == 6.0
     assert compiled == []
     assert out.getvalue() == ""
+
+
+def _thrice(x):
+    return 3.0 * x
+
+
+def test_cache_from_waits_for_the_entry_another_process_writes(cache_dir):
+    """A forked process compiles the kernel into the cache, 0.5 s late; the parent, inside
+    ``cache_from``, waits for it and loads it instead of compiling it itself."""
+    import multiprocessing as mp
+    import time
+
+    def compile_later():
+        time.sleep(0.5)
+        _jit.kernel(_thrice)(1.0)
+
+    proc = mp.get_context("fork").Process(target=compile_later)
+    proc.start()
+    k = _jit.kernel(_thrice)
+    with _jit.compile_notice(1, progress=False, stream=io.StringIO()) as compiled, \
+            _jit.cache_from([k], proc.is_alive):
+        assert k(2.0) == 6.0
+    proc.join()
+    assert proc.exitcode == 0
+    assert compiled == []  # loaded from the other process's entry
+    assert "load_overload" not in vars(k._cache)
+
+
+def test_cache_from_gives_up_when_the_other_process_ends(cache_dir):
+    k = _jit.kernel(_thrice)
+    with _jit.compile_notice(1, progress=False, stream=io.StringIO()) as compiled, \
+            _jit.cache_from([k], lambda: False):
+        assert k(2.0) == 6.0
+    assert compiled == ["test_compile_notice._thrice"]
 
 
 def test_stale_cache_entry_counts_as_cold(cache_dir):
@@ -144,8 +179,8 @@ def test_the_filter_kernels_count_only_for_a_scenario_that_filters():
     assert "engine.run_steps" in plain
 
 
-_WARM_UP = ("import sys; from clustersync.sim import warm_up; "
-            "print(len(warm_up(progress=True)), file=sys.stdout)")
+_WARM_UP = ("import sys, json; from clustersync.sim import warm_up; "
+            "print(json.dumps(warm_up(progress=True)), file=sys.stdout)")
 
 
 @pytest.mark.slow
@@ -156,11 +191,20 @@ def test_warm_up_compiles_once_per_cache_directory(tmp_path):
                            text=True, timeout=600, check=True)
     assert first.stderr.startswith(_jit.NOTICE.format(estimate=_jit.COMPILE_ESTIMATE))
     assert "kernels" in first.stderr  # the bar
-    assert int(first.stdout) >= 5
+    compiled = json.loads(first.stdout)
+    assert len(compiled) >= 5
+    # the loop's tail stages were compiled by the forked process, and loaded here (a type
+    # that differed between the two would compile them here too, after a wait)
+    from clustersync import sim
+    from clustersync.safety import FILTER_ONLY_KERNELS
+
+    tail = {_jit._name(d) for d in sim._tail_kernels(FILTER_ONLY_KERNELS)}
+    assert {"engine.safety_step", "metrics.update", "engine.disturbance_effects"} <= tail
+    assert not tail & set(compiled)
     second = subprocess.run([sys.executable, "-c", _WARM_UP], env=env, capture_output=True,
                             text=True, timeout=600, check=True)
     assert second.stderr == ""
-    assert int(second.stdout) == 0
+    assert json.loads(second.stdout) == []
 
 
 def test_gain_map_warms_up_first(monkeypatch, tmp_path):

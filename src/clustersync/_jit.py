@@ -356,6 +356,49 @@ def compile_notice(total: int | None = None, *, progress: bool | None = None,
         listener.close()
 
 
+@contextmanager
+def cache_from(kernels: Iterable[Dispatcher], alive) -> Iterator[None]:
+    """Inside the block, a cold cache entry of one of ``kernels`` is waited for while
+    ``alive()`` says another process is compiling it, instead of compiled here.
+
+    numba looks in its on-disk cache once, before it compiles a signature; this makes that
+    look wait (polling every 20 ms) for the entry a second process writes
+    (:func:`clustersync.engine.precompile_tail`), and give up as soon as that process has
+    ended. An entry it never writes costs the wait for its end, never a wrong kernel:
+    numba's own index checks (signature, source stamp, numba version) decide what loads.
+
+    Parameters
+    ----------
+    kernels : iterable of numba dispatchers
+        Kernels the other process compiles.
+    alive : callable returning bool
+        Whether it is still running.
+    """
+    import time
+
+    patched = []
+    for disp in kernels:
+        cache = getattr(disp, "_cache", None)
+        load = getattr(cache, "load_overload", None)
+        if load is None or type(cache).__name__ == "NullCache":
+            continue
+
+        def waiting(sig, target_context, _load=load):
+            cres = _load(sig, target_context)
+            while cres is None and alive():
+                time.sleep(0.02)
+                cres = _load(sig, target_context)
+            return cres
+
+        cache.load_overload = waiting  # shadows the method on this instance only
+        patched.append(cache)
+    try:
+        yield
+    finally:
+        for cache in patched:
+            del cache.load_overload
+
+
 def _detach(context, builder, ty, value):
     """``value`` (of numba type ``ty``) with every array's meminfo and parent set to NULL."""
     if isinstance(ty, nbtypes.Array):

@@ -584,6 +584,22 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
     capture(st, b, k, dt, dt / n_sub, n_sub, sensing, key)
     d = b * n_steps + k if record else b
     control_step(b, t, coeffs, P, st, D, d, ws)
+    after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws, sf,
+                  fws)
+    return d
+
+
+@kernel(inline="numba")
+def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws, sf,
+                  fws):
+    """Stages 3½–6 of control step ``k`` of run ``b``: what follows the control step.
+
+    The safety filter, the saturation, the metrics and the recording
+    (:func:`sense_and_control` calls it after :func:`control_step`; :func:`precompile_tail`
+    compiles it alone). Parameters as for :func:`sense_and_control`.
+    """
+    t = k * dt
+    d = b * n_steps + k if record else b
     safety_step(b, k, t, dt, P, st, sf, record, fws)
     saturate_step(b, P, st.cmd, D, d)
     account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b])
@@ -593,7 +609,6 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
             for c in range(3):
                 rec_poses[b, k, i, c] = st.poses[b, i, c]
                 rec_measured[b, k, i, c] = st.measured[b, i, c]
-    return d
 
 
 @kernel(inline="always")
@@ -855,9 +870,56 @@ def _advance_doc(summary: str):
     One compiled call of :func:`run_steps` over all the runs.""")
 def advance_serial(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
                    st, D, record, rec_poses, rec_measured, sf, filter_shape):
-    run_steps(0, st.poses.shape[0], k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing,
-              dists, delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-              make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))
+    run_steps(*_serial_arguments(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                                 delay, keys, st, D, record, rec_poses, rec_measured, sf,
+                                 filter_shape))
+
+
+def _serial_arguments(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
+                      keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
+    """:func:`run_steps`' arguments for every run of the batch, with fresh scratch."""
+    return (0, st.poses.shape[0], k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing,
+            dists, delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
+            make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))
+
+
+@kernel
+def _tail_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
+                keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
+    """The stages of :func:`run_steps` after the control step, and the plant: compiled by
+    :func:`precompile_tail`, never run. Its callees are typed exactly as in
+    :func:`run_steps` (same arguments, same inlined stage bodies), so their cache entries
+    are the ones :func:`run_steps` loads."""
+    n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D, rec_poses, rec_measured, \
+        sig, ws, sf, fws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st,
+                                      D, rec_poses, rec_measured, sig, ws, sf, fws))
+    for b in range(b0, b1):
+        for k in range(k0, k1):
+            after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws,
+                          sf, fws)
+            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b])
+
+
+#: The stage wrappers whose kernels :func:`precompile_tail` compiles.
+TAIL_STAGES = (after_control, plant_step)
+
+
+def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
+                    st, D, record, rec_poses, rec_measured, sf, filter_shape):
+    """Compile, without running, the kernels of the stages after the control step
+    (:data:`TAIL_STAGES`) for the arguments :func:`advance_serial` would take, into numba's
+    on-disk cache.
+
+    A cold start runs it in a second process (:func:`clustersync.sim.warm_up`) while the
+    first compiles the rest of :func:`run_steps`, which then loads these kernels from the
+    cache instead of compiling them. Parameters as for :func:`advance_serial`.
+    """
+    import numba
+
+    args = _serial_arguments(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                             delay, keys, st, D, record, rec_poses, rec_measured, sf,
+                             filter_shape)
+    _tail_steps.compile(tuple(numba.typeof(a) for a in args))
 
 
 @kernel(parallel=True)

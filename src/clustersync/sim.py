@@ -208,11 +208,7 @@ def simulate_compiled(batch: CompiledBatch, *, record: bool = True,
     SimulationResult
     """
     B, T = len(batch.scenarios), batch.n_steps
-    st, D = new_state(batch, B * T if record else B)
-    rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))
-    rec_m = np.zeros_like(rec_p)
-    sf = safety_inputs(batch, record)
-    fshape = filter_shape(batch)
+    st, D, rec_p, rec_m, sf, fshape = _engine_inputs(batch, record)
     par = B >= 64 if parallel is None else parallel
     advance = E.advance_parallel if par else E.advance_serial
     show = B * T > 200_000 if progress is None else progress
@@ -232,6 +228,57 @@ def simulate_compiled(batch: CompiledBatch, *, record: bool = True,
     if bar is not None:
         bar.close()
     return _result(batch, st, D, record, rec_p, rec_m, sf)
+
+
+def _engine_inputs(batch: CompiledBatch, record: bool) -> tuple:
+    """Fresh loop state and buffers of a batch: (state, diagnostics, recorded true and
+    measured poses, safety inputs, filter scratch shape), as the engine takes them."""
+    B, T = len(batch.scenarios), batch.n_steps
+    st, D = new_state(batch, B * T if record else B)
+    rec_p = np.zeros((B, T, batch.n, 3)) if record else np.zeros((1, 1, batch.n, 3))
+    rec_m = np.zeros_like(rec_p)
+    return st, D, rec_p, rec_m, safety_inputs(batch, record), filter_shape(batch)
+
+
+def _tail_compiler(s: Scenario, record: bool):
+    """Fork a process that compiles the engine's tail stages for ``s`` into the cache
+    (:func:`clustersync.engine.precompile_tail`) and exits; None where it cannot help:
+    one core, no ``fork``, or a plant other than the kinematic engine's."""
+    import multiprocessing as mp
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    if cores < 2 or s.plant != "kinematic" or "fork" not in mp.get_all_start_methods():
+        return None
+    proc = mp.get_context("fork").Process(target=_compile_tail, args=(s, record),
+                                          name="clustersync-compile", daemon=True)
+    proc.start()
+    return proc
+
+
+def _compile_tail(s: Scenario, record: bool) -> None:
+    """The forked process of :func:`_tail_compiler` (quiet: it only writes cache files)."""
+    batch = compile_batch([s])
+    st, D, rec_p, rec_m, sf, fshape = _engine_inputs(batch, record)
+    T = batch.n_steps
+    E.precompile_tail(0, T, T, batch.dt, batch.n_sub, batch.coeffs, batch.params,
+                      batch.plant, batch.sensing, batch.dists, batch.delay, batch.keys, st,
+                      D, record, rec_p, rec_m, sf, fshape)
+
+
+def _tail_kernels(exclude) -> list:
+    """The kernels only the tail stages reach: those the forked compile provides
+    (what the rest of the loop, the lowering and the result also reach, this process
+    compiles first itself)."""
+    from ._jit import _reachable
+
+    rest = {id(d) for d in _reachable([compile_batch, new_state, safety_inputs, filter_shape,
+                                       E.apply_kicks, E.capture, E.control_step,
+                                       E._serial_arguments, _result], exclude)}
+    return [d for d in _reachable(E.TAIL_STAGES, exclude) if id(d) not in rest]
 
 
 def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
@@ -261,7 +308,7 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     list of str
         The kernels compiled (``"module.function"``); empty when the cache was warm.
     """
-    from ._jit import cold_kernels, compile_notice
+    from ._jit import cache_from, cold_kernels, compile_notice
     from .scenario import MIN_STEPS, default_scenario, load_scenario, with_duration
 
     roots: list[object] = [simulate, default_scenario, load_scenario]
@@ -275,11 +322,23 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     cold = cold_kernels(roots, parallel=parallel, exclude=() if filters else FILTER_ONLY_KERNELS)
     if not cold:
         return []
-    with compile_notice(len(cold), progress=progress, stream=stream) as compiled:
-        s = default_scenario() if scenario is None else scenario  # loading compiles, too
-        # the shortest valid run compiles all that a full run uses (the types do not change)
-        simulate(with_duration(s, MIN_STEPS * s.controller.dt), record=True, progress=False,
-                 parallel=parallel)
+    s = default_scenario() if scenario is None else scenario  # loading compiles, too
+    # the shortest valid run compiles all that a full run uses (the types do not change)
+    s = with_duration(s, MIN_STEPS * s.controller.dt)
+    # a second core compiles the loop's tail stages while this process compiles the rest,
+    # which then loads them from the cache (docs/performance.md, "Cold start")
+    helper = _tail_compiler(s, record=True)
+    exclude = () if filters else FILTER_ONLY_KERNELS
+    try:
+        with compile_notice(len(cold), progress=progress, stream=stream) as compiled, \
+                cache_from(_tail_kernels(exclude) if helper else (),
+                           helper.is_alive if helper else bool):
+            simulate(s, record=True, progress=False, parallel=parallel)
+    finally:
+        if helper is not None:
+            helper.join(timeout=30.0)
+            if helper.is_alive():  # pragma: no cover - a wedged compile: do not wait on it
+                helper.kill()
     return compiled
 
 
