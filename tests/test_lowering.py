@@ -519,3 +519,37 @@ def test_batch_sizes_come_from_every_run():
              for p in points]
     assert b.history_len > max(alone) and b.ring_len == 6
     assert b.coeffs.shape[2] == 5 and b.obstacles.shape[1] == 1
+
+
+def test_one_scenario_object_is_lowered_once_and_gives_the_same_runs(monkeypatch):
+    """compile_batch lowers each distinct scenario object once and repeats its rows: a batch
+    [a, b, a, a] over seeds is bit for bit the batch of four separate objects."""
+    from dataclasses import replace
+
+    from clustersync import batch as cb
+    from clustersync.sim import simulate
+
+    from conftest import results_equal, sc
+
+    a = sc("s1", duration=2.0, sensing__position_noise=0.002)
+    b = sc("s3", duration=2.0, controller__mode="B")
+    seeds = [3, 4, 5, 6]
+    shared = [a, b, a, a]
+    apart = [replace(a, name="a0"), replace(b), replace(a, name="a1"), replace(a, name="a2")]
+    calls = []
+    real = type(a).initial_poses
+    monkeypatch.setattr(type(a), "initial_poses", lambda self: calls.append(self) or real(self))
+    one = cb.compile_batch(shared, seeds)
+    assert len(calls) == 2  # a and b, once each
+    four = cb.compile_batch(apart, seeds)
+    assert len(calls) == 6
+    for f in ("n_sub", "coeffs", "plant", "sensing", "dists", "delay", "keys", "initial_poses",
+              "safety", "obstacles"):
+        assert np.array_equal(getattr(one, f), getattr(four, f)), f
+    for f in one.params._fields:
+        assert np.array_equal(getattr(one.params, f), getattr(four.params, f)), f
+    assert [s.seed for s in one.scenarios] == seeds
+    r1 = simulate(shared, seeds, progress=False)
+    r4 = simulate(apart, seeds, progress=False)
+    assert results_equal(r1, r4)
+    assert not np.array_equal(r1.poses[0], r1.poses[2])  # the seeds (noise) differ

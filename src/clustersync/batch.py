@@ -284,46 +284,67 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
             raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
     sd = np.array(raw, dtype=np.int64)
     # the scenarios carry the seed actually used, so a saved scenario.toml reproduces the run
+    scen_in = scen
     scen = tuple(s if s.seed == x else replace(s, seed=int(x)) for s, x in zip(scen, sd,
                                                                              strict=True))
     dt = 1.0 / rate
     n_steps = round(dur / dt) + 1
+    # Lowering does not read the seed (only the engine's random key does): each distinct
+    # scenario object is lowered once and its rows repeated, so a Monte-Carlo of one scenario
+    # over many seeds pays one lowering, not one per run.
+    first: dict[int, int] = {}
+    inv = np.array([first.setdefault(id(s), len(first)) for s in scen_in], dtype=np.int64)
+    uniq = [scen[b] for b in _first_runs(inv)]
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
-                      for s in scen], dtype=np.int64)
-    robots = [s.robot() for s in scen]
-    configs = [s.controller.config(n, r, s.definition) for s, r in zip(scen, robots, strict=True)]
-    coeff_rows = [s.trajectory_object().coefficients() for s in scen]
+                      for s in uniq], dtype=np.int64)
+    robots = [s.robot() for s in uniq]
+    configs = [s.controller.config(n, r, s.definition) for s, r in zip(uniq, robots, strict=True)]
+    coeff_rows = [s.trajectory_object().coefficients() for s in uniq]
     W = max(c.shape[1] for c in coeff_rows)
     m = n_position_vars(n)
-    coeffs = np.zeros((len(scen), m, W))
+    coeffs = np.zeros((len(uniq), m, W))
     for b, c in enumerate(coeff_rows):
         coeffs[b, :, : c.shape[1]] = c
     plant = np.array([[r.wheel_speed_max, r.wheel_radius, r.wheel_separation,
                        1.0 if s.actuation.limits else 0.0, s.actuation.motor_lag]
-                      for s, r in zip(scen, robots, strict=True)])
+                      for s, r in zip(uniq, robots, strict=True)])
     sensing = np.array([[s.sensing.position_noise, s.sensing.heading_noise, s.sensing.latency,
                          1.0 / (s.sensing.capture_rate_hz or rate), s.sensing.dropout]
-                        for s in scen])
-    rows = [_disturbance_rows(s) for s in scen]
-    dists = np.zeros((len(scen), max(1, max(len(r) for r in rows)), E.DIST_COLS))
+                        for s in uniq])
+    rows = [_disturbance_rows(s) for s in uniq]
+    dists = np.zeros((len(uniq), max(1, max(len(r) for r in rows)), E.DIST_COLS))
     for b, r in enumerate(rows):
         if r:
             dists[b, : len(r)] = r
-    steps = [s.actuation.command_delay / dt for s in scen]
-    for s, x in zip(scen, steps, strict=True):
+    steps = [s.actuation.command_delay / dt for s in uniq]
+    for s, x in zip(uniq, steps, strict=True):
         if abs(x - round(x)) > 1e-6:
             raise RangeError(
                 f"actuation.command_delay: expected a multiple of the control period "
                 f"{dt:g} s, got {s.actuation.command_delay:g} s (in {s.name}); the engine "
                 "applies commands at control instants")
     delay = np.array([round(x) for x in steps], dtype=np.int64)
-    poses = np.stack([s.initial_poses() for s in scen])
-    history = history_length(scen, dt, n_sub)
-    safety, obstacles = safety_tables(scen, robots)
-    return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, stack_params(configs),
+    poses = np.stack([s.initial_poses() for s in uniq])
+    history = history_length(uniq, dt, n_sub)
+    safety, obstacles = safety_tables(uniq, robots)
+    params = stack_params(configs)
+    if len(uniq) < len(scen):
+        n_sub, coeffs, plant, sensing, dists, delay, poses, safety, obstacles = (
+            np.ascontiguousarray(a[inv]) for a in (n_sub, coeffs, plant, sensing, dists, delay,
+                                                   poses, safety, obstacles))
+        params = params._replace(**{f: np.ascontiguousarray(getattr(params, f)[inv])
+                                    for f in params._fields
+                                    if isinstance(getattr(params, f), np.ndarray)})
+    return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, params,
                          plant, sensing, dists, delay,
                          np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
                          history, int(delay.max()) + 1, safety, obstacles)
+
+
+def _first_runs(inv: np.ndarray) -> list[int]:
+    """The first run of each distinct scenario, in the order of first appearance."""
+    _, idx = np.unique(inv, return_index=True)
+    return [int(i) for i in idx]
 
 
 def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarray, np.ndarray]:
