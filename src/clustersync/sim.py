@@ -267,6 +267,12 @@ def _compile_tail(s: Scenario, record: bool) -> None:
     E.precompile_tail(0, T, T, batch.dt, batch.n_sub, batch.coeffs, batch.params,
                       batch.plant, batch.sensing, batch.dists, batch.delay, batch.keys, st,
                       D, record, rec_p, rec_m, sf, fshape)
+    # then what the figures call from Python that the run does not: the IK of the desired
+    # formation (plotting.formation_positions), else each figure worker compiles it apart
+    from .kinematics import cluster_forward, cluster_inverse
+
+    kw = {"definition": s.definition, "signed_beta": s.controller.signed_beta}
+    cluster_inverse(cluster_forward(batch.initial_poses[:1], **kw), **kw)
 
 
 def _tail_kernels(exclude) -> list:
