@@ -146,7 +146,7 @@ def _renamed(func, name: str):
 
 KERNELS: list[Dispatcher] = []  # every dispatcher made by :func:`kernel`, in import order
 _KERNEL_IDS: set[int] = set()  # their ids: tells our compiles from numba's internal ones
-COMPILE_ESTIMATE = "about 15 s"  # measured: 11–14 s of compiling, 2 shared cores
+COMPILE_ESTIMATE = "about 10 s"  # measured: 9.5–10.5 s of warm_up, 2 quiet cores
 NOTICE = "compiling the numba kernels once for this install ({estimate})"
 
 
