@@ -71,3 +71,22 @@ def test_an_unrecorded_result_is_refused(tmp_path):
     r = simulate(sc("s1", duration=1.0), record=False, progress=False)
     with pytest.raises(Exception, match="record"):
         write_figures(r, tmp_path)
+
+
+def _write_in_daemon(result, out, queue):
+    queue.put(sorted(write_figures(result, out, kinds=["paths", "velocities"])))
+
+
+def test_a_daemonic_process_draws_them_itself(result, tmp_path):
+    """A Dask or Pool worker is daemonic and may not fork workers: no error, same files."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_write_in_daemon, args=(result, tmp_path, queue), daemon=True)
+    proc.start()
+    names = queue.get(timeout=120)
+    proc.join(timeout=60)
+    assert proc.exitcode == 0
+    assert names == ["paths.png", "paths.svg", "velocities.png", "velocities.svg"]
+    assert_png(tmp_path / "paths.png")

@@ -596,7 +596,32 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
 
     The safety filter, the saturation, the metrics and the recording
     (:func:`sense_and_control` calls it after :func:`control_step`; :func:`precompile_tail`
-    compiles it alone). Parameters as for :func:`sense_and_control`.
+    compiles it alone).
+
+    Parameters
+    ----------
+    b, k, n_steps : int
+        Run, control step and the run's number of steps.
+    dt : float
+        Control period (s).
+    P : ControllerParams
+        Controller configuration(s).
+    st : EngineState
+        Loop state.
+    D : Diagnostics
+        Diagnostics buffer: row b·n_steps + k when recording, else b.
+    record : bool
+        Keep every step (poses, measured poses, diagnostics).
+    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
+        Recorded true and measured poses (written when ``record``).
+    sig : ndarray, shape (6,)
+        Scratch for the metric signals.
+    ws : Workspace
+        Controller scratch arrays.
+    sf : SafetyInputs
+        The safety filter's tables.
+    fws : safety.FilterWorkspace or None
+        The safety filter's scratch; None when no run of the batch filters.
     """
     t = k * dt
     d = b * n_steps + k if record else b
@@ -904,16 +929,15 @@ def _tail_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, d
 TAIL_STAGES = (after_control, plant_step)
 
 
-def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
-                    st, D, record, rec_poses, rec_measured, sf, filter_shape):
-    """Compile, without running, the kernels of the stages after the control step
+@_advance_doc("""Compile, without running, the kernels of the stages after the control step
     (:data:`TAIL_STAGES`) for the arguments :func:`advance_serial` would take, into numba's
     on-disk cache.
 
     A cold start runs it in a second process (:func:`clustersync.sim.warm_up`) while the
     first compiles the rest of :func:`run_steps`, which then loads these kernels from the
-    cache instead of compiling them. Parameters as for :func:`advance_serial`.
-    """
+    cache instead of compiling them.""")
+def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay, keys,
+                    st, D, record, rec_poses, rec_measured, sf, filter_shape):
     import numba
 
     args = _serial_arguments(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,

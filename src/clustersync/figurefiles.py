@@ -5,8 +5,9 @@ matplotlib's layout and rendering, one figure at a time on one core: the largest
 a warm ``clustersync run``. :func:`write_figures` builds and saves each figure in a forked
 worker process (the result is inherited, not pickled), so on this project's 2-core
 machines the figures take about half as long. Where ``fork`` does not exist (Windows,
-macOS's default) or one worker is asked for, it draws them in this process, one by one;
-the files are the same either way.
+macOS's default), inside a daemonic process (a Dask or ``multiprocessing.Pool`` worker,
+which may not have children) or when one worker is asked for, it draws them in this
+process, one by one; the files are the same either way.
 """
 
 from __future__ import annotations
@@ -38,6 +39,13 @@ def _cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+def _can_fork() -> bool:
+    """Whether worker processes can be forked here: not without ``fork``, and not from a
+    daemonic process (a Dask worker, a ``multiprocessing.Pool`` worker), which may not have
+    children."""
+    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
 
 
 def _write_one(name: str) -> dict[str, Path]:
@@ -114,7 +122,7 @@ def write_figures(result: SimulationResult, directory: str | Path, run: int = 0,
     n_workers = min(len(names), _cores()) if workers is None else min(workers, len(names))
     _JOB = (result, run, out, tuple(formats), dpi)
     try:
-        if n_workers <= 1 or "fork" not in mp.get_all_start_methods():
+        if n_workers <= 1 or not _can_fork():
             parts = [_write_one(k) for k in names]
         else:
             with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:
