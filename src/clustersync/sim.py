@@ -260,7 +260,19 @@ def _tail_compiler(s: Scenario, record: bool):
 
 
 def _compile_tail(s: Scenario, record: bool) -> None:
-    """The forked process of :func:`_tail_compiler` (quiet: it only writes cache files)."""
+    """The forked process of :func:`_tail_compiler` (quiet: it only writes cache files).
+
+    A failure here is not reported: the first process then compiles these kernels itself
+    and meets the same error, if any, where it is reported once."""
+    import os
+
+    try:
+        _compile_tail_stages(s, record)
+    except BaseException:  # see above: the first process reports it
+        os._exit(1)
+
+
+def _compile_tail_stages(s: Scenario, record: bool) -> None:
     batch = compile_batch([s])
     st, D, rec_p, rec_m, sf, fshape = _engine_inputs(batch, record)
     T = batch.n_steps
