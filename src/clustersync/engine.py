@@ -537,7 +537,35 @@ def account_safety(t, dt, poses, params, table, filt, acc):
                     infeasible, stalled)
 
 
+# the loop buffers every stage wrapper passes on, documented once
+_STAGE_BUFFERS = """\
+    st : EngineState
+        Loop state.
+    D : Diagnostics
+        Diagnostics buffer: row b·n_steps + k when recording, else b.
+    record : bool
+        Keep every step (poses, measured poses, diagnostics).
+    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
+        Recorded true and measured poses (written when ``record``).
+    sig : ndarray, shape (6,)
+        Scratch for the metric signals.
+    ws : Workspace
+        Controller scratch arrays.
+    sf : SafetyInputs
+        The safety filter's tables.
+    fws : safety.FilterWorkspace or None
+        The safety filter's scratch; None when no run of the batch filters.
+"""
+
+
+def _stage_doc(func):
+    """Fill the ``{buffers}`` of a stage wrapper's docstring with :data:`_STAGE_BUFFERS`."""
+    func.__doc__ = func.__doc__.replace("{buffers}", _STAGE_BUFFERS)
+    return func
+
+
 @kernel(inline="numba")
+@_stage_doc
 def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, record,
                       rec_poses, rec_measured, sig, ws, sf, fws):
     """Stages 2–6 of control step ``k`` of run ``b``: what every plant shares.
@@ -558,23 +586,7 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
         The run's sensing parameters.
     key : uint64
         The run's random key.
-    st : EngineState
-        Loop state.
-    D : Diagnostics
-        Diagnostics buffer: row b·n_steps + k when recording, else b.
-    record : bool
-        Keep every step (poses, measured poses, diagnostics).
-    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
-        Recorded true and measured poses (written when ``record``).
-    sig : ndarray, shape (6,)
-        Scratch for the metric signals.
-    ws : Workspace
-        Controller scratch arrays.
-    sf : SafetyInputs
-        The safety filter's tables.
-    fws : safety.FilterWorkspace or None
-        The safety filter's scratch; None when no run of the batch filters.
-
+{buffers}
     Returns
     -------
     int
@@ -590,6 +602,7 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
 
 
 @kernel(inline="numba")
+@_stage_doc
 def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws, sf,
                   fws):
     """Stages 3½–6 of control step ``k`` of run ``b``: what follows the control step.
@@ -606,23 +619,7 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
         Control period (s).
     P : ControllerParams
         Controller configuration(s).
-    st : EngineState
-        Loop state.
-    D : Diagnostics
-        Diagnostics buffer: row b·n_steps + k when recording, else b.
-    record : bool
-        Keep every step (poses, measured poses, diagnostics).
-    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
-        Recorded true and measured poses (written when ``record``).
-    sig : ndarray, shape (6,)
-        Scratch for the metric signals.
-    ws : Workspace
-        Controller scratch arrays.
-    sf : SafetyInputs
-        The safety filter's tables.
-    fws : safety.FilterWorkspace or None
-        The safety filter's scratch; None when no run of the batch filters.
-    """
+{buffers}    """
     t = k * dt
     d = b * n_steps + k if record else b
     safety_step(b, k, t, dt, P, st, sf, record, fws)
@@ -785,6 +782,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
 
 
 @kernel
+@_stage_doc
 def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
               keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
     """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
@@ -813,23 +811,7 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
         Command delay of each run (control steps).
     keys : ndarray of uint64, shape (B,)
         Random keys.
-    st : EngineState
-        Loop state.
-    D : Diagnostics
-        Diagnostics buffer.
-    record : bool
-        Keep every step.
-    rec_poses, rec_measured : ndarray, shape (B, T, n, 3)
-        Recorded true and measured poses.
-    sig : ndarray, shape (6,)
-        Scratch for the metric signals.
-    ws : Workspace
-        Controller scratch arrays.
-    sf : SafetyInputs
-        The safety filter's tables.
-    fws : safety.FilterWorkspace or None
-        The safety filter's scratch; None when no run of the batch filters.
-    """
+{buffers}    """
     # The caller holds every argument for the whole call, so the loop can use borrowed views
     # (no reference count): a counted array costs two atomic operations per view, NamedTuple
     # member or call argument, which made the step 2× slower (docs/performance.md).
