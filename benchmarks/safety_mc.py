@@ -1038,8 +1038,9 @@ def constraints(s: Scenario, poses: np.ndarray, t: float,
                 groups: tuple[str, ...] = ("pairs", "obstacles", "limits")
                 ) -> tuple[np.ndarray, np.ndarray]:
     """The filter's constraint set at one step, written out from the spec (safety-filter
-    §1), independently of :mod:`clustersync.safety`: A ż ≤ b over the points-ahead
-    velocities ż (2n: ż_1x, ż_1y, ż_2x, …).
+    §1) with the sampled-data bound of :mod:`clustersync.safety`'s notes (each barrier
+    tightened by κ|e⊥ᵀż| per robot, γ capped at 1/Δt), independently of its code:
+    A ż ≤ b over the points-ahead velocities ż (2n: ż_1x, ż_1y, ż_2x, …).
 
     Parameters
     ----------
@@ -1058,38 +1059,52 @@ def constraints(s: Scenario, poses: np.ndarray, t: float,
     b : ndarray, shape (m,)
     """
     sp, rob, rad = s.safety, s.robot(), s.robot_radius
-    ell, g = sp.lookahead, sp.gamma
+    ell, dt = sp.lookahead, s.controller.dt
+    g = min(sp.gamma, 1.0 / dt)  # h⁺ ≥ (1 − γΔt) h needs γΔt ≤ 1
     n = len(poses)
     c, si = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     z = poses[:, :2] + ell * np.column_stack([c, si])
+    perp = np.column_stack([-si, c])  # ω = e⊥ᵀż / ℓ
+    # sampled-data bound: the held step's arc loses at most ½|ω||ż|Δt² ≤ κ|e⊥ᵀż|Δt
+    vbar = min(rob.v_max, rob.wheel_radius * rob.wheel_speed_max)
+    wbar = min(rob.omega_max, 2 * rob.wheel_radius * rob.wheel_speed_max / rob.wheel_separation)
+    kappa = 0.5 * math.hypot(vbar, ell * wbar) * dt / ell
     rows, rhs = [], []
 
-    def row(i: int, a: np.ndarray, j: int | None = None, aj: np.ndarray | None = None):
+    def barrier(i: int, a: np.ndarray, bound: float, j: int | None = None):
+        """a·(ż_i − ż_j) + κ|e⊥_iᵀż_i| (+ κ|e⊥_jᵀż_j|) ≤ bound, one row per sign."""
+        for si_ in (1.0, -1.0):
+            for sj_ in ((1.0, -1.0) if j is not None else (0.0,)):
+                r = np.zeros(2 * n)
+                r[2 * i:2 * i + 2] = a + si_ * kappa * perp[i]
+                if j is not None:
+                    r[2 * j:2 * j + 2] = -a + sj_ * kappa * perp[j]
+                rows.append(r)
+                rhs.append(bound)
+
+    def row(i: int, a: np.ndarray):
         r = np.zeros(2 * n)
         r[2 * i:2 * i + 2] = a
-        if j is not None:
-            r[2 * j:2 * j + 2] = aj
         rows.append(r)
 
     D = sp.pair_distance(rad)
     for i in range(n if "pairs" in groups else 0):
         for j in range(i + 1, n):
-            dz = z[i] - z[j]  # −2 dzᵀ(ż_i − ż_j) ≤ γ h
-            row(i, -2 * dz, j, 2 * dz)
-            rhs.append(g * (dz @ dz - D * D))
+            dz = z[i] - z[j]  # −uᵀ(ż_i − ż_j) ≤ γ h / (2d), u = dz / d
+            d = math.hypot(*dz)
+            barrier(i, -dz / d, g * (dz @ dz - D * D) / (2 * d), j)
     for ob in obstacle_states(s.obstacle_table(), t) if s.obstacles and \
             "obstacles" in groups else ():
         kind, ox, oy, vx, vy, ro = ob
         for i in range(n):
             if kind == OB_CIRCLE:
                 dz = z[i] - (ox, oy)
-                row(i, -2 * dz)
-                rhs.append(g * (dz @ dz - (ro + sp.obstacle_offset(rad)) ** 2)
-                           - 2 * dz @ (vx, vy))
+                d = math.hypot(*dz)
+                barrier(i, -dz / d, g * (dz @ dz - (ro + sp.obstacle_offset(rad)) ** 2)
+                        / (2 * d) - dz @ (vx, vy) / d)
             elif kind == OB_WALL:
                 nrm = np.array([vx, vy])
-                row(i, -nrm)
-                rhs.append(g * (nrm @ (z[i] - (ox, oy)) - sp.obstacle_offset(rad)))
+                barrier(i, -nrm, g * (nrm @ (z[i] - (ox, oy)) - sp.obstacle_offset(rad)))
     half = rob.wheel_separation / 2
     for i in range(n if "limits" in groups else 0):  # v = c ż_x + s ż_y, ω = (−s ż_x + c ż_y)/ℓ
         v = np.array([c[i], si[i]])

@@ -19,7 +19,41 @@ over the team (2n variables):
   break the guarantee, so the saturation stage that follows finds nothing to change.
 
 Each row is divided by the length of its gradient (2‖z_i − z_j‖, 2‖z_i − o‖), so the QP's
-constraint normals are unit vectors and its multipliers comparable. The QP is
+constraint normals are unit vectors and its multipliers comparable.
+
+**Sampled data** (ours). The conditions above hold for ż at the sample instant, but the
+command is held for the control period Δt (zero-order hold) and the plant drives the exact
+unicycle arc: with (v, ω) constant, ż(τ) = R(ωτ) ż(0) turns at the rate ω, so over the step
+
+    z(Δt) = z(0) + ż(0) Δt + e,   e = ∫₀^Δt (R(ωτ) − I) ż(0) dτ,   |e| ≤ ½ |ω| |ż| Δt²
+
+(|R(ωτ) − I| = 2|sin(ωτ/2)| ≤ |ω|τ). A first-order condition loses up to |e| per step, and
+with the γ term a robot pressed against a barrier settles where γ h Δt balances it, up to
+½ ω̄ ż̄ Δt/γ ≈ 3 mm inside (the Monte-Carlo's one static-field violation: 1.35 mm, two
+robots turning beside each other). The filter therefore imposes each barrier with the loss
+bound added, so that the margin holds at every control instant of the exact arc plant:
+with ż̄ ≥ |ż| the largest point-ahead speed the limits allow (the box bound
+√(v̄² + ℓ² ω̄²), v̄ = min(v_max, r_w ω_wheel), ω̄ = min(ω_max, 2 r_w ω_wheel / b)) and
+|ω| = |e⊥ᵀż| / ℓ, e⊥ = (−sin q, cos q),
+
+    uᵀ(ż − ȯ) − κ |e⊥ᵀż| ≥ −γ (d² − R²) / (2d),   κ = ½ ż̄ Δt / ℓ
+
+(u the unit normal, d = ‖z − o‖, R the safe distance; one κ|e⊥ᵀż| term per robot of a
+pair; walls with nᵀż and γ h). Since the norm is convex, ‖w + Δ‖ ≥ ‖w‖ + uᵀΔ for the
+relative displacement Δ = (ż − ȯ) Δt + e of a step, and so
+
+    h⁺ ≥ h (1 − γ Δt (d + R) / (2d)) ≥ (1 − γ Δt) h ≥ 0  whenever h = d − R ≥ 0,
+
+for a post that keeps its velocity over the step (a path segment that starts within the
+step is constrained from its own line extended back to the sample instant, so its row is
+exact at the step's end) and γ Δt ≤ 1 (γ is capped at 1/Δt). The term is a concave
+function of ż, so the set stays convex: it is written as 2 linear rows per obstacle
+barrier (u ± κ e⊥) and 4 per pair. The bound vanishes at ż = 0, so the zero command
+stays feasible wherever it was (a static field never turns infeasible because of it),
+and it costs a turning robot at most κ|e⊥ᵀż| ≈ 2.6 mm/s per rad/s of its turn for a
+Burger at 50 Hz. With Δt = 0 (:func:`safety_filter`'s default) the rows are the
+continuous-time ones. A barrier that cannot bind within the limits (bound above
+ż̄ (1 + κ) per robot of the row) is left out of the QP: the same optimum, fewer rows. The QP is
 :func:`clustersync.qp.project_kernel` (a dual active-set solver).
 
 **Infeasible** (no ż meets every constraint, the solver fails, or a barrier has no
@@ -81,9 +115,14 @@ NUDGE_ANGLE = math.pi / 4
 LIMIT_SHRINK = 1.0 - 1e-9
 #: Rows per robot for its limits: wheels (4), |v| (2), |ω| (2).
 LIMIT_ROWS = 8
-#: The relaxed QP of an infeasible step (``infeasible = "relax"``) softens the barrier rows
+#: The relaxed QP of an infeasible step (``infeasible = "relax"``) softens the barriers
 #: with the smallest slack, this many per robot; the others are dropped for that step.
 RELAX_ROWS_PER_ROBOT = 4
+#: Linear rows of one barrier at most (a pair: one per sign of each robot's turn term).
+ROWS_PER_BARRIER = 4
+#: A barrier row whose bound exceeds ż̄ Σ‖block‖ by this factor cannot bind within the
+#: limits and is left out of the QP (the factor covers rounding).
+BARRIER_PRUNE = 1.01
 #: Weight of a barrier violation against a change of command in the relaxed QP: the
 #: violation s (m/s) costs (RELAX_WEIGHT · s)².
 RELAX_WEIGHT = 100.0
@@ -106,10 +145,14 @@ class FilterWorkspace(NamedTuple):
         The QP's multipliers.
     z : ndarray, shape (n, 4)
         Points ahead and cos q, sin q of each robot.
+    group : ndarray of int64, shape (M,)
+        The barrier each row belongs to (its 1, 2 or 4 linear rows are consecutive; −1
+        for a limit).
     qp : clustersync.qp.QPWorkspace
         The solver's scratch.
     A2, b2, x02, x2, lam2, soft, qp2 : ndarray or QPWorkspace
-        The same for the relaxed QP of an infeasible step (2n + K variables, K soft rows).
+        The same for the relaxed QP of an infeasible step (2n + K variables, K soft
+        barriers; ``soft`` holds their first rows).
     """
 
     A: np.ndarray
@@ -120,6 +163,7 @@ class FilterWorkspace(NamedTuple):
     x: np.ndarray
     lam: np.ndarray
     z: np.ndarray
+    group: np.ndarray
     qp: tuple
     A2: np.ndarray
     b2: np.ndarray
@@ -132,8 +176,8 @@ class FilterWorkspace(NamedTuple):
 
 @kernel(inline="always")
 def max_rows(n, obstacle_rows):
-    """Most QP constraints of one step: pairs, every robot against every obstacle row, and
-    the limits.
+    """Most QP constraints of one step: pairs (4 rows each), every robot against every
+    obstacle row (2 rows each: the sampled-data tilts of the module notes), and the limits.
 
     Parameters
     ----------
@@ -146,7 +190,7 @@ def max_rows(n, obstacle_rows):
     -------
     int
     """
-    return n * (n - 1) // 2 + n * obstacle_rows + LIMIT_ROWS * n
+    return 4 * (n * (n - 1) // 2) + 2 * n * obstacle_rows + LIMIT_ROWS * n
 
 
 @kernel
@@ -168,10 +212,11 @@ def make_filter_workspace(n, obstacle_rows):
     nv = 2 * n
     K = RELAX_ROWS_PER_ROBOT * n
     nv2 = nv + K
-    m2 = 2 * K + LIMIT_ROWS * n
+    m2 = (ROWS_PER_BARRIER + 1) * K + LIMIT_ROWS * n
     return FilterWorkspace(np.zeros((m, nv)), np.zeros(m), np.full((m, 2), -1, np.int64),
                            np.zeros(m), np.zeros(nv), np.zeros(nv), np.zeros(m),
-                           np.zeros((n, 4)), make_qp_workspace(nv, m), np.zeros((m2, nv2)),
+                           np.zeros((n, 4)), np.full(m, -1, np.int64),
+                           make_qp_workspace(nv, m), np.zeros((m2, nv2)),
                            np.zeros(m2), np.zeros(nv2), np.zeros(nv2), np.zeros(m2),
                            np.zeros(K, np.int64), make_qp_workspace(nv2, m2))
 
@@ -211,6 +256,41 @@ def _limit_row(ws, r, i, cx, cy, bound):
     ws.rows[r, 0] = i
     ws.rows[r, 1] = -1
     ws.slack[r] = math.inf
+    ws.group[r] = -1
+
+
+@kernel(inline="always")
+def _barrier_rows(ws, m, g, i, j, ax, ay, bound, slack, kappa, zbar):
+    """Write barrier g from row m: (ax, ay)·(ż_i − ż_j) + κ|e⊥_iᵀż_i| + κ|e⊥_jᵀż_j| ≤ bound
+    (robot j = −1: an obstacle, no ż_j term) as 1 (κ = 0), 2 or 4 linear rows, one per sign
+    of each |·|. Nothing when it cannot bind within the limits (|ż| ≤ ż̄). Returns the next
+    free row."""
+    blocks = 1.0 if j < 0 else 2.0
+    if bound > BARRIER_PRUNE * zbar * blocks * (1.0 + kappa):  # ‖a ± κe⊥‖ ≤ 1 + κ
+        return m
+    nv = ws.A.shape[1]
+    tilt = kappa > 0.0
+    pix, piy = -ws.z[i, 3], ws.z[i, 2]
+    ni = 2 if tilt else 1
+    nj = 2 if tilt and j >= 0 else 1
+    for si in range(ni):
+        ki = kappa if si == 0 else -kappa
+        for sj in range(nj):
+            for k in range(nv):
+                ws.A[m, k] = 0.0
+            ws.A[m, 2 * i] = ax + ki * pix
+            ws.A[m, 2 * i + 1] = ay + ki * piy
+            if j >= 0:
+                kj = kappa if sj == 0 else -kappa
+                ws.A[m, 2 * j] = -ax - kj * ws.z[j, 3]
+                ws.A[m, 2 * j + 1] = -ay + kj * ws.z[j, 2]
+            ws.b[m] = bound
+            ws.rows[m, 0] = i
+            ws.rows[m, 1] = j
+            ws.slack[m] = slack
+            ws.group[m] = g
+            m += 1
+    return m
 
 
 @kernel  # compiled once on its own: the QP stays out of the engine's loop kernel
@@ -237,10 +317,12 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     stall : ndarray, shape (n,)
         Each robot's stall clock (s), advanced here.
     dt : float
-        Control period (s).
+        Control period (s): the hold of the command, for the sampled-data bound of the
+        module notes (0: the continuous-time rows) and the stall clock.
     out : ndarray, shape (n, F_COLS)
         Receives per robot ‖ż − ż_nom‖ (m/s), the smallest barrier slack (m; inf without
-        constraints), the active constraints, the infeasible flag and the stalled flag.
+        constraints), the active constraints (barriers), the infeasible flag and the
+        stalled flag.
     ws : FilterWorkspace
         Scratch (:func:`make_filter_workspace`).
 
@@ -252,8 +334,20 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     n = poses.shape[0]
     ell, margin, gamma, radius = params[SF_ELL], params[SF_MARGIN], params[SF_GAMMA], \
         params[SF_RADIUS]
+    if dt > 0.0 and gamma * dt > 1.0:  # h⁺ ≥ (1 − γΔt) h needs γΔt ≤ 1
+        gamma = 1.0 / dt
     nudge_after = 0.25 * params[SF_STALL_TIME]
     cn, sn = math.cos(NUDGE_ANGLE), math.sin(NUDGE_ANGLE)
+    W = r_w * wheel_max * LIMIT_SHRINK
+    vm = v_max * LIMIT_SHRINK
+    wm = w_max * LIMIT_SHRINK
+    hb = 0.5 * sep
+    vbar = min(vm, W)
+    wbar = min(wm, W / hb)
+    zbar = math.sqrt(vbar * vbar + ell * ell * wbar * wbar)  # ≥ |ż| within the limits
+    if not math.isfinite(zbar):
+        zbar = math.inf
+    kappa = 0.5 * zbar * dt / ell if dt > 0.0 and math.isfinite(zbar) else 0.0
     for i in range(n):
         q = poses[i, 2]
         c, s = math.cos(q), math.sin(q)
@@ -273,6 +367,7 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
         ws.x0[2 * i] = zx
         ws.x0[2 * i + 1] = zy
     m = 0
+    g = 0
     degenerate = False  # two points ahead coincide, or one sits on a circle's centre
     D = 2.0 * radius + 2.0 * ell + margin
     for i in range(n):
@@ -282,31 +377,28 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
             d = math.sqrt(dx * dx + dy * dy)
             degenerate = degenerate or not d > 1e-12
             h = d * d - D * D
-            for k in range(2 * n):
-                ws.A[m, k] = 0.0
-            ux, uy = dx / d, dy / d  # rows scaled by 1 / (2d): unit normals
-            ws.A[m, 2 * i] = -ux
-            ws.A[m, 2 * i + 1] = -uy
-            ws.A[m, 2 * j] = ux
-            ws.A[m, 2 * j + 1] = uy
-            ws.b[m] = gamma * h / (2.0 * d)
-            ws.rows[m, 0] = i
-            ws.rows[m, 1] = j
-            ws.slack[m] = d - D
-            m += 1
+            sl = d - D
+            out[i, F_BARRIER] = min(out[i, F_BARRIER], sl)
+            out[j, F_BARRIER] = min(out[j, F_BARRIER], sl)
+            # rows scaled by 1 / (2d): unit normals
+            m = _barrier_rows(ws, m, g, i, j, -dx / d, -dy / d, gamma * h / (2.0 * d), sl,
+                              kappa, zbar)
+            g += 1
     reach = radius + ell + margin
     for r in range(table.shape[0]):
         kind, ox, oy, ovx, ovy, orad = O.row_state(table[r], t)
         t0 = table[r, O.OB_T0]
         if kind == O.OB_NONE and t < t0 <= t + dt:
-            # a path's next segment starts within this step: its velocity counts now (at its
-            # waypoint), or the turn closes up to |Δv|·dt unseen
+            # a path's next segment starts within this step: its velocity counts now, from
+            # its line extended back to t, so the row is exact at the step's end (else the
+            # turn closes up to |Δv|·dt unseen)
             kind, ox, oy, ovx, ovy, orad = O.row_state(table[r], t0)
+            if kind == O.OB_CIRCLE:
+                ox -= ovx * (t0 - t)
+                oy -= ovy * (t0 - t)
         if kind == O.OB_NONE:
             continue
         for i in range(n):
-            for k in range(2 * n):
-                ws.A[m, k] = 0.0
             if kind == O.OB_CIRCLE:
                 dx = ws.z[i, 0] - ox
                 dy = ws.z[i, 1] - oy
@@ -314,23 +406,16 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
                 degenerate = degenerate or not d > 1e-12
                 R = orad + reach
                 ux, uy = dx / d, dy / d
-                ws.A[m, 2 * i] = -ux
-                ws.A[m, 2 * i + 1] = -uy
-                ws.b[m] = gamma * (d * d - R * R) / (2.0 * d) - (ux * ovx + uy * ovy)
-                ws.slack[m] = d - R
+                sl = d - R
+                bound = gamma * (d * d - R * R) / (2.0 * d) - (ux * ovx + uy * ovy)
+                ax, ay = -ux, -uy
             else:  # a wall: n·ż ≥ −γ h, h = n·(z − p0) − reach
-                h = ovx * (ws.z[i, 0] - ox) + ovy * (ws.z[i, 1] - oy) - reach
-                ws.A[m, 2 * i] = -ovx
-                ws.A[m, 2 * i + 1] = -ovy
-                ws.b[m] = gamma * h
-                ws.slack[m] = h
-            ws.rows[m, 0] = i
-            ws.rows[m, 1] = -1
-            m += 1
-    W = r_w * wheel_max * LIMIT_SHRINK
-    vm = v_max * LIMIT_SHRINK
-    wm = w_max * LIMIT_SHRINK
-    hb = 0.5 * sep
+                sl = ovx * (ws.z[i, 0] - ox) + ovy * (ws.z[i, 1] - oy) - reach
+                bound = gamma * sl
+                ax, ay = -ovx, -ovy
+            out[i, F_BARRIER] = min(out[i, F_BARRIER], sl)
+            m = _barrier_rows(ws, m, g, i, -1, ax, ay, bound, sl, kappa, zbar)
+            g += 1
     for i in range(n):
         c, s = ws.z[i, 2], ws.z[i, 3]
         # v = c żx + s ży and ω = (−s żx + c ży) / ℓ
@@ -359,6 +444,7 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
                 ws.rows[keep, 0] = ws.rows[r, 0]
                 ws.rows[keep, 1] = ws.rows[r, 1]
                 ws.slack[keep] = ws.slack[r]
+                ws.group[keep] = ws.group[r]
             keep += 1
     m = keep
     if degenerate:  # no barrier gradient: the bodies overlap already; stop
@@ -372,17 +458,15 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     # nothing binds and no nudge: the nominal command passes bit for bit (the ż round trip
     # would change it by an ulp)
     untouched = solved and n_active == 0
-    for r in range(m):
-        i, j = ws.rows[r, 0], ws.rows[r, 1]
-        sl = ws.slack[r]
-        if sl < out[i, F_BARRIER]:
-            out[i, F_BARRIER] = sl
-        if j >= 0 and sl < out[j, F_BARRIER]:
-            out[j, F_BARRIER] = sl
-        if solved and ws.lam[r] > 0.0:
-            out[i, F_ACTIVE] += 1.0
-            if j >= 0:
-                out[j, F_ACTIVE] += 1.0
+    if solved:
+        counted = -2  # a barrier counts once, however many of its rows are active
+        for r in range(m):
+            if ws.lam[r] > 0.0 and (ws.group[r] < 0 or ws.group[r] != counted):
+                counted = ws.group[r]
+                i, j = ws.rows[r, 0], ws.rows[r, 1]
+                out[i, F_ACTIVE] += 1.0
+                if j >= 0:
+                    out[j, F_ACTIVE] += 1.0
     for i in range(n):
         c, s = ws.z[i, 2], ws.z[i, 3]
         zx = ws.x[2 * i] if solved else ws.x2[2 * i] if relaxed else 0.0
@@ -410,18 +494,18 @@ def _relaxed_solve(ws, m, nv):
     """The command of least barrier violation within the limits, into ws.x2 (kernel).
 
     min ‖ż − ż_nom‖² + Σ_k (W s_k)² over ż and s ≥ 0, subject to the limit rows and, for
-    the K barrier rows of smallest slack, A_r ż − s_k ≤ b_r (the other barrier rows are far
-    and dropped for the step). Always feasible (ż = 0, s large), so a failure is the
-    solver's. Returns True when solved.
+    the K barriers of smallest slack, A_r ż − s_k ≤ b_r for each of barrier k's rows (they
+    share its s_k; the other barriers are far and dropped for the step). Always feasible
+    (ż = 0, s large), so a failure is the solver's. Returns True when solved.
     """
     K = ws.soft.shape[0]
     nv2 = nv + K
-    # the K barrier rows (finite slack) of smallest slack, by repeated selection
+    # the K barriers (first rows of finite slack) of smallest slack, by repeated selection
     k = 0
     while k < K:
         best = -1
         for r in range(m):
-            if ws.slack[r] < math.inf:
+            if ws.slack[r] < math.inf and (r == 0 or ws.group[r] != ws.group[r - 1]):
                 taken = False
                 for j in range(k):
                     if ws.soft[j] == r:
@@ -436,16 +520,20 @@ def _relaxed_solve(ws, m, nv):
     rows = 0
     for j in range(k):
         r = ws.soft[j]
+        while r < m and ws.group[r] == ws.group[ws.soft[j]]:
+            for c in range(nv2):
+                ws.A2[rows, c] = 0.0
+            for c in range(nv):
+                ws.A2[rows, c] = ws.A[r, c]
+            ws.A2[rows, nv + j] = -1.0 / RELAX_WEIGHT  # A ż − s ≤ b, s = s'/W
+            ws.b2[rows] = ws.b[r]
+            rows += 1
+            r += 1
         for c in range(nv2):
             ws.A2[rows, c] = 0.0
-            ws.A2[rows + 1, c] = 0.0
-        for c in range(nv):
-            ws.A2[rows, c] = ws.A[r, c]
-        ws.A2[rows, nv + j] = -1.0 / RELAX_WEIGHT  # A ż − s ≤ b, s = s'/W
-        ws.b2[rows] = ws.b[r]
-        ws.A2[rows + 1, nv + j] = -1.0  # s' ≥ 0
-        ws.b2[rows + 1] = 0.0
-        rows += 2
+        ws.A2[rows, nv + j] = -1.0  # s' ≥ 0
+        ws.b2[rows] = 0.0
+        rows += 1
     for r in range(m):
         if ws.slack[r] == math.inf:  # a limit row: hard
             for c in range(nv2):
@@ -581,7 +669,10 @@ def safety_filter(poses, commands, obstacles: np.ndarray | None = None, t: float
         the engine keeps it; the deadlock policy turns a stalled robot's nominal command.
         Default: no clock (every step judged alone).
     dt : float
-        Time (s) since the previous call, for the stall clock.
+        Control period (s), the time since the previous call: it advances the stall clock
+        and, when > 0, each barrier carries the sampled-data bound of a command held that
+        long (module notes), so the margin holds at the next step under the exact arc. 0
+        (the default): the continuous-time rows.
     stall_time : float
         Standstill (s) that counts as a stall, in (0, 60].
     infeasible : {"stop", "relax"}
