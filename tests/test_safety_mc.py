@@ -1,8 +1,9 @@
 """The safety Monte-Carlo's generator and table (``benchmarks/safety_mc.py``) on a small
 sample: the cases are the ones drawn for their (seed, index), they start inside the filter's
-safe set, the table has every column and is reproducible, and the filter keeps every run
-whose field lets it (static posts, moving posts that keep their distance) free of collisions
-and violations, while the same cases without it collide. The full 10,000-case run is the
+safe set, the main population's moving posts keep a robot's passage from every other
+obstacle and wall, the stress population holds only squeezing fields, the table has every
+column and is reproducible, and the filter keeps every physical run free of collisions and
+violations, while the same cases without it collide. The full 10,000-case runs are the
 benchmark's, not a test's."""
 
 from __future__ import annotations
@@ -157,3 +158,47 @@ def test_the_rate_benchmark_field_makes_the_filter_work():
         assert not sr.scenario(n, 20.0, "off").safety.enabled
     m = cs.simulate(sr.scenario(3, 20.0, "on"), record=False, progress=False).metrics[0]
     assert m.filter_active_time > 2.0 and m.collisions == 0 and m.infeasible_steps == 0
+
+
+def test_the_physical_population_keeps_the_passage(sample):
+    cases, _, summary = sample
+    passage = 2 * cases[0].scenario.safety.obstacle_offset(cases[0].scenario.robot_radius)
+    assert passage == pytest.approx(0.41)
+    assert all(mc.field_class(c.scenario) != "moving, squeezing" for c in cases)
+    assert any(mc.field_class(c.scenario) == "moving, clear" for c in cases)
+    assert summary["redrawn"] == sum(c.redrawn for c in cases) > 0
+    for c in cases:  # every moving post, against every other obstacle, time-resolved
+        assert mc.squeeze_gap(c.scenario, step=0.05) >= passage
+
+
+def test_passage_gap_and_the_redraw_rule():
+    times = np.arange(0.0, 10.0 + 1e-9, 0.1)
+    post = ("circle", {"center": (0.0, 0.0), "radius": 0.1})
+    mover = ("circle", {"center": (-2.0, 0.6), "radius": 0.1, "velocity": (0.4, 0.0)})
+    wall = ("wall", {"point": (0.0, 1.0), "normal": (0.0, -1.0)})
+    assert mc.passage_gap(mover, post, times) == pytest.approx(0.4)  # passes 0.6 m above
+    assert mc.passage_gap(wall, mover, times) == pytest.approx(0.3)  # 0.4 m below the wall
+    assert mc.passage_gap(wall, wall, times) == math.inf
+    # the rule holds only where something moves: two static posts may touch
+    assert mc.keeps_passage(post, [("circle", {"center": (0.2, 0.0), "radius": 0.1})],
+                            times, 0.41)
+    assert not mc.keeps_passage(mover, [post], times, 0.41)
+    assert mc.keeps_passage(mover, [post], times, 0.38)
+    path = ("circle", {"path": ((2.0, 5.0, 0.0), (4.0, 1.0, 0.0)), "radius": 0.1})
+    np.testing.assert_allclose(mc.track(path, np.array([0.0, 3.0, 9.0])),
+                               [[5.0, 0.0], [3.0, 0.0], [1.0, 0.0]])
+
+
+def test_the_stress_population_squeezes_and_runs_both_infeasible_modes():
+    cases = mc.generate(6, SEED, DURATION, population="stress")
+    assert all(mc.field_class(c.scenario) == "moving, squeezing" for c in cases)
+    assert all(c.redrawn == 0 and c.population == "stress" for c in cases)
+    # the unconstrained generator's draws: case 80 is the old Monte-Carlo's squeeze
+    old80 = mc.draw_case(0, 80, population="stress")
+    assert mc.squeeze_gap(old80.scenario) == pytest.approx(-0.339, abs=1e-3)
+    res = mc.simulate(cases, variants=mc.STRESS_VARIANTS)
+    summary = mc.summarize(cases, res, explain=False, variants=mc.STRESS_VARIANTS)
+    assert [r["filter"] for r in summary["rows"]] == ["on (stop)", "on (relax)", "off"] * 2
+    assert res["on, relax"][0].infeasible_steps >= 0
+    with pytest.raises(ValueError, match="population"):
+        mc.draw_case(0, 0, population="lab")

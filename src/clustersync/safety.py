@@ -32,8 +32,9 @@ with the γ term a robot pressed against a barrier settles where γ h Δt balanc
 ½ ω̄ ż̄ Δt/γ ≈ 3 mm inside (the Monte-Carlo's one static-field violation: 1.35 mm, two
 robots turning beside each other). The filter therefore imposes each barrier with the loss
 bound added, so that the margin holds at every control instant of the exact arc plant:
-with ż̄ ≥ |ż| the largest point-ahead speed the limits allow (the box bound
-√(v̄² + ℓ² ω̄²), v̄ = min(v_max, r_w ω_wheel), ω̄ = min(ω_max, 2 r_w ω_wheel / b)) and
+with ż̄ ≥ |ż| the largest point-ahead speed the limits allow (√(v² + ℓ²ω²) is convex, so
+its largest value is at a vertex of the limits' polytope: 0.22 m/s for a Burger, driving
+straight) and
 |ω| = |e⊥ᵀż| / ℓ, e⊥ = (−sin q, cos q),
 
     uᵀ(ż − ȯ) − κ |e⊥ᵀż| ≥ −γ (d² − R²) / (2d),   κ = ½ ż̄ Δt / ℓ
@@ -50,8 +51,8 @@ exact at the step's end) and γ Δt ≤ 1 (γ is capped at 1/Δt). The term is a
 function of ż, so the set stays convex: it is written as 2 linear rows per obstacle
 barrier (u ± κ e⊥) and 4 per pair. The bound vanishes at ż = 0, so the zero command
 stays feasible wherever it was (a static field never turns infeasible because of it),
-and it costs a turning robot at most κ|e⊥ᵀż| ≈ 2.6 mm/s per rad/s of its turn for a
-Burger at 50 Hz. With Δt = 0 (:func:`safety_filter`'s default) the rows are the
+and it costs a turning robot at most κ|e⊥ᵀż| ≈ 2.2 mm/s per rad/s of its turn for a
+Burger at 50 Hz (κ = 0.044). With Δt = 0 (:func:`safety_filter`'s default) the rows are the
 continuous-time ones. A barrier that cannot bind within the limits (bound above
 ż̄ (1 + κ) per robot of the row) is left out of the QP: the same optimum, fewer rows. The QP is
 :func:`clustersync.qp.project_kernel` (a dual active-set solver).
@@ -342,11 +343,13 @@ def filter_kernel(poses, cmd, t, table, params, v_max, w_max, wheel_max, r_w, se
     vm = v_max * LIMIT_SHRINK
     wm = w_max * LIMIT_SHRINK
     hb = 0.5 * sep
+    # ż̄ = max |ż| = max √(v² + ℓ²ω²) over the limits' polytope: at one of its vertices
+    # (v̄, ω₁) or (v₂, ω̄) (a convex function; the polytope is symmetric)
     vbar = min(vm, W)
     wbar = min(wm, W / hb)
-    zbar = math.sqrt(vbar * vbar + ell * ell * wbar * wbar)  # ≥ |ż| within the limits
-    if not math.isfinite(zbar):
-        zbar = math.inf
+    w1 = min(wm, (W - vbar) / hb) if W < math.inf else wm
+    v2 = min(vm, W - hb * wbar) if W < math.inf else vm
+    zbar = math.sqrt(max(vbar * vbar + ell * ell * w1 * w1, v2 * v2 + ell * ell * wbar * wbar))
     kappa = 0.5 * zbar * dt / ell if dt > 0.0 and math.isfinite(zbar) else 0.0
     for i in range(n):
         q = poses[i, 2]
