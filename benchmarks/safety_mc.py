@@ -593,6 +593,38 @@ def generate(runs: int, seed: int = 0, duration: float = DURATION,
     return [draw_case(seed, i, duration, population) for i in range(runs)]
 
 
+def moving_posts(c: Case, step: float = 0.5) -> list[float]:
+    """For each moving post of a case, the share of the run (sampled every ``step`` s) its
+    centre spends over the band the robots sweep (S1: within 1.7 m of the origin; line:
+    x ∈ [−2.2, 4.2] m, |y| ≤ 1 m), where the posts are drawn.
+
+    Parameters
+    ----------
+    c : Case
+    step : float
+        Sampling (s).
+
+    Returns
+    -------
+    list of float
+        One share in [0, 1] per moving post.
+    """
+    times = np.arange(0.0, c.scenario.duration + 1e-9, step)
+    out = []
+    for o in c.scenario.obstacles:
+        if not isinstance(o, CircleObstacle) or (o.path is None and o.velocity is None):
+            continue
+        f = {"path": o.path} if o.path is not None else {"center": o.center,
+                                                          "velocity": o.velocity}
+        x = track(("circle", f), times)
+        if c.family.endswith("line"):
+            inside = (x[:, 0] >= -2.2) & (x[:, 0] <= 4.2) & (np.abs(x[:, 1]) <= 1.0)
+        else:
+            inside = np.hypot(x[:, 0], x[:, 1]) <= 1.7
+        out.append(float(inside.mean()))
+    return out
+
+
 def squeeze_gap(s: Scenario, step: float = 0.2) -> float:
     """Smallest gap (m) a moving obstacle leaves to any other obstacle during the run:
     rim to rim for two circles, rim to line for a wall; negative when it passes through
@@ -878,6 +910,7 @@ def summarize(cases: list[Case], results: dict, explain: bool = True,
                                  "synchronized": sync, "mode": mode or "stop"})
                 if explain and mode != "relax":
                     failures[-1]["anatomy"] = anatomy(c.scenario, sync)
+    shares = [moving_posts(c) for c in cases]
     families: dict[str, int] = {}
     for c in cases:
         families[c.family] = families.get(c.family, 0) + 1
@@ -885,6 +918,8 @@ def summarize(cases: list[Case], results: dict, explain: bool = True,
             "coupling_off": c_off, "failures": failures,
             "refused": sum(c.refused for c in cases),
             "redrawn": sum(c.redrawn for c in cases), "families": families,
+            "moving": [len(x) for x in shares],
+            "inside": [v for x in shares for v in x],
             "obstacles": [len(c.scenario.obstacles) for c in cases]}
 
 
@@ -1055,20 +1090,26 @@ def _cases_text(s: dict, seed: int, population: str) -> str:
             "for the sampling) and from every wall over the whole run; an obstacle whose "
             "draw does not is drawn again ("
             f"{s['redrawn']:,} obstacle draws were). Static posts may stand close to each "
-            "other and to walls. **Why this population:** with the spec's stop on an "
-            "infeasible step, no one-step barrier filter can keep a robot safe from a post "
-            "that sweeps it against a wall or another post: the two barriers leave the "
-            "robot no admissible velocity, the QP is infeasible, the robots stop, and the "
-            "post runs into the standing robot. No lab moves an obstacle through a wall; "
-            "the squeezing fields (the generator without this rule) are measured on their "
-            "own in the stress table below, so that result stays visible. ")
+            "other and to walls. The redraws favour posts that leave the field: a moving "
+            f"post spends {100 * np.mean(s['inside']):.0f} % of the run over the band the "
+            f"robots sweep ({np.mean(s['moving']):.2f} moving posts per case; the stress "
+            "table states the same for its fields). **Why this population:** with the "
+            "spec's stop on an infeasible step, no one-step barrier filter can keep a "
+            "robot safe from a post that sweeps it against a wall or another post: the two "
+            "barriers leave the robot no admissible velocity, the QP is infeasible, the "
+            "robots stop, and the post runs into the standing robot. No lab moves an "
+            "obstacle through a wall; the squeezing fields (the generator without this "
+            "rule) are measured on their own in the stress table below, so that result "
+            "stays visible. ")
     else:
         text += (
             "**The fields squeeze:** drawn without the main population's passage rule (a "
             "moving post may pass through a static one or a wall) and kept only when a "
             f"moving post comes within 2 (r + ℓ + margin) = {width:.2f} m of another "
             "obstacle or a wall (sampled every 0.2 s), so a robot between them cannot keep "
-            "both barriers. These are the fields the main population excludes. ")
+            "both barriers. These are the fields the main population excludes. A moving "
+            f"post spends {100 * np.mean(s['inside']):.0f} % of the run over the band the "
+            f"robots sweep ({np.mean(s['moving']):.2f} moving posts per case). ")
     return text + (
         "A draw is refused and redrawn when the scenario's validation refuses it, when the "
         f"start is not inside the filter's safe set by {START_BUFFER:g} m (the barrier's "
