@@ -82,8 +82,9 @@ def test_robots_pressed_into_a_corner_while_turning_hard_keep_the_margin(seed):
 
 
 def test_the_monte_carlo_static_case_keeps_the_margin_at_every_control_instant():
-    """The Monte-Carlo's case 1531 (seed 0, n = 6, static field): before the sampled-data
-    bound two robots turning beside each other came 1.35 mm inside the pair distance."""
+    """Case 1531 of the Monte-Carlo's earlier single population (seed 0, n = 6, a static
+    field): before the sampled-data bound two robots turning beside each other came 1.35 mm
+    inside the pair distance."""
     s = cs.load_scenario(Path(__file__).parent / "data" / "static_turn.toml")
     m = cs.simulate(s, record=False, progress=False).metrics[0]
     assert m.infeasible_steps == 0 and m.collisions == 0 and m.clearance_violations == 0
