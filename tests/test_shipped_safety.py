@@ -145,11 +145,15 @@ def test_swap4_is_a_deadlock_the_keep_right_policy_resolves():
     m, t_swap = swap_time(s)
     # the policy postponed: a nudge only after a quarter of 60 s
     late, t_late = swap_time(cs.with_overrides(s, {"safety.stall_time": 60.0}))
-    print(f"swap4: stalls {m.stalls:g}, swapped at {t_swap:.1f} s; with the nudge after "
-          f"15 s: stalls {late.stalls:g}, swapped at {t_late:.1f} s")
-    assert m.stalls >= 1  # the symmetric encounter stalled and was reported
-    assert t_swap < s.duration and t_swap + 3.0 < t_late  # and the policy got them past
+    print(f"swap4: swapped at {t_swap:.1f} s; with the nudge after 15 s: stalls "
+          f"{late.stalls:g}, swapped at {t_late:.1f} s")
+    # without the nudge the symmetric pair stands still: it passes only once the postponed
+    # nudge comes (quarter of 60 s after it stalled, so well after 20 s), not on its own
+    assert t_late > 25.0
+    # with it (after 0.5 s of standing) the pair passes at once, before the morph ends
+    assert t_swap < 20.0 and t_swap + 5.0 < t_late
     assert m.collisions == 0 and late.collisions == 0
+    assert m.clearance_violations == 0 and late.clearance_violations == 0
 
 
 def test_moving_obstacle_moves_and_forest6_has_twelve_posts():
