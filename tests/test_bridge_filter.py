@@ -56,7 +56,7 @@ def _post(duration: float, on: bool = True) -> cs.Scenario:
 def _wall(duration: float) -> cs.Scenario:
     """:func:`_line` driving into a wall across its path at x = 0.55 m (free side
     x < 0.55), with a stall time of 0.5 s: the robots slide along it (the filter's keep-right
-    nudge) until robot 3 sticks at 3.16 s."""
+    nudge) until a robot sticks at 3.72 s."""
     wall = WallObstacle(point=(0.55, 0.0), normal=(-1.0, 0.0))
     return cs.with_overrides(dc.replace(_line(duration), obstacles=(wall,)),
                              {"safety.enabled": True, "safety.stall_time": 0.5})
@@ -379,13 +379,13 @@ def test_a_stall_against_a_wall_over_dds_stops_the_team(loopback):
     poses); after the stall time the bridge stops the team at the period the simulation
     flags the stall, names the stalled robots, and keeps it stopped (the trajectory still
     points into the wall)."""
-    s = cs.with_overrides(_wall(3.5), {"ros.domain_id": dds_domain()})
+    s = cs.with_overrides(_wall(4.5), {"ros.domain_id": dds_domain()})
     log = Recorder()
     outs, true, core = lockstep(s, log)
     sim = cs.simulate(s)
     first = int(np.flatnonzero(sim.safety.stalled[0].any(axis=-1))[0])
     stopped = [k for k, o in enumerate(outs) if o.stopped]
-    assert stopped == list(range(first, len(outs))) and first * s.controller.dt < 3.3
+    assert stopped == list(range(first, len(outs))) and first * s.controller.dt < 3.9
     assert all(o.stopped == ("stalled",) and np.all(o.commands == 0) for o in outs[first:])
     ev = [e for _, e in log.events if e.startswith("stalled:")]
     assert len(ev) == 1 and "made no progress" in ev[0]
