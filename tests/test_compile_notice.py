@@ -201,6 +201,8 @@ def test_warm_up_compiles_once_per_cache_directory(tmp_path):
     tail = {_jit._name(d) for d in sim._tail_kernels(FILTER_ONLY_KERNELS)}
     assert {"engine.safety_step", "metrics.update", "engine.disturbance_effects"} <= tail
     assert not tail & set(compiled)
+    # a triangle run's int32 definition code compiles no frame-definition kernel
+    assert not [k for k in compiled if k.startswith("frame.")]
     second = subprocess.run([sys.executable, "-c", _WARM_UP], env=env, capture_output=True,
                             text=True, timeout=600, check=True)
     assert second.stderr == ""

@@ -287,3 +287,22 @@ def test_morph_reaches_each_formation_and_is_c2():
     squeezed = F.preset_positions("polygon", n, radius=0.2)
     bad = F.formation_trajectory(0.0, 0.0, 0.0, poly, [F.MorphStep(1.0, 2.0, squeezed)])
     assert "closer than 0.3 m" in F.check_trajectory_spacing(bad, np.linspace(0, 4, 81))[0]
+
+
+def test_the_codes_type_gates_the_frame_kernels():
+    """kernel_code: int64 only for the frame definition, which the kernels' frame branch
+    needs (an int32 code compiles it as a no-op: tests/test_compile_notice.py checks that a
+    triangle run compiles no frame kernel). Batches follow the same rule, and a frame batch
+    computes with the frame kernels (the round trips above would fail otherwise)."""
+    from clustersync.controllers import stack_params
+
+    assert [type(K.kernel_code(c)) for c in (K.DEF_TRIANGLE, K.DEF_PAIR, K.DEF_FRAME)] == \
+        [np.int32, np.int32, np.int64]
+    for name, dtype in (("s1", np.int32), ("pair", np.int32), ("s1-frame", np.int64),
+                        ("hex6", np.int64)):
+        s = cs.load_scenario(name)
+        assert stack_params([s.controller_config()]).definition.dtype == dtype, name
+    P = np.array([[[0.0, 0.3, 0.0], [-0.25, -0.15, 0.0], [0.25, -0.15, 0.0]]])
+    tri, frame = K.cluster_forward(P), K.cluster_forward(P, definition="frame")
+    assert np.allclose(tri[..., :3], frame[..., :3])  # centroid and θ_c agree (spec)
+    assert not np.allclose(tri[..., 6:], frame[..., 6:])  # the shapes are the frame's

@@ -335,7 +335,10 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
         col(lambda c: c.robot.wheel_separation),
         col(lambda c: SATURATION_MODES[c.saturation], np.int64),
         col(lambda c: c.reference_leash),
-        col(lambda c: DEFINITIONS.index(c.definition), np.int64))
+        # the codes' integer type tells the kernels whether frame runs can come
+        # (kinematics.kernel_code): a triangle batch compiles no frame kernel
+        col(lambda c: DEFINITIONS.index(c.definition),
+            np.int64 if dfn == "frame" else np.int32))
 
 
 # ---------------------------------------------------------------------------------------

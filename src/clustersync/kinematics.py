@@ -63,6 +63,54 @@ DEFINITIONS = ("triangle", "pair", "frame")
 DEF_TRIANGLE, DEF_PAIR, DEF_FRAME = 0, 1, 2
 
 
+def kernel_code(code: int) -> np.integer:
+    """A definition code as the kernels take it: its integer type says whether the frame
+    kernels can be called.
+
+    ``int64`` for :data:`DEF_FRAME`, ``int32`` for the closed forms (triangle, pair). A
+    kernel compiled for an ``int32`` code does not type, compile or link the frame
+    definition's kernels (:func:`_frames_only`), which a triangle run never calls: about
+    1 s of a cold start. Arrays of codes follow the same rule
+    (:func:`clustersync.controllers.stack_params`).
+
+    Parameters
+    ----------
+    code : int
+        :data:`DEF_TRIANGLE`, :data:`DEF_PAIR` or :data:`DEF_FRAME`.
+
+    Returns
+    -------
+    numpy.int32 or numpy.int64
+    """
+    return np.int64(code) if code == DEF_FRAME else np.int32(code)
+
+
+def _frames_only(frame_kernel):
+    """``call(defn, *args)``: ``frame_kernel(*args)`` inside a kernel, typed and compiled only
+    when ``defn``'s type admits the frame definition (see :func:`kernel_code`); a no-op for an
+    ``int32`` code, whose branch to it is never taken."""
+    from numba.core import types
+    from numba.extending import overload
+
+    def call(defn, *args):  # pragma: no cover - replaced inside kernels
+        raise NotImplementedError("kernel only")
+
+    @overload(call)
+    def _call(defn, *args):
+        if isinstance(defn, types.Integer) and defn.bitwidth == 32:
+            return lambda defn, *args: None
+        return lambda defn, *args: frame_kernel(*args)
+
+    return call
+
+
+_frame_fk = _frames_only(frame_fk_kernel)
+_frame_ik_jet = _frames_only(frame_ik_jet_kernel)
+_frame_jinv = _frames_only(frame_jinv_kernel)
+_frame_jinv_apply = _frames_only(frame_jinv_apply_kernel)
+_frame_jacobian = _frames_only(frame_jacobian_kernel)
+
+
 def default_definition(n: int) -> str:
     """The default cluster definition of ``n`` robots.
 
@@ -229,7 +277,7 @@ def fk_position_kernel(X, defn, out):
         Receives (x_c, y_c, θ_c, shape).
     """
     if defn == DEF_FRAME:
-        frame_fk_kernel(X, out)
+        _frame_fk(defn, X, out)
     elif defn == DEF_TRIANGLE:
         x1, y1, x2, y2, x3, y3 = X[0, 0], X[0, 1], X[1, 0], X[1, 1], X[2, 0], X[2, 1]
         xc = (x1 + x2 + x3) / 3.0
@@ -287,7 +335,7 @@ def ik_jet_kernel(c0, c1, c2, defn, pos, vel, acc):
         Receive robot positions (m), velocities (m/s) and accelerations (m/s²).
     """
     if defn == DEF_FRAME:
-        frame_ik_jet_kernel(c0, c1, c2, pos, vel, acc)
+        _frame_ik_jet(defn, c0, c1, c2, pos, vel, acc)
         return
     xc = (c0[0], c1[0], c2[0])
     yc = (c0[1], c1[1], c2[1])
@@ -338,7 +386,7 @@ def jinv_position_kernel(c, defn, out):
         variables, e.g. (x_c, y_c, θ_c, p, q, β_c) for the triangle.
     """
     if defn == DEF_FRAME:
-        frame_jinv_kernel(c, out)
+        _frame_jinv(defn, c, out)
         return
     th = c[2]
     sth, cth = math.sin(th), math.cos(th)
@@ -409,7 +457,7 @@ def jinv_apply_kernel(c, defn, u, vel, scratch):
         Work space for the dense block.
     """
     if defn == DEF_FRAME:
-        frame_jinv_apply_kernel(c, u, vel)
+        _frame_jinv_apply(defn, c, u, vel)
         return
     m = c.shape[0]
     jinv_position_kernel(c, defn, scratch)
@@ -424,7 +472,7 @@ def jinv_apply_kernel(c, defn, u, vel, scratch):
 def _jacobian_kernel(P, defn, out):
     """Full J = ∂c/∂r (3n, 3n) of one formation; rows c order, columns (x1, y1, q1, ...)."""
     if defn == DEF_FRAME:
-        frame_jacobian_kernel(P, out)
+        _frame_jacobian(defn, P, out)
         return
     out[:, :] = 0.0
     if defn == DEF_TRIANGLE:
@@ -642,7 +690,7 @@ def cluster_forward(poses: np.ndarray, *, definition: str | None = None,
     P, batch, code = _flat_poses(poses, "poses", definition, signed_beta)
     n = P.shape[1]
     out = np.empty((P.shape[0], 3 * n))
-    _fk_batch(P, code, out)
+    _fk_batch(P, kernel_code(code), out)
     return out.reshape(*batch, 3 * n)
 
 
@@ -725,7 +773,8 @@ def cluster_inverse(c: np.ndarray, *, definition: str | None = None,
     c, n, code = _cluster_input(c, "c", definition, signed_beta)
     flat = c.reshape(-1, 3 * n)
     out = np.empty((flat.shape[0], n, 3))
-    _ik_batch(flat, code, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
+    _ik_batch(flat, kernel_code(code), np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]),
+              out)
     return out.reshape(*c.shape[:-1], n, 3)
 
 
@@ -751,7 +800,7 @@ def cluster_jacobian(poses: np.ndarray, *, definition: str | None = None,
     P, batch, code = _flat_poses(poses, "poses", definition, signed_beta)
     n = P.shape[1]
     out = np.empty((P.shape[0], 3 * n, 3 * n))
-    _jacobian_batch(P, code, out)
+    _jacobian_batch(P, kernel_code(code), out)
     return out.reshape(*batch, 3 * n, 3 * n)
 
 
@@ -776,7 +825,8 @@ def cluster_jacobian_inverse(c: np.ndarray, *, definition: str | None = None,
     c, n, code = _cluster_input(c, "c", definition, signed_beta)
     flat = c.reshape(-1, 3 * n)
     out = np.empty((flat.shape[0], 3 * n, 3 * n))
-    _jinv_batch(flat, code, np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]), out)
+    _jinv_batch(flat, kernel_code(code), np.array(POSITION_INDEX[n]), np.array(PHI_INDEX[n]),
+                out)
     return out.reshape(*c.shape[:-1], 3 * n, 3 * n)
 
 
@@ -814,7 +864,8 @@ def robot_positions_jet(
     _check_cluster(full, "c_pos", code, True)
     B = int(np.prod(c0.shape[:-1], dtype=np.int64))
     pos, vel, acc = (np.empty((B, n, 2)) for _ in range(3))
-    _ik_jet_batch(c0.reshape(B, m), c1.reshape(B, m), c2.reshape(B, m), code, pos, vel, acc)
+    _ik_jet_batch(c0.reshape(B, m), c1.reshape(B, m), c2.reshape(B, m), kernel_code(code), pos,
+                  vel, acc)
     shape = (*c0.shape[:-1], n, 2)
     return pos.reshape(shape), vel.reshape(shape), acc.reshape(shape)
 
