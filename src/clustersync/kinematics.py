@@ -85,30 +85,43 @@ def kernel_code(code: int) -> np.integer:
     return np.int64(code) if code == DEF_FRAME else np.int32(code)
 
 
-def _frames_only(frame_kernel):
-    """``call(defn, *args)``: ``frame_kernel(*args)`` inside a kernel, typed and compiled only
-    when ``defn``'s type admits the frame definition (see :func:`kernel_code`); a no-op for an
-    ``int32`` code, whose branch to it is never taken."""
+def _closed_form_only(defn) -> bool:
+    """Whether a definition code's numba type is :func:`kernel_code`'s int32 (no frame run)."""
     from numba.core import types
+
+    return isinstance(defn, types.Integer) and defn.bitwidth == 32
+
+
+def _frames_only(frame_kernel, arity: int):
+    """``call(defn, *args)``: ``frame_kernel(*args)`` inside a kernel, typed and compiled only
+    when ``defn``'s type admits the frame definition (see :func:`kernel_code`); nothing for an
+    ``int32`` code, whose branch to it is never taken. Inlined into the caller (numba's IR
+    inlining; a call would pack and reference-count its array arguments), hence one fixed
+    arity per frame kernel: numba does not inline star-arguments."""
     from numba.extending import overload
 
-    def call(defn, *args):  # pragma: no cover - replaced inside kernels
+    def call(defn, a, b, c=None, d=None, e=None, f=None):  # pragma: no cover - kernel only
         raise NotImplementedError("kernel only")
 
-    @overload(call)
-    def _call(defn, *args):
-        if isinstance(defn, types.Integer) and defn.bitwidth == 32:
-            return lambda defn, *args: None
-        return lambda defn, *args: frame_kernel(*args)
+    @overload(call, inline="always")
+    def _call(defn, a, b, c=None, d=None, e=None, f=None):
+        if _closed_form_only(defn):
+            return lambda defn, a, b, c=None, d=None, e=None, f=None: None
+        if arity == 2:
+            return lambda defn, a, b, c=None, d=None, e=None, f=None: frame_kernel(a, b)
+        if arity == 3:
+            return lambda defn, a, b, c=None, d=None, e=None, f=None: frame_kernel(a, b, c)
+        return lambda defn, a, b, c=None, d=None, e=None, f=None: frame_kernel(a, b, c, d, e,
+                                                                               f)
 
     return call
 
 
-_frame_fk = _frames_only(frame_fk_kernel)
-_frame_ik_jet = _frames_only(frame_ik_jet_kernel)
-_frame_jinv = _frames_only(frame_jinv_kernel)
-_frame_jinv_apply = _frames_only(frame_jinv_apply_kernel)
-_frame_jacobian = _frames_only(frame_jacobian_kernel)
+_frame_fk = _frames_only(frame_fk_kernel, 2)
+_frame_ik_jet = _frames_only(frame_ik_jet_kernel, 6)
+_frame_jinv = _frames_only(frame_jinv_kernel, 2)
+_frame_jinv_apply = _frames_only(frame_jinv_apply_kernel, 3)
+_frame_jacobian = _frames_only(frame_jacobian_kernel, 2)
 
 
 def default_definition(n: int) -> str:
