@@ -243,6 +243,23 @@ def history_length(scenarios: Sequence[Scenario], dt: float, n_sub: np.ndarray) 
     return math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
 
 
+def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
+    """What runs of one engine batch share (:func:`compile_batch`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+
+    Returns
+    -------
+    tuple
+        (robot count, control rate Hz, duration s, cluster definition): a sweep's chunk is
+        simulated as one batch per distinct key, so a sweep may vary any of them.
+    """
+    return (scenario.robots.count, scenario.controller.rate_hz, scenario.duration,
+            scenario.definition)
+
+
 def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = None
                   ) -> CompiledBatch:
     """Turn scenarios into the engine's arrays.

@@ -53,7 +53,14 @@ from typing import Any
 import numpy as np
 
 from . import safety as SF
-from .batch import LAG_SUBSTEP, CompiledBatch, compile_batch, history_length, seed_key
+from .batch import (
+    LAG_SUBSTEP,
+    CompiledBatch,
+    batch_key,
+    compile_batch,
+    history_length,
+    seed_key,
+)
 from .controllers import MODES, ControllerParams
 from .kinematics import pair_distances
 from .robots import SATURATION_MODES
@@ -99,20 +106,6 @@ _DIST_FIELDS = frozenset(a for cols in _DIST_COLS.values() for a in cols)
 _EXACT_INT = 2**53
 
 
-def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
-    """What runs of one engine batch share (:func:`clustersync.batch.compile_batch`).
-
-    Parameters
-    ----------
-    scenario : Scenario
-
-    Returns
-    -------
-    tuple
-        (robot count, control rate Hz, duration s, cluster definition).
-    """
-    return (scenario.robots.count, scenario.controller.rate_hz, scenario.duration,
-            scenario.definition)
 
 
 # ---------------------------------------------------------------------------------------

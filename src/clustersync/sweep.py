@@ -72,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from .batch import batch_key
 from .metrics import Metrics
 from .scenario import Scenario, ScenarioError, load_scenario, scenario_to_dict
 
@@ -569,24 +570,6 @@ def load_sweep(path: str | Path) -> SweepSpec:
 def chunk_runs(spec: SweepSpec, chunk: int) -> range:
     """Global run indices of chunk ``chunk``."""
     return range(chunk * spec.chunk_size, min(spec.n_runs, (chunk + 1) * spec.chunk_size))
-
-
-def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
-    """What runs of one engine batch share (:func:`clustersync.batch.compile_batch`).
-
-    Parameters
-    ----------
-    scenario : Scenario
-
-    Returns
-    -------
-    tuple
-        (robot count, control rate Hz, duration s, cluster definition): a chunk is
-        simulated as one batch per distinct key, so a sweep may vary any of them.
-    """
-    from .lowering import batch_key as key
-
-    return key(scenario)
 
 
 def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
