@@ -83,6 +83,27 @@ def test_cache_from_gives_up_when_the_other_process_ends(cache_dir):
     assert compiled == ["test_compile_notice._thrice"]
 
 
+def _tail_compiler_in(queue):
+    from clustersync import sim
+    from clustersync.scenario import default_scenario
+
+    queue.put(sim._tail_compiler(default_scenario(), True))
+
+
+def test_no_compile_process_from_a_daemonic_process():
+    """A Dask or Pool worker is daemonic and may not fork: warm_up compiles alone there
+    (multiprocessing would raise on the child's start)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_tail_compiler_in, args=(queue,), daemon=True)
+    proc.start()
+    assert queue.get(timeout=60) is None
+    proc.join(timeout=30)
+    assert proc.exitcode == 0
+
+
 def test_stale_cache_entry_counts_as_cold(cache_dir):
     _jit.kernel(_twice)(1.0)  # compile and cache
     index = next(cache_dir.rglob("*_twice-*.nbi"))

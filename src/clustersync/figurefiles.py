@@ -13,12 +13,12 @@ process, one by one; the files are the same either way.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ._platform import can_fork, usable_cores
 from .errors import RangeError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -32,20 +32,6 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 # The job a forked worker reads: set in the parent just before the pool forks, so the
 # children inherit it (a SimulationResult of a long run is hundreds of MB to pickle).
 _JOB: tuple | None = None
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def _can_fork() -> bool:
-    """Whether worker processes can be forked here: not without ``fork``, and not from a
-    daemonic process (a Dask worker, a ``multiprocessing.Pool`` worker), which may not have
-    children."""
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
 
 
 def _write_one(name: str) -> dict[str, Path]:
@@ -119,10 +105,10 @@ def write_figures(result: SimulationResult, directory: str | Path, run: int = 0,
         return {}
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    n_workers = min(len(names), _cores()) if workers is None else min(workers, len(names))
+    n_workers = min(len(names), usable_cores()) if workers is None else min(workers, len(names))
     _JOB = (result, run, out, tuple(formats), dpi)
     try:
-        if n_workers <= 1 or not _can_fork():
+        if n_workers <= 1 or not can_fork():
             parts = [_write_one(k) for k in names]
         else:
             with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:

@@ -242,16 +242,14 @@ def _engine_inputs(batch: CompiledBatch, record: bool) -> tuple:
 
 def _tail_compiler(s: Scenario, record: bool):
     """Fork a process that compiles the engine's tail stages for ``s`` into the cache
-    (:func:`clustersync.engine.precompile_tail`) and exits; None where it cannot help:
-    one core, no ``fork``, or a plant other than the kinematic engine's."""
+    (:func:`clustersync.engine.precompile_tail`) and exits; None where it cannot help or
+    may not: one core, a plant other than the kinematic engine's, no ``fork``, or a
+    daemonic process (a Dask or ``Pool`` worker may not have children)."""
     import multiprocessing as mp
-    import os
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    if cores < 2 or s.plant != "kinematic" or "fork" not in mp.get_all_start_methods():
+    from ._platform import can_fork, usable_cores
+
+    if usable_cores() < 2 or s.plant != "kinematic" or not can_fork():
         return None
     proc = mp.get_context("fork").Process(target=_compile_tail, args=(s, record),
                                           name="clustersync-compile", daemon=True)
@@ -337,7 +335,8 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     # the filter's kernels compile only for a scenario that filters (numba prunes the stage;
     # the default scenario does not filter)
     filters = scenario is not None and scenario.safety.enabled
-    cold = cold_kernels(roots, parallel=parallel, exclude=() if filters else FILTER_ONLY_KERNELS)
+    exclude = () if filters else FILTER_ONLY_KERNELS
+    cold = cold_kernels(roots, parallel=parallel, exclude=exclude)
     if not cold:
         return []
     s = default_scenario() if scenario is None else scenario  # loading compiles, too
@@ -346,7 +345,6 @@ def warm_up(scenario: Scenario | None = None, *, parallel: bool = False,
     # a second core compiles the loop's tail stages while this process compiles the rest,
     # which then loads them from the cache (docs/performance.md, "Cold start")
     helper = _tail_compiler(s, record=True)
-    exclude = () if filters else FILTER_ONLY_KERNELS
     try:
         with compile_notice(len(cold), progress=progress, stream=stream) as compiled, \
                 cache_from(_tail_kernels(exclude) if helper else (),
