@@ -309,9 +309,13 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     # Lowering does not read the seed (only the engine's random key does): each distinct
     # scenario object is lowered once and its rows repeated, so a Monte-Carlo of one scenario
     # over many seeds pays one lowering, not one per run.
-    first: dict[int, int] = {}
-    inv = np.array([first.setdefault(id(s), len(first)) for s in scen_in], dtype=np.int64)
-    uniq = [scen[b] for b in _first_runs(inv)]
+    first: dict[int, int] = {}  # id of a given scenario object → its row among the distinct
+    uniq: list[Scenario] = []
+    inv = np.empty(len(scen), dtype=np.int64)
+    for b, (given, s) in enumerate(zip(scen_in, scen, strict=True)):
+        inv[b] = first.setdefault(id(given), len(uniq))
+        if inv[b] == len(uniq):
+            uniq.append(s)
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
                       for s in uniq], dtype=np.int64)
     robots = [s.robot() for s in uniq]
@@ -356,12 +360,6 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                          plant, sensing, dists, delay,
                          np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
                          history, int(delay.max()) + 1, safety, obstacles)
-
-
-def _first_runs(inv: np.ndarray) -> list[int]:
-    """The first run of each distinct scenario, in the order of first appearance."""
-    _, idx = np.unique(inv, return_index=True)
-    return [int(i) for i in idx]
 
 
 def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarray, np.ndarray]:
