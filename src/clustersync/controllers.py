@@ -51,6 +51,7 @@ from .kinematics import (
     fk_position_kernel,
     ik_jet_kernel,
     jinv_apply_kernel,
+    kernel_code,
 )
 from .robots import BURGER, SATURATION_MODES, RobotParams, saturate_kernel, wheel_from_body
 
@@ -335,10 +336,10 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
         col(lambda c: c.robot.wheel_separation),
         col(lambda c: SATURATION_MODES[c.saturation], np.int64),
         col(lambda c: c.reference_leash),
-        # the codes' integer type tells the kernels whether frame runs can come
-        # (kinematics.kernel_code): a triangle batch compiles no frame kernel
+        # the codes' integer type tells the kernels whether frame runs can come: a triangle
+        # batch compiles no frame kernel
         col(lambda c: DEFINITIONS.index(c.definition),
-            np.int64 if dfn == "frame" else np.int32))
+            type(kernel_code(DEFINITIONS.index(dfn)))))
 
 
 # ---------------------------------------------------------------------------------------

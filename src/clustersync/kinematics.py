@@ -92,13 +92,20 @@ def _closed_form_only(defn) -> bool:
     return isinstance(defn, types.Integer) and defn.bitwidth == 32
 
 
-def _frames_only(frame_kernel, arity: int):
+def _frames_only(frame_kernel):
     """``call(defn, *args)``: ``frame_kernel(*args)`` inside a kernel, typed and compiled only
     when ``defn``'s type admits the frame definition (see :func:`kernel_code`); nothing for an
     ``int32`` code, whose branch to it is never taken. Inlined into the caller (numba's IR
-    inlining; a call would pack and reference-count its array arguments), hence one fixed
-    arity per frame kernel: numba does not inline star-arguments."""
+    inlining; a call would pack and reference-count its array arguments), hence the fixed
+    arity of ``frame_kernel`` (2, 3 or 6 arguments): numba does not inline star-arguments."""
+    import inspect
+
     from numba.extending import overload
+
+    arity = len(inspect.signature(frame_kernel.py_func).parameters)
+    if arity not in (2, 3, 6):
+        raise TypeError(f"_frames_only: {frame_kernel.py_func.__name__} takes {arity} "
+                        "arguments; 2, 3 or 6 are implemented")
 
     def call(defn, a, b, c=None, d=None, e=None, f=None):  # pragma: no cover - kernel only
         raise NotImplementedError("kernel only")
@@ -117,11 +124,11 @@ def _frames_only(frame_kernel, arity: int):
     return call
 
 
-_frame_fk = _frames_only(frame_fk_kernel, 2)
-_frame_ik_jet = _frames_only(frame_ik_jet_kernel, 6)
-_frame_jinv = _frames_only(frame_jinv_kernel, 2)
-_frame_jinv_apply = _frames_only(frame_jinv_apply_kernel, 3)
-_frame_jacobian = _frames_only(frame_jacobian_kernel, 2)
+_frame_fk = _frames_only(frame_fk_kernel)
+_frame_ik_jet = _frames_only(frame_ik_jet_kernel)
+_frame_jinv = _frames_only(frame_jinv_kernel)
+_frame_jinv_apply = _frames_only(frame_jinv_apply_kernel)
+_frame_jacobian = _frames_only(frame_jacobian_kernel)
 
 
 def default_definition(n: int) -> str:
