@@ -75,10 +75,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: args)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.controllers.Workspace": (
-        ("documents fields [], the class has ['cpos', 'cv', 'ecp', 'u', 'jinv', 'pos', 'vel', "
-         "'acc']"),
-    ),
     "clustersync.controllers.empty_diagnostics": (
         "no Parameters section (signature: batch, n)",
         "no Returns (or Yields) section",

@@ -55,12 +55,13 @@ def test_the_contract_checker_catches_a_lie(monkeypatch):
     """The checker itself can fail: a converged flag forced on an unconverged run."""
     import clustersync.metrics as M
 
-    real = M.finalize
+    real = M.finalize_batch
 
-    def lying(acc, dt, duration):
-        return dataclasses.replace(real(acc, dt, duration), converged=True, diverged=False)
+    def lying(acc, dt):
+        return tuple(dataclasses.replace(m, converged=True, diverged=False)
+                     for m in real(acc, dt))
 
-    monkeypatch.setattr(M, "finalize", lying)  # results calls M.finalize at run time
+    monkeypatch.setattr(M, "finalize_batch", lying)  # results calls it at run time
     s = scenario_from_dict({"duration": 2.0})  # 2 s: far from converged
     assert F.check_run(s) == "converged flag disagrees with the final errors"
 

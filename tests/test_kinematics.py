@@ -276,3 +276,39 @@ def test_inverse_rejects_bad_cluster(bad, exc, match):
         K.cluster_inverse(bad)
     with pytest.raises(exc, match=match):
         K.cluster_jacobian_inverse(bad)
+
+
+@pytest.mark.parametrize("defn, n", [(K.DEF_TRIANGLE, 3), (K.DEF_PAIR, 2)])
+def test_fk_trig_is_the_sin_and_cos_of_its_angles_and_gives_the_same_jinv(defn, n):
+    """The FK's (sin θ_c, cos θ_c, sin β_c, cos β_c), by division, equal sin and cos of the
+    angles it returns, and J⁻¹ from them equals J⁻¹ from c (to rounding)."""
+    rng = np.random.default_rng(5)
+    code = K.kernel_code(defn)
+    m = 2 * n
+    worst_trig = worst_jinv = 0.0
+    for _ in range(500):
+        X = rng.uniform(-3.0, 3.0, (n, 3))
+        c, trig = np.empty(m), np.full(4, np.nan)
+        K.fk_position_kernel(X, code, c, trig)
+        want = [np.sin(c[2]), np.cos(c[2])]
+        if defn == K.DEF_TRIANGLE:
+            want += [np.sin(c[5]), np.cos(c[5])]
+        worst_trig = max(worst_trig, np.abs(trig[:len(want)] - want).max())
+        a, b = np.empty((m, m)), np.empty((m, m))
+        K.jinv_position_kernel(c, code, a)
+        K.jinv_position_kernel(c, code, b, trig)
+        worst_jinv = max(worst_jinv, (np.abs(a - b) / (1.0 + np.abs(a))).max())
+    assert worst_trig < 4e-16
+    assert worst_jinv < 1e-13
+
+
+def test_fk_trig_of_coincident_robots_is_that_of_atan2_zero():
+    """Robots on top of each other: the FK's angle is atan2(0, 0) = 0, and so is its trig
+    (not 0/0 = NaN, which would reach the commands)."""
+    X = np.array([[1.0, 2.0, 0.0], [1.0, 2.0, 0.3], [4.0, 2.0, 0.0]])
+    c, trig = np.empty(6), np.empty(4)
+    K.fk_position_kernel(X, K.kernel_code(K.DEF_TRIANGLE), c, trig)
+    assert c[5] == 0.0 and trig[2:].tolist() == [0.0, 1.0]
+    c2, trig2 = np.empty(4), np.empty(4)
+    K.fk_position_kernel(X[:1].repeat(2, 0), K.kernel_code(K.DEF_PAIR), c2, trig2)
+    assert c2[2] == 0.0 and trig2[:2].tolist() == [0.0, 1.0]

@@ -150,3 +150,20 @@ def test_bad_inputs_are_named():
         unicycle_step(np.zeros((3, 3)), [[0.1, 0.2], [0.1, 0.2]], 0.1)
     with pytest.raises(RangeError, match=r"\(v m/s, omega rad/s\)"):
         saturate([0.1, 0.2, 0.3])
+
+
+def test_the_arc_sinc_series_is_within_two_ulp_of_sin_over_u():
+    """sin(u)/u of the exact arc: its series below SINC_SERIES_LIMIT and libm above agree
+    with an 80-bit reference to 2 ulp, on both sides of the switch."""
+    from clustersync.robots import SINC_SERIES_LIMIT, _sinc
+
+    rng = np.random.default_rng(2)
+    lim = SINC_SERIES_LIMIT
+    u = np.concatenate([rng.uniform(-lim, lim, 20_000), rng.uniform(-4 * lim, 4 * lim, 5_000),
+                        np.nextafter(lim, 0.0) * np.array([1.0, -1.0]), [lim, -lim, 1e-300]])
+    got = np.array([_sinc(x) for x in u])
+    ul = u.astype(np.longdouble)
+    ref = np.where(ul == 0, 1.0, np.sin(ul) / np.where(ul == 0, 1, ul))
+    err = np.abs((got - ref) / np.spacing(got)).astype(float)
+    assert err.max() <= 2.0, err.max()
+    assert _sinc(0.0) == 1.0

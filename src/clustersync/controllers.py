@@ -347,7 +347,25 @@ def stack_params(configs: list[ControllerConfig]) -> ControllerParams:
 
 class Workspace(NamedTuple):
     """Scratch arrays reused across calls of :func:`step_kernel` (make with
-    :func:`make_workspace`)."""
+    :func:`make_workspace`; kernel storage).
+
+    Attributes
+    ----------
+    cpos : ndarray, shape (2n,)
+        Position cluster variables of the measured poses.
+    cv : ndarray, shape (2n,)
+        Virtual cluster c_v = FK(r_v) (mode C); scratch for the metric signals.
+    ecp : ndarray, shape (2n,)
+        Position-cluster error c_d − c.
+    u : ndarray, shape (2n,)
+        Position-cluster rates fed to J⁻¹; scratch for the metric signals.
+    jinv : ndarray, shape (2n, 2n)
+        The dense J⁻¹ block (triangle, pair).
+    pos, vel, acc : ndarray, shape (n, 2)
+        Reference positions (m), velocities (m/s) and accelerations (m/s²).
+    trig : ndarray, shape (4,)
+        sin θ_c, cos θ_c, sin β_c, cos β_c of the last FK, for J⁻¹ at that c.
+    """
 
     cpos: np.ndarray
     cv: np.ndarray
@@ -357,6 +375,7 @@ class Workspace(NamedTuple):
     pos: np.ndarray
     vel: np.ndarray
     acc: np.ndarray
+    trig: np.ndarray
 
 
 @kernel
@@ -364,7 +383,7 @@ def make_workspace(n):
     """Allocate the scratch arrays of :func:`step_kernel` for ``n`` robots (kernel)."""
     m = 2 * n
     return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((m, m)),
-                     np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)))
+                     np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty(4))
 
 
 @kernel
@@ -389,12 +408,13 @@ def cluster_error_positions(cd0, c, defn, out):
 
 @kernel(inline="always")
 def _resolved_rate(cd0, cd1, c, K, defn, ws):
-    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp)."""
+    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp); ``c`` is the FK that
+    left ``ws.trig``."""
     m = c.shape[0]
     cluster_error_positions(cd0, c, defn, ws.u)
     for j in range(m):
         ws.u[j] = cd1[j] + K[j] * ws.u[j]
-    jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.jinv)
+    jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.jinv, ws.trig)
 
 
 @kernel(inline="always")
@@ -432,7 +452,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     mode = P.mode[p]
     defn = P.definition[p]
     # measured cluster (position part) and its error
-    fk_position_kernel(poses[b], defn, ws.cpos)
+    fk_position_kernel(poses[b], defn, ws.cpos, ws.trig)
     cluster_error_positions(cd[b, 0], ws.cpos, defn, ws.ecp)
     # reference velocities and positions
     for i in range(n):
@@ -444,7 +464,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             ws.pos[i, 0] = state[b, 2 * i]
             ws.pos[i, 1] = state[b, 2 * i + 1]
         if mode == MODE_C:
-            fk_position_kernel(ws.pos, defn, ws.cv)  # virtual cluster c_v = FK(r_v)
+            fk_position_kernel(ws.pos, defn, ws.cv, ws.trig)  # virtual cluster c_v = FK(r_v)
             _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], defn, ws)
         else:
             _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], defn, ws)
@@ -490,7 +510,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
         if leash > 0 and mode != MODE_B:  # anti-windup: keep the reference near its robot
             dx = new_state[b, 2 * i] - poses[b, i, 0]
             dy = new_state[b, 2 * i + 1] - poses[b, i, 1]
-            dist = math.hypot(dx, dy)
+            dist = math.sqrt(dx * dx + dy * dy)  # hypot is a slow libm call
             if dist > leash:
                 new_state[b, 2 * i] = poses[b, i, 0] + dx * (leash / dist)
                 new_state[b, 2 * i + 1] = poses[b, i, 1] + dy * (leash / dist)

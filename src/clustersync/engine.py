@@ -407,7 +407,7 @@ def _signals(b, d, poses, D, P, out, ws):
     for j in range(3, m):
         shape += ec[j] * ec[j]
     out[0] = math.sqrt(tr)
-    out[1] = math.hypot(ec[0], ec[1])
+    out[1] = math.sqrt(ec[0] * ec[0] + ec[1] * ec[1])  # hypot is a slow libm call
     out[2] = abs(ec[2])
     out[3] = math.sqrt(shape)
     out[4] = hd

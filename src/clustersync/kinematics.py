@@ -284,7 +284,7 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
 @kernel(inline="always")
-def fk_position_kernel(X, defn, out):
+def fk_position_kernel(X, defn, out, trig=None):
     """Position cluster variables of one formation (kernel).
 
     Parameters
@@ -295,6 +295,10 @@ def fk_position_kernel(X, defn, out):
         Cluster definition code (:data:`DEF_TRIANGLE`, :data:`DEF_PAIR`, :data:`DEF_FRAME`).
     out : ndarray, shape (2n,)
         Receives (x_c, y_c, θ_c, shape).
+    trig : ndarray, shape (4,), optional
+        Receives (sin θ_c, cos θ_c, sin β_c, cos β_c) of the triangle (the first two of
+        the pair; nothing for the frame definition), from the positions by division, as
+        :func:`jinv_position_kernel` takes them: J⁻¹ at this c then needs no sin or cos.
     """
     if defn == DEF_FRAME:
         _frame_fk(defn, X, out)
@@ -303,18 +307,39 @@ def fk_position_kernel(X, defn, out):
         xc = (x1 + x2 + x3) / 3.0
         yc = (y1 + y2 + y3) / 3.0
         ax, ay, bx, by = x2 - x1, y2 - y1, x3 - x1, y3 - y1
+        ux, uy = x1 - xc, y1 - yc
+        cross, dot = ax * by - ay * bx, ax * bx + ay * by
         out[0] = xc
         out[1] = yc
-        out[2] = wrap(math.atan2(x1 - xc, y1 - yc))
+        out[2] = wrap(math.atan2(ux, uy))
         out[3] = math.sqrt(ax * ax + ay * ay)
         out[4] = math.sqrt(bx * bx + by * by)
-        out[5] = wrap(math.atan2(ax * by - ay * bx, ax * bx + ay * by))
+        out[5] = wrap(math.atan2(cross, dot))
+        if trig is not None:
+            _unit(ux, uy, math.sqrt(ux * ux + uy * uy), trig, 0)
+            _unit(cross, dot, out[3] * out[4], trig, 2)
     else:
         x1, y1, x2, y2 = X[0, 0], X[0, 1], X[1, 0], X[1, 1]
         out[0] = 0.5 * (x1 + x2)
         out[1] = 0.5 * (y1 + y2)
-        out[2] = wrap(math.atan2(x1 - x2, y1 - y2))
-        out[3] = 0.5 * math.hypot(x1 - x2, y1 - y2)
+        ux, uy = x1 - x2, y1 - y2
+        dist = math.sqrt(ux * ux + uy * uy)  # not hypot: a slow libm call
+        out[2] = wrap(math.atan2(ux, uy))
+        out[3] = 0.5 * dist
+        if trig is not None:
+            _unit(ux, uy, dist, trig, 0)
+
+
+@kernel(inline="always")
+def _unit(y, x, r, trig, j):
+    """trig[j], trig[j + 1] = sin, cos of atan2(y, x), r = |(x, y)|: (0, 1) where r = 0, as
+    atan2(0, 0) = 0 gives."""
+    if r > 0:
+        trig[j] = y / r
+        trig[j + 1] = x / r
+    else:
+        trig[j] = 0.0
+        trig[j + 1] = 1.0
 
 
 @kernel
@@ -392,7 +417,7 @@ def ik_jet_kernel(c0, c1, c2, defn, pos, vel, acc):
 
 
 @kernel(inline="always")
-def jinv_position_kernel(c, defn, out):
+def jinv_position_kernel(c, defn, out, trig=None):
     """Closed-form ∂(robot positions)/∂(position cluster variables) (kernel).
 
     Parameters
@@ -404,12 +429,18 @@ def jinv_position_kernel(c, defn, out):
     out : ndarray, shape (2n, 2n)
         Receives the block: rows (x1, y1, x2, y2, …); columns the position cluster
         variables, e.g. (x_c, y_c, θ_c, p, q, β_c) for the triangle.
+    trig : ndarray, shape (4,), optional
+        (sin θ_c, cos θ_c, sin β_c, cos β_c) of this ``c``, as :func:`fk_position_kernel`
+        leaves them; computed from ``c`` when omitted.
     """
     if defn == DEF_FRAME:
         _frame_jinv(defn, c, out)
         return
     th = c[2]
-    sth, cth = math.sin(th), math.cos(th)
+    if trig is None:
+        sth, cth = math.sin(th), math.cos(th)
+    else:
+        sth, cth = trig[0], trig[1]
     out[:, :] = 0.0
     if defn == DEF_PAIR:
         d = c[3]
@@ -422,14 +453,19 @@ def jinv_position_kernel(c, defn, out):
             out[r + 1, 3] = sg * cth
         return
     p, q, b = c[3], c[4], c[5]
-    sb, cb = math.sin(b), math.cos(b)
+    if trig is None:
+        sb, cb = math.sin(b), math.cos(b)
+    else:
+        sb, cb = trig[2], trig[3]
     R = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
     R2 = R * R
     dR = ((p + q * cb) / R, (q + p * cb) / R, -p * q * sb / R)
     da2 = (-q * sb / R2, p * sb / R2, q * (q + p * cb) / R2)
     da3 = (q * sb / R2, -p * sb / R2, p * (p + q * cb) / R2)
-    a2 = math.atan2(q * sb, p + q * cb)
-    a3 = math.atan2(p * sb, q + p * cb)
+    # a2 = atan2(q sin β, p + q cos β) and a3 = atan2(p sin β, q + p cos β) have the
+    # hypotenuse R, so sin(θ_c ± a) follows by angle addition: no atan2, sin or cos here
+    ca2, sa2 = (p + q * cb) / R, q * sb / R
+    ca3, sa3 = (q + p * cb) / R, p * sb / R
     # robot 1, then robots 2 and 3 start from robot 1's rows
     for r in (0, 2, 4):
         out[r, 0] = 1.0
@@ -439,8 +475,8 @@ def jinv_position_kernel(c, defn, out):
         for k in range(3):
             out[r, 3 + k] = sth / 3.0 * dR[k]
             out[r + 1, 3 + k] = cth / 3.0 * dR[k]
-    s2, k2 = math.sin(th + a2), math.cos(th + a2)
-    s3, k3 = math.sin(th - a3), math.cos(th - a3)
+    s2, k2 = sth * ca2 + cth * sa2, cth * ca2 - sth * sa2  # sin, cos of θ_c + a2
+    s3, k3 = sth * ca3 - cth * sa3, cth * ca3 + sth * sa3  # sin, cos of θ_c − a3
     out[2, 2] -= p * k2
     out[3, 2] += p * s2
     out[4, 2] -= q * k3
@@ -457,7 +493,7 @@ def jinv_position_kernel(c, defn, out):
 
 
 @kernel(inline="always")
-def jinv_apply_kernel(c, defn, u, vel, scratch):
+def jinv_apply_kernel(c, defn, u, vel, scratch, trig=None):
     """ṙ = J⁻¹(c)·u: robot velocities from position-cluster rates (kernel).
 
     O(n) for the frame definition; the triangle and the pair use the dense block in
@@ -475,12 +511,14 @@ def jinv_apply_kernel(c, defn, u, vel, scratch):
         Receives the robot velocities (m/s).
     scratch : ndarray, shape (2n, 2n)
         Work space for the dense block.
+    trig : ndarray, shape (4,), optional
+        As :func:`jinv_position_kernel`.
     """
     if defn == DEF_FRAME:
         _frame_jinv_apply(defn, c, u, vel)
         return
     m = c.shape[0]
-    jinv_position_kernel(c, defn, scratch)
+    jinv_position_kernel(c, defn, scratch, trig)
     for r in range(m):
         acc = 0.0
         for j in range(m):

@@ -322,42 +322,58 @@ def finalize(acc: np.ndarray, dt: float, duration: float) -> Metrics:
         ``diverged`` (bool: non-finite, or the error grew, see the module notes) and
         ``converged`` (bool: finite, and every group's final value below its threshold).
     """
-    out: dict[str, float | bool] = {}
-    nonfinite = bool(acc[I_NONFINITE] > 0)
-    converged = not nonfinite
-    diverged = nonfinite
-    for g, name in enumerate(GROUPS):
-        iae, ise, mx, final, last, initial = acc[g * _PER: g * _PER + _PER]
-        out[f"{name}_iae"] = float(iae)
-        out[f"{name}_ise"] = float(ise)
-        span = acc[I_STEPS] * dt  # ISE sums T samples of dt each: T·dt of time
-        out[f"{name}_rms"] = float(math.sqrt(ise / span)) if span > 0 else 0.0
-        out[f"{name}_max"] = float(mx)
-        out[f"{name}_final"] = float(final)
-        above_at_end = not abs(final) < THRESHOLDS[g]  # NaN is not below
-        out[f"{name}_settling_time"] = (math.nan if above_at_end or nonfinite else
-                                        0.0 if last < 0 else float(last + dt))
-        converged &= not above_at_end
-        grew = final - initial > DIVERGENCE_GROWTH and final > 2.0 * initial
-        if name in ("tracking", "centroid") and grew:
-            diverged = True
-    steps = max(acc[I_STEPS], 1.0)
-    out["saturation_time"] = float(acc[I_SAT])
-    out["peak_wheel_speed_commanded"] = float(acc[I_WHEEL])
-    out["peak_wheel_speed_applied"] = float(acc[I_WHEEL_APPLIED])
-    out["lyapunov_final"] = float(acc[I_VFINAL])
-    out["lyapunov_max"] = float(acc[I_VMAX])
-    out["lyapunov_rise_fraction"] = float(acc[I_VRISE] / max(steps - 1.0, 1.0))
-    out["min_pair_distance"] = float(acc[I_MIN_PAIR])
-    out["min_clearance"] = float(acc[I_MIN_CLEAR])
-    out["collisions"] = float(acc[I_COLLISIONS])
-    out["clearance_violations"] = float(acc[I_CLEAR_VIOL])
-    out["filter_active_time"] = float(acc[I_FILTER_TIME])
-    out["infeasible_steps"] = float(acc[I_INFEASIBLE])
-    out["stalls"] = float(acc[I_STALLS])
-    out["diverged"] = bool(diverged)
-    out["converged"] = bool(converged and not diverged)
-    return Metrics(**out)
+    return finalize_batch(np.asarray(acc, dtype=float)[None, :], dt)[0]
+
+
+def finalize_batch(acc: np.ndarray, dt: float) -> tuple[Metrics, ...]:
+    """:func:`finalize` for every run of a batch at once (columns in numpy, no loop over
+    the metrics of a run).
+
+    Parameters
+    ----------
+    acc : ndarray, shape (B, SIZE)
+        One accumulator of :func:`update` per run.
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    tuple of Metrics
+        One per run, equal to :func:`finalize` of its row.
+    """
+    acc = np.asarray(acc, dtype=float)
+    if acc.ndim != 2 or acc.shape[1] != SIZE:
+        raise ValueError(f"acc: expected shape (B, {SIZE}), got {acc.shape}")
+    nonfinite = acc[:, I_NONFINITE] > 0
+    converged = ~nonfinite
+    diverged = nonfinite.copy()
+    span = acc[:, I_STEPS] * dt  # ISE sums T samples of dt each: T·dt of time
+    has_span = span > 0
+    safe_span = np.where(has_span, span, 1.0)
+    cols: list[np.ndarray] = []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for g, name in enumerate(GROUPS):
+            iae, ise, mx, final, last, initial = acc[:, g * _PER: g * _PER + _PER].T
+            above_at_end = ~(np.abs(final) < THRESHOLDS[g])  # NaN is not below
+            settling = np.where(above_at_end | nonfinite, math.nan,
+                                np.where(last < 0, 0.0, last + dt))
+            cols += [iae, ise, np.where(has_span, np.sqrt(ise / safe_span), 0.0), mx, final,
+                     settling]
+            converged &= ~above_at_end
+            if name in ("tracking", "centroid"):
+                diverged |= (final - initial > DIVERGENCE_GROWTH) & (final > 2.0 * initial)
+        steps = np.maximum(acc[:, I_STEPS], 1.0)
+        cols += [acc[:, I_SAT], acc[:, I_WHEEL], acc[:, I_WHEEL_APPLIED], acc[:, I_VFINAL],
+                 acc[:, I_VMAX], acc[:, I_VRISE] / np.maximum(steps - 1.0, 1.0)]
+    cols += [acc[:, i] for i in (I_MIN_PAIR, I_MIN_CLEAR, I_COLLISIONS, I_CLEAR_VIOL,
+                                 I_FILTER_TIME, I_INFEASIBLE, I_STALLS)]
+    cols += [diverged, converged & ~diverged]
+    # tolist gives Python floats and bools, the field types of Metrics; NaN as the one
+    # math.nan object, so two runs' equal metrics compare equal (dicts compare by identity
+    # first, and NaN != NaN)
+    lists = [[math.nan if x != x else x for x in c.tolist()] if np.isnan(c).any() else
+             c.tolist() for c in cols]
+    return tuple(Metrics(*row) for row in zip(*lists, strict=True))
 
 
 def metric_names() -> list[str]:

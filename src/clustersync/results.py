@@ -216,8 +216,7 @@ class SimulationResult:
 def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m,
             sf=None) -> SimulationResult:
     B, T = len(batch.scenarios), batch.n_steps
-    duration = (T - 1) * batch.dt
-    mets = tuple(M.finalize(st.acc[b], batch.dt, duration) for b in range(B))
+    mets = M.finalize_batch(st.acc, batch.dt)
     t = np.arange(T) * batch.dt
     if not record:
         return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)

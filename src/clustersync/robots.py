@@ -113,10 +113,18 @@ def robot_params(name: str) -> RobotParams:
 # ---------------------------------------------------------------------------------------
 # numba kernels (scalar; the batched wrappers below and the simulator call these)
 
+#: |u| below it, sin(u)/u is its Taylor series to u⁸ (the next term, u¹⁰/11!, is < 2.3e-20
+#: relative): no libm call. Half a step's turn is below it up to 6.25 rad/s at 50 Hz.
+SINC_SERIES_LIMIT = 0.0625
+
+
 @kernel(inline="always")
 def _sinc(u: float) -> float:
-    if abs(u) < 1e-4:
-        return 1.0 - u * u / 6.0  # next term u^4/120 < 1e-18
+    """sin(u)/u, within 2 ulp (a libm call only for |u| ≥ SINC_SERIES_LIMIT)."""
+    if abs(u) < SINC_SERIES_LIMIT:
+        z = u * u
+        return 1.0 - z * (1.0 / 6.0 - z * (1.0 / 120.0 - z * (1.0 / 5040.0
+                                                                 - z * (1.0 / 362880.0))))
     return math.sin(u) / u
 
 

@@ -94,6 +94,8 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
         d2 = 0.0
         for k in range(n_terms):
             a = coeffs[i, 2 + 3 * k]
+            if a == 0.0:  # padding or a still signal: it adds nothing, skip its sin and cos
+                continue
             w = coeffs[i, 3 + 3 * k]
             if w < 0.0:  # a quintic blend (a, −1/duration, start), see Signal.blends
                 u = (t - coeffs[i, 4 + 3 * k]) * -w
