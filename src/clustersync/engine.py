@@ -369,15 +369,19 @@ def control_step(b, t, coeffs, P, st, D, d, ws):
 
 
 @kernel(inline="always")
-def _signals(b, d, poses, D, P, out, ws):
+def _signals(b, d, poses, D, P, out, ws, fk_done):
     """Metric signals of run b from the true poses and the step's references (uses the
-    controller workspace's cv and u as scratch: the step is done with them)."""
+    controller workspace's cv and u as scratch: the step is done with them). ``fk_done``:
+    ``ws.cpos`` already holds the FK of these poses."""
     n = poses.shape[1]
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
-    cpos = ws.cv
     defn = P.definition[p]
-    fk_position_kernel(poses[b], defn, cpos)
+    if fk_done:
+        cpos = ws.cpos
+    else:
+        cpos = ws.cv
+        fk_position_kernel(poses[b], defn, cpos)
     ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]
@@ -416,7 +420,7 @@ def _signals(b, d, poses, D, P, out, ws):
 
 
 @kernel(inline="numba")
-def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
+def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, fk_done=False):
     """The step's metric signals, added to the run's accumulator (stage 6).
 
     The one measurement of a step, shared by the kinematic engine, the physics driver and
@@ -442,8 +446,11 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc):
         Controller scratch arrays.
     acc : ndarray, shape (metrics.SIZE,)
         The run's accumulator.
+    fk_done : bool
+        ``ws.cpos`` holds the position cluster variables of ``poses[b]`` already (the
+        controller's FK, when the measured poses are the true ones): the FK is skipped.
     """
-    V = _signals(b, d, poses, D, P, sig, ws)
+    V = _signals(b, d, poses, D, P, sig, ws, fk_done)
     sat = D.saturated[d, 0]  # not the literal False: that types (and compiles) update twice
     wpk = 0.0
     for i in range(poses.shape[1]):
@@ -624,13 +631,25 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
     d = b * n_steps + k if record else b
     safety_step(b, k, t, dt, P, st, sf, record, fws)
     saturate_step(b, P, st.cmd, D, d)
-    account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b])
+    # with exact sensing the controller's FK (of the measured poses) is that of the true ones
+    account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b],
+                 _same_poses(st.measured, st.poses, b))
     account_safety(t, dt, st.poses[b], sf.params[b], sf.obstacles[b], st.filt[b], st.acc[b])
     if record:
         for i in range(st.poses.shape[1]):
             for c in range(3):
                 rec_poses[b, k, i, c] = st.poses[b, i, c]
                 rec_measured[b, k, i, c] = st.measured[b, i, c]
+
+
+@kernel(inline="always")
+def _same_poses(a, b_, b):
+    """Whether run ``b``'s poses in ``a`` and ``b_`` are equal, value for value."""
+    for i in range(a.shape[1]):
+        for c in range(3):
+            if a[b, i, c] != b_[b, i, c]:
+                return False
+    return True
 
 
 @kernel(inline="always")
