@@ -53,7 +53,7 @@ def _metrics(st, P, D, n):
     ws = make_workspace(st.poses.shape[1])
     sig = np.empty(6)
     for k in range(n):
-        V = E._signals(0, 0, st.poses, D, P, sig, ws)
+        V = E._signals(0, 0, st.poses, D, P, sig, ws, False)  # with its FK (see the notes)
         M.update(st.acc[0], k * 0.02, 0.02, sig, False, 1.0, V)
 
 

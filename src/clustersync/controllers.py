@@ -359,8 +359,6 @@ class Workspace(NamedTuple):
         Position-cluster error c_d − c.
     u : ndarray, shape (2n,)
         Position-cluster rates fed to J⁻¹; scratch for the metric signals.
-    jinv : ndarray, shape (2n, 2n)
-        The dense J⁻¹ block (triangle, pair).
     pos, vel, acc : ndarray, shape (n, 2)
         Reference positions (m), velocities (m/s) and accelerations (m/s²).
     trig : ndarray, shape (4,)
@@ -371,7 +369,6 @@ class Workspace(NamedTuple):
     cv: np.ndarray
     ecp: np.ndarray
     u: np.ndarray
-    jinv: np.ndarray
     pos: np.ndarray
     vel: np.ndarray
     acc: np.ndarray
@@ -382,8 +379,8 @@ class Workspace(NamedTuple):
 def make_workspace(n):
     """Allocate the scratch arrays of :func:`step_kernel` for ``n`` robots (kernel)."""
     m = 2 * n
-    return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((m, m)),
-                     np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty(4))
+    return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((n, 2)),
+                     np.empty((n, 2)), np.empty((n, 2)), np.empty(4))
 
 
 @kernel
@@ -414,7 +411,7 @@ def _resolved_rate(cd0, cd1, c, K, defn, ws):
     cluster_error_positions(cd0, c, defn, ws.u)
     for j in range(m):
         ws.u[j] = cd1[j] + K[j] * ws.u[j]
-    jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.jinv, ws.trig)
+    jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.trig)
 
 
 @kernel(inline="always")

@@ -417,6 +417,55 @@ def ik_jet_kernel(c0, c1, c2, defn, pos, vel, acc):
 
 
 @kernel(inline="always")
+def _closed_jinv_apply(c, defn, u, vel, sth, cth, sb, cb):
+    """ṙ = J⁻¹(c)·u of the triangle or the pair, in closed form (kernel).
+
+    The only implementation of their J⁻¹: :func:`jinv_position_kernel` applies it to the
+    unit vectors. (sth, cth) are sin and cos of θ_c, (sb, cb) of the triangle's β_c.
+    """
+    th_rate = u[2]
+    if defn == DEF_PAIR:
+        d = c[3]
+        ax = d * cth * th_rate + sth * u[3]
+        ay = -d * sth * th_rate + cth * u[3]
+        vel[0, 0], vel[0, 1] = u[0] + ax, u[1] + ay
+        vel[1, 0], vel[1, 1] = u[0] - ax, u[1] - ay
+        return
+    p, q = c[3], c[4]
+    R = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
+    R2 = R * R
+    # ∂R/∂(p, q, β) and ∂a2/∂(p, q, β), ∂a3/∂(p, q, β) (a2, a3: the triangle's angles at
+    # robot 1 between the median and the sides p and q)
+    g = ((p + q * cb) * u[3] + (q + p * cb) * u[4] - p * q * sb * u[5]) / R
+    da2 = (-q * sb * u[3] + p * sb * u[4] + q * (q + p * cb) * u[5]) / R2
+    da3 = (q * sb * u[3] - p * sb * u[4] + p * (p + q * cb) * u[5]) / R2
+    # a2 = atan2(q sin β, p + q cos β) and a3 = atan2(p sin β, q + p cos β) have the
+    # hypotenuse R, so sin(θ_c ± a) follows by angle addition: no atan2, sin or cos here
+    ca2, sa2 = (p + q * cb) / R, q * sb / R
+    ca3, sa3 = (q + p * cb) / R, p * sb / R
+    s2, k2 = sth * ca2 + cth * sa2, cth * ca2 - sth * sa2  # sin, cos of θ_c + a2
+    s3, k3 = sth * ca3 - cth * sa3, cth * ca3 + sth * sa3  # sin, cos of θ_c − a3
+    r3 = R / 3.0
+    x1 = u[0] + r3 * cth * th_rate + sth / 3.0 * g
+    y1 = u[1] - r3 * sth * th_rate + cth / 3.0 * g
+    h2, h3 = th_rate + da2, th_rate - da3
+    vel[0, 0], vel[0, 1] = x1, y1
+    vel[1, 0], vel[1, 1] = x1 - p * k2 * h2 - s2 * u[3], y1 + p * s2 * h2 - k2 * u[3]
+    vel[2, 0], vel[2, 1] = x1 - q * k3 * h3 - s3 * u[4], y1 + q * s3 * h3 - k3 * u[4]
+
+
+@kernel(inline="always")
+def _closed_trig(c, defn, trig):
+    """(sin θ_c, cos θ_c, sin β_c, cos β_c): from ``trig`` when given, else from ``c``."""
+    if trig is not None:
+        return trig[0], trig[1], trig[2], trig[3]
+    sth, cth = math.sin(c[2]), math.cos(c[2])
+    if defn == DEF_PAIR:
+        return sth, cth, 0.0, 1.0
+    return sth, cth, math.sin(c[5]), math.cos(c[5])
+
+
+@kernel(inline="always")
 def jinv_position_kernel(c, defn, out, trig=None):
     """Closed-form ∂(robot positions)/∂(position cluster variables) (kernel).
 
@@ -436,68 +485,23 @@ def jinv_position_kernel(c, defn, out, trig=None):
     if defn == DEF_FRAME:
         _frame_jinv(defn, c, out)
         return
-    th = c[2]
-    if trig is None:
-        sth, cth = math.sin(th), math.cos(th)
-    else:
-        sth, cth = trig[0], trig[1]
-    out[:, :] = 0.0
-    if defn == DEF_PAIR:
-        d = c[3]
-        for r, sg in ((0, 1.0), (2, -1.0)):
-            out[r, 0] = 1.0
-            out[r, 2] = sg * d * cth
-            out[r, 3] = sg * sth
-            out[r + 1, 1] = 1.0
-            out[r + 1, 2] = -sg * d * sth
-            out[r + 1, 3] = sg * cth
-        return
-    p, q, b = c[3], c[4], c[5]
-    if trig is None:
-        sb, cb = math.sin(b), math.cos(b)
-    else:
-        sb, cb = trig[2], trig[3]
-    R = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
-    R2 = R * R
-    dR = ((p + q * cb) / R, (q + p * cb) / R, -p * q * sb / R)
-    da2 = (-q * sb / R2, p * sb / R2, q * (q + p * cb) / R2)
-    da3 = (q * sb / R2, -p * sb / R2, p * (p + q * cb) / R2)
-    # a2 = atan2(q sin β, p + q cos β) and a3 = atan2(p sin β, q + p cos β) have the
-    # hypotenuse R, so sin(θ_c ± a) follows by angle addition: no atan2, sin or cos here
-    ca2, sa2 = (p + q * cb) / R, q * sb / R
-    ca3, sa3 = (q + p * cb) / R, p * sb / R
-    # robot 1, then robots 2 and 3 start from robot 1's rows
-    for r in (0, 2, 4):
-        out[r, 0] = 1.0
-        out[r, 2] = R / 3.0 * cth
-        out[r + 1, 1] = 1.0
-        out[r + 1, 2] = -R / 3.0 * sth
-        for k in range(3):
-            out[r, 3 + k] = sth / 3.0 * dR[k]
-            out[r + 1, 3 + k] = cth / 3.0 * dR[k]
-    s2, k2 = sth * ca2 + cth * sa2, cth * ca2 - sth * sa2  # sin, cos of θ_c + a2
-    s3, k3 = sth * ca3 - cth * sa3, cth * ca3 + sth * sa3  # sin, cos of θ_c − a3
-    out[2, 2] -= p * k2
-    out[3, 2] += p * s2
-    out[4, 2] -= q * k3
-    out[5, 2] += q * s3
-    for k in range(3):
-        out[2, 3 + k] -= p * k2 * da2[k]
-        out[3, 3 + k] += p * s2 * da2[k]
-        out[4, 3 + k] += q * k3 * da3[k]
-        out[5, 3 + k] -= q * s3 * da3[k]
-    out[2, 3] -= s2
-    out[3, 3] -= k2
-    out[4, 4] -= s3
-    out[5, 4] -= k3
+    m = c.shape[0]
+    sth, cth, sb, cb = _closed_trig(c, defn, trig)
+    unit = np.zeros(m)
+    vel = np.empty((m // 2, 2))
+    for j in range(m):  # column j is J⁻¹ applied to the j-th unit vector
+        unit[j] = 1.0
+        _closed_jinv_apply(c, defn, unit, vel, sth, cth, sb, cb)
+        unit[j] = 0.0
+        for r in range(m):
+            out[r, j] = vel[r // 2, r % 2]
 
 
 @kernel(inline="always")
-def jinv_apply_kernel(c, defn, u, vel, scratch, trig=None):
+def jinv_apply_kernel(c, defn, u, vel, trig=None):
     """ṙ = J⁻¹(c)·u: robot velocities from position-cluster rates (kernel).
 
-    O(n) for the frame definition; the triangle and the pair use the dense block in
-    ``scratch``, exactly as the paper's controller always has.
+    O(n), in closed form for every definition: no matrix is formed.
 
     Parameters
     ----------
@@ -509,21 +513,14 @@ def jinv_apply_kernel(c, defn, u, vel, scratch, trig=None):
         Position-cluster rates.
     vel : ndarray, shape (n, 2)
         Receives the robot velocities (m/s).
-    scratch : ndarray, shape (2n, 2n)
-        Work space for the dense block.
     trig : ndarray, shape (4,), optional
         As :func:`jinv_position_kernel`.
     """
     if defn == DEF_FRAME:
         _frame_jinv_apply(defn, c, u, vel)
         return
-    m = c.shape[0]
-    jinv_position_kernel(c, defn, scratch, trig)
-    for r in range(m):
-        acc = 0.0
-        for j in range(m):
-            acc += scratch[r, j] * u[j]
-        vel[r // 2, r % 2] = acc
+    sth, cth, sb, cb = _closed_trig(c, defn, trig)
+    _closed_jinv_apply(c, defn, u, vel, sth, cth, sb, cb)
 
 
 @kernel

@@ -156,6 +156,11 @@ def saturate_kernel(v: float, w: float, v_max: float, w_max: float, wheel_max: f
         return v, w, False
     wr, wl = wheel_from_body(v, w, r_w, b)
     if mode == SAT_CURVATURE:
+        if abs(v) <= v_max and abs(w) <= w_max and abs(wr) <= wheel_max \
+                and abs(wl) <= wheel_max:
+            # within every limit (the common step): s stays 1, and returning early keeps the
+            # compiler from computing the four ratios below on every step
+            return v, w, False
         s = 1.0
         if abs(v) * s > v_max:
             s = v_max / abs(v)
