@@ -198,6 +198,13 @@ def seed_key(seed: int) -> np.uint64:
     return np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint64)[0]
 
 
+def _seed_keys(seeds) -> np.ndarray:
+    """:func:`seed_key` of every seed, each distinct seed once (a SeedSequence costs ~6 µs;
+    a sweep's runs often share their seeds)."""
+    keys = {x: seed_key(x) for x in dict.fromkeys(int(x) for x in seeds)}
+    return np.array([keys[int(x)] for x in seeds], dtype=np.uint64)
+
+
 def _disturbance_rows(s: Scenario) -> list[list[float]]:
     rows = []
     for d in s.disturbances:
@@ -358,7 +365,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                                     if isinstance(getattr(params, f), np.ndarray)})
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, params,
                          plant, sensing, dists, delay,
-                         np.array([seed_key(x) for x in sd], dtype=np.uint64), poses,
+                         _seed_keys(sd), poses,
                          history, int(delay.max()) + 1, safety, obstacles)
 
 
