@@ -79,3 +79,30 @@ def test_borrowed_views_read_and_write_the_callers_arrays_and_keep_no_reference(
     np.testing.assert_array_equal(a, [0.0, 8.0, 16.0])  # scaled three times in place
     np.testing.assert_array_equal(b, [[0.0, 4.0], [-1.0, 0.0]])
     assert [sys.getrefcount(x) for x in (a, b, c)] == counts  # nothing leaked or freed
+
+
+@pytest.mark.parametrize("length, size", [(1, 1), (2, 2), (3, 4), (5, 8), (8, 8), (9, 16),
+                                          (1000, 1024)])
+def test_ring_size_is_the_smallest_power_of_two_that_holds_the_entries(length, size):
+    from clustersync.batch import ring_size
+
+    assert ring_size(length) == size
+
+
+@pytest.mark.parametrize("overrides", [{}, {"sensing.latency": 0.13},
+                                       {"actuation.command_delay": 0.1},
+                                       {"sensing.capture_rate_hz": 30.0,
+                                        "sensing.latency": 0.05}])
+def test_every_lowering_sizes_the_rings_as_powers_of_two(overrides):
+    """The kernels index the history and the command ring with a mask (k & (R - 1)), so the
+    lowering must size both as powers of two (a sweep's chunk lowering equals it field by
+    field: tests/test_lowering.py)."""
+    from clustersync import batch as cb
+
+    s = with_overrides(load_scenario("s1"), {"duration": 2.0, **overrides})
+    b = cb.compile_batch([s])
+    st, _ = cb.new_state(b, 1)
+    for size in (b.history_len, b.ring_len, st.history.shape[1], st.cmd_ring.shape[1]):
+        assert size & (size - 1) == 0, size
+    delay_steps = round(s.actuation.command_delay * s.controller.rate_hz)
+    assert b.ring_len >= delay_steps + 1

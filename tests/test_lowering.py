@@ -517,7 +517,8 @@ def test_batch_sizes_come_from_every_run():
     # each maximum alone would give a shorter history
     alone = [compile_batch([build(dict(zip(fields, p, strict=True)), None, None)]).history_len
              for p in points]
-    assert b.history_len > max(alone) and b.ring_len == 6
+    # the 0.1 s delay needs 6 command slots, rounded up to a power of two (ring_size)
+    assert b.history_len > max(alone) and b.ring_len == 8
     assert b.coeffs.shape[2] == 5 and b.obstacles.shape[1] == 1
 
 

@@ -241,13 +241,30 @@ def history_length(scenarios: Sequence[Scenario], dt: float, n_sub: np.ndarray) 
     Returns
     -------
     int
-        Length of the substep history ring.
+        Length of the substep history ring (a power of two, :func:`ring_size`).
     """
     nmax = int(np.max(n_sub))
     max_latency = max(s.sensing.latency for s in scenarios)
     max_capture = max(1.0 / (s.sensing.capture_rate_hz or s.controller.rate_hz)
                       for s in scenarios)
-    return math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax
+    return ring_size(math.ceil((max_latency + max_capture + 2 * dt) / (dt / nmax)) + 2 * nmax)
+
+
+def ring_size(length: int) -> int:
+    """The length of an engine ring buffer that holds ``length`` entries: the smallest power
+    of two ≥ it, so the kernels index it with a mask instead of an integer division.
+
+    Parameters
+    ----------
+    length : int
+        Entries the ring must hold (≥ 1).
+
+    Returns
+    -------
+    int
+        A power of two ≥ ``length``.
+    """
+    return 1 << max(int(length) - 1, 0).bit_length()
 
 
 def batch_key(scenario: Scenario) -> tuple[int, float, float, str]:
@@ -366,7 +383,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, params,
                          plant, sensing, dists, delay,
                          _seed_keys(sd), poses,
-                         history, int(delay.max()) + 1, safety, obstacles)
+                         history, ring_size(int(delay.max()) + 1), safety, obstacles)
 
 
 def safety_tables(scen: Sequence[Scenario], robots: Sequence) -> tuple[np.ndarray, np.ndarray]:

@@ -113,8 +113,10 @@ class EngineState(NamedTuple):
         Controller state and the scratch for its next value.
     cmd : ndarray, shape (B, n, 2)
         Commands (v m/s, ω rad/s) of the current step.
-    cmd_ring : ndarray, shape (B, D + 1, n, 2)
-        Commands waiting out the command delay of D steps.
+    cmd_ring : ndarray, shape (B, R, n, 2)
+        Commands waiting out the command delay of D steps; R ≥ D + 1 is a power of two
+        (:func:`clustersync.batch.ring_size`), and so is H below: the kernels index both
+        rings with a mask.
     history : ndarray, shape (B, H, n, H_COLS)
         Plant substeps, for sampling the pose between control instants.
     cd : ndarray, shape (B, 3, m)
@@ -288,7 +290,7 @@ def _pose_at(st, b, i, tau, h, sub_now):
     if s < 0 or s < sub_now - H:
         s = max(0, sub_now - H)  # before the start (or the buffer): the oldest known pose
         tau = s * h
-    rec = st.history[b, s % H, i]
+    rec = st.history[b, s & (H - 1), i]  # H is a power of two (batch.ring_size)
     dtau = tau - rec[H_T]
     x, y, q = unicycle_arc(rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W], dtau)
     return x + rec[H_VX] * dtau, y + rec[H_VY] * dtau, wrap(q + rec[H_WA] * dtau)
@@ -671,12 +673,12 @@ def delayed_command(st, b, k, delay):
         Index into ``st.cmd_ring[b]`` of the command that acts now, or −1 while the first
         command is still on its way (the robots then stand still).
     """
-    R = st.cmd_ring.shape[1]
-    slot = k % R
+    R = st.cmd_ring.shape[1]  # a power of two (batch.ring_size): a mask, not a division
+    slot = k & (R - 1)
     for i in range(st.cmd.shape[1]):
         st.cmd_ring[b, slot, i, 0] = st.cmd[b, i, 0]
         st.cmd_ring[b, slot, i, 1] = st.cmd[b, i, 1]
-    return (k - delay) % R if k - delay >= 0 else -1
+    return (k - delay) & (R - 1) if k - delay >= 0 else -1
 
 
 @kernel(inline="always")
@@ -789,7 +791,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
                 v = w = vx = vy = wa = 0.0
                 st.wheels[b, i, 0] = 0.0
                 st.wheels[b, i, 1] = 0.0
-            rec = st.history[b, sub % H, i]
+            rec = st.history[b, sub & (H - 1), i]
             x, y, q = st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
             rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W] = x, y, q, v, w
             rec[H_VX], rec[H_VY], rec[H_WA], rec[H_T] = vx, vy, wa, t

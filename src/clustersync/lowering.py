@@ -59,6 +59,7 @@ from .batch import (
     batch_key,
     compile_batch,
     history_length,
+    ring_size,
     seed_key,
 )
 from .controllers import MODES, ControllerParams
@@ -716,7 +717,7 @@ class SweepLowering:
             _LazyScenarios(lambda i: make(int(rows[i])), len(rows)), sd, n, n_steps, n_sub,
             dt, cat(lambda a: a["coeffs"], 2), params, cat(lambda a: a["plant"]), sensing,
             cat(lambda a: a["dists"], 1), delay, keys, cat(lambda a: a["initial_poses"]),
-            history_length([worst], dt, n_sub), int(delay.max()) + 1,
+            history_length([worst], dt, n_sub), ring_size(int(delay.max()) + 1),
             cat(lambda a: a["safety"]), cat(lambda a: a["obstacles"], 1))
         return rows, batch
 
