@@ -447,6 +447,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     mode = P.mode[p]
+    inv_dt = 1.0 / P.dt  # once a step, not a division per robot
     defn = P.definition[p]
     # measured cluster (position part) and its error
     fk_position_kernel(poses[b], defn, ws.cpos, ws.trig)
@@ -484,7 +485,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             if mode == MODE_B:
                 wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / (sp * sp)
             else:
-                raw = wrap(qd - qprev) / P.dt if valid else 0.0
+                raw = wrap(qd - qprev) * inv_dt if valid else 0.0
                 wf += P.omega_alpha[p] * (raw - wf)
                 wd = wf
         else:

@@ -395,20 +395,23 @@ def _signals(b, d, poses, D, P, out, ws, fk_done):
     classic = P.mode[p] == MODE_CLASSIC  # no reference positions, only velocities
     tr = 0.0
     hd = 0.0
-    sy = 0.0
+    err = ws.acc  # the tracking errors e_i, once (the controller is done with ws.acc)
     for i in range(n):
         ex = 0.0 if classic else D.r_d[d, i, 0] - poses[b, i, 0]
         ey = 0.0 if classic else D.r_d[d, i, 1] - poses[b, i, 1]
+        err[i, 0] = ex
+        err[i, 1] = ey
         tr += ex * ex + ey * ey
         hd = max(hd, abs(wrap(D.q_d[d, i] - poses[b, i, 2])))
+    sy = 0.0
+    for i in range(n):
         dx = 0.0
         dy = 0.0
         for j in range(n):
-            ejx = 0.0 if classic else D.r_d[d, j, 0] - poses[b, j, 0]
-            ejy = 0.0 if classic else D.r_d[d, j, 1] - poses[b, j, 1]
-            dx += P.S_G[p, i, j] * ejx
-            dy += P.S_G[p, i, j] * ejy
-        sy += (dx * dx + dy * dy) / (n * n)
+            dx += P.S_G[p, i, j] * err[j, 0]
+            dy += P.S_G[p, i, j] * err[j, 1]
+        sy += dx * dx + dy * dy
+    sy /= n * n
     shape = 0.0
     for j in range(3, m):
         shape += ec[j] * ec[j]
@@ -766,6 +769,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
     h = dt / n_sub
     applied = delayed_command(st, b, k, delay)
     rw, wb, wmax = plant[P_RW], plant[P_B], wheel_limit(plant)
+    rw_per_wb = rw / wb  # once: a division per robot-substep is a long-latency instruction
     decay = motor_lag_decay(h, plant[P_LAG])
     H = st.history.shape[1]
     applied_peak = 0.0
@@ -786,7 +790,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
             wr *= fr
             wl *= fl
             v = 0.5 * rw * (wr + wl)
-            w = rw * (wr - wl) / wb
+            w = rw_per_wb * (wr - wl)
             if blocked:  # held by hand: the wheels stand still too
                 v = w = vx = vy = wa = 0.0
                 st.wheels[b, i, 0] = 0.0

@@ -433,16 +433,17 @@ def _closed_jinv_apply(c, defn, u, vel, sth, cth, sb, cb):
         return
     p, q = c[3], c[4]
     R = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
-    R2 = R * R
+    inv_R = 1.0 / R  # one division: they are long-latency instructions
+    inv_R2 = inv_R * inv_R
     # ∂R/∂(p, q, β) and ∂a2/∂(p, q, β), ∂a3/∂(p, q, β) (a2, a3: the triangle's angles at
     # robot 1 between the median and the sides p and q)
-    g = ((p + q * cb) * u[3] + (q + p * cb) * u[4] - p * q * sb * u[5]) / R
-    da2 = (-q * sb * u[3] + p * sb * u[4] + q * (q + p * cb) * u[5]) / R2
-    da3 = (q * sb * u[3] - p * sb * u[4] + p * (p + q * cb) * u[5]) / R2
+    g = ((p + q * cb) * u[3] + (q + p * cb) * u[4] - p * q * sb * u[5]) * inv_R
+    da2 = (-q * sb * u[3] + p * sb * u[4] + q * (q + p * cb) * u[5]) * inv_R2
+    da3 = (q * sb * u[3] - p * sb * u[4] + p * (p + q * cb) * u[5]) * inv_R2
     # a2 = atan2(q sin β, p + q cos β) and a3 = atan2(p sin β, q + p cos β) have the
     # hypotenuse R, so sin(θ_c ± a) follows by angle addition: no atan2, sin or cos here
-    ca2, sa2 = (p + q * cb) / R, q * sb / R
-    ca3, sa3 = (q + p * cb) / R, p * sb / R
+    ca2, sa2 = (p + q * cb) * inv_R, q * sb * inv_R
+    ca3, sa3 = (q + p * cb) * inv_R, p * sb * inv_R
     s2, k2 = sth * ca2 + cth * sa2, cth * ca2 - sth * sa2  # sin, cos of θ_c + a2
     s3, k3 = sth * ca3 - cth * sa3, cth * ca3 + sth * sa3  # sin, cos of θ_c − a3
     r3 = R / 3.0

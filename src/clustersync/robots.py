@@ -140,7 +140,8 @@ def unicycle_arc(x: float, y: float, q: float, v: float, w: float, dt: float):
 @kernel(inline="always")
 def wheel_from_body(v: float, w: float, r_w: float, b: float):
     """(v, ω) → (ω_R, ω_L) in rad/s (kernel)."""
-    return (v + 0.5 * b * w) / r_w, (v - 0.5 * b * w) / r_w
+    inv = 1.0 / r_w  # one division (hoisted out of a caller's loop over robots)
+    return (v + 0.5 * b * w) * inv, (v - 0.5 * b * w) * inv
 
 
 @kernel(inline="always")
