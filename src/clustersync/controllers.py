@@ -468,22 +468,23 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], defn, ws)
         vmax_ref = P.ref_speed_max[p]
         for i in range(n):
-            sp = math.sqrt(ws.vel[i, 0] ** 2 + ws.vel[i, 1] ** 2)
-            if sp > vmax_ref:
-                s = vmax_ref / sp
+            sp2 = ws.vel[i, 0] ** 2 + ws.vel[i, 1] ** 2
+            if sp2 > vmax_ref * vmax_ref:  # squared: the sqrt only when the clamp acts
+                s = vmax_ref / math.sqrt(sp2)
                 ws.vel[i, 0] *= s
                 ws.vel[i, 1] *= s
                 D.ref_clamped[d, i] = True
+    v_min = P.v_min[p]
     for i in range(n):
         vx, vy = ws.vel[i, 0], ws.vel[i, 1]
-        sp = math.sqrt(vx * vx + vy * vy)
+        sp2 = vx * vx + vy * vy  # the speed squared: no sqrt (v_min > 0, validated)
         qprev = state[b, 2 * n + i]
         valid = state[b, 4 * n + i] > 0.5
         wf = state[b, 3 * n + i]
-        if sp >= P.v_min[p]:
+        if sp2 >= v_min * v_min:
             qd = math.atan2(vy, vx)
             if mode == MODE_B:
-                wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / (sp * sp)
+                wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / sp2
             else:
                 raw = wrap(qd - qprev) * inv_dt if valid else 0.0
                 wf += P.omega_alpha[p] * (raw - wf)

@@ -529,11 +529,12 @@ def account_safety(t, dt, poses, params, table, filt, acc):
     """
     n = poses.shape[0]
     radius = params[SF_RADIUS]
-    pair = math.inf
+    pair2 = math.inf  # the smallest squared distance: sqrt is monotone, so one sqrt at the end
     for i in range(n):
         for j in range(i + 1, n):
-            pair = min(pair, math.sqrt((poses[i, 0] - poses[j, 0]) ** 2
-                                       + (poses[i, 1] - poses[j, 1]) ** 2))
+            pair2 = min(pair2, (poses[i, 0] - poses[j, 0]) ** 2
+                        + (poses[i, 1] - poses[j, 1]) ** 2)
+    pair = math.sqrt(pair2)
     clear = math.inf
     for i in range(n):
         clear = min(clear, O.point_clearance_kernel(table, poses[i, 0], poses[i, 1], t)
