@@ -103,3 +103,17 @@ def test_equal_runs_give_equal_metric_dicts():
     a, b = M.finalize_batch(acc, 0.02)
     assert math.isnan(a.tracking_settling_time)
     assert a.as_dict() == b.as_dict()
+
+
+def test_batch_metrics_are_complete_frozen_metrics():
+    """The fast constructor gives the same object as Metrics(...): every field, frozen,
+    replaceable, with its repr."""
+    import dataclasses
+
+    acc = _accumulators(np.random.default_rng(4), 3)
+    for m in M.finalize_batch(acc, 0.02):
+        ref = M.Metrics(*m.values())
+        assert repr(m) == repr(ref) and m.as_dict().keys() == ref.as_dict().keys()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            m.tracking_iae = 1.0
+        assert dataclasses.replace(m, converged=True).converged is True

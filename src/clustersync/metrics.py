@@ -373,7 +373,15 @@ def finalize_batch(acc: np.ndarray, dt: float) -> tuple[Metrics, ...]:
     # first, and NaN != NaN)
     lists = [[math.nan if x != x else x for x in c.tolist()] if np.isnan(c).any() else
              c.tolist() for c in cols]
-    return tuple(Metrics(*row) for row in zip(*lists, strict=True))
+    return tuple(_metrics_of(row) for row in zip(*lists, strict=True))
+
+
+def _metrics_of(values) -> Metrics:
+    """A Metrics of values in :func:`metric_names` order, without the frozen ``__init__``
+    (51 ``object.__setattr__`` calls, 10 µs a run): its instance dict in one step."""
+    m = object.__new__(Metrics)
+    object.__setattr__(m, "__dict__", dict(zip(_NAMES, values, strict=True)))
+    return m
 
 
 def metric_names() -> list[str]:
