@@ -167,3 +167,26 @@ def test_the_arc_sinc_series_is_within_two_ulp_of_sin_over_u():
     err = np.abs((got - ref) / np.spacing(got)).astype(float)
     assert err.max() <= 2.0, err.max()
     assert _sinc(0.0) == 1.0
+
+
+def test_the_turned_arc_equals_the_arc_given_the_sin_and_cos_of_its_heading():
+    """unicycle_arc_turned (the plant's, when the inner law's sin and cos of the heading are
+    at hand) agrees with unicycle_arc to rounding, below and above the series' limit."""
+    from clustersync.robots import SINC_SERIES_LIMIT, unicycle_arc, unicycle_arc_turned
+
+    rng = np.random.default_rng(8)
+    worst_small = worst_large = 0.0
+    for _ in range(20_000):
+        x, y = rng.uniform(-5, 5, 2)
+        q = rng.uniform(-np.pi, np.pi)
+        v, dt = rng.uniform(-0.3, 0.3), 0.02
+        w = rng.uniform(-1.0, 1.0) * (2 * SINC_SERIES_LIMIT / dt) * rng.choice([0.9, 3.0])
+        a = np.array(unicycle_arc(x, y, q, v, w, dt))
+        t = np.array(unicycle_arc_turned(x, y, q, math.sin(q), math.cos(q), v, w, dt))
+        dev = np.abs(a - t).max()
+        if abs(0.5 * w * dt) < SINC_SERIES_LIMIT:
+            worst_small = max(worst_small, dev)
+        else:
+            worst_large = max(worst_large, dev)
+    assert worst_small < 1e-15  # positions within 5 m: a few ulp
+    assert worst_large == 0.0  # the libm path itself

@@ -363,6 +363,9 @@ class Workspace(NamedTuple):
         Reference positions (m), velocities (m/s) and accelerations (m/s²).
     trig : ndarray, shape (4,)
         sin θ_c, cos θ_c, sin β_c, cos β_c of the last FK, for J⁻¹ at that c.
+    heading : ndarray, shape (n, 3)
+        Each robot's measured heading q of the last step and its sin and cos (the inner
+        law's): the plant reuses them when the true heading is the same number.
     """
 
     cpos: np.ndarray
@@ -373,6 +376,7 @@ class Workspace(NamedTuple):
     vel: np.ndarray
     acc: np.ndarray
     trig: np.ndarray
+    heading: np.ndarray
 
 
 @kernel
@@ -380,7 +384,8 @@ def make_workspace(n):
     """Allocate the scratch arrays of :func:`step_kernel` for ``n`` robots (kernel)."""
     m = 2 * n
     return Workspace(np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty((n, 2)),
-                     np.empty((n, 2)), np.empty((n, 2)), np.empty(4))
+                     np.empty((n, 2)), np.empty((n, 2)), np.empty(4),
+                     np.full((n, 3), np.nan))  # NaN: no heading equals it
 
 
 @kernel
@@ -522,6 +527,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
             D.delta[d, i, k] = acc / n
         q = poses[b, i, 2]
         cq, sq = math.cos(q), math.sin(q)
+        ws.heading[i, 0], ws.heading[i, 1], ws.heading[i, 2] = q, sq, cq
         ux = ws.vel[i, 0] + P.k[p] * D.delta[d, i, 0]
         uy = ws.vel[i, 1] + P.k[p] * D.delta[d, i, 1]
         v = ux * cq + uy * sq

@@ -65,7 +65,7 @@ from ._jit import kernel
 from .angles import wrap
 from .controllers import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
 from .kinematics import fk_position_kernel
-from .robots import unicycle_arc, wheel_from_body
+from .robots import unicycle_arc, unicycle_arc_turned, wheel_from_body
 from .safety import (
     F_ACTIVE,
     F_INFEASIBLE,
@@ -745,7 +745,7 @@ def motor_lag_decay(h, lag):
 
 
 @kernel(inline="numba")
-def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
+def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws):
     """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 7).
 
     Parameters
@@ -765,6 +765,10 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
         The run's disturbance table.
     delay : int
         Command delay in control steps.
+    ws : Workspace
+        The controller's scratch: its ``heading`` (sin and cos of each measured heading of
+        this step) spares the first substep's sin and cos where the true heading is the
+        same number (exact sensing).
     """
     n = st.poses.shape[1]
     h = dt / n_sub
@@ -800,7 +804,11 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay):
             x, y, q = st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
             rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W] = x, y, q, v, w
             rec[H_VX], rec[H_VY], rec[H_WA], rec[H_T] = vx, vy, wa, t
-            x, y, q = unicycle_arc(x, y, q, v, w, h)
+            if s == 0 and q == ws.heading[i, 0]:  # the inner law's sin and cos of this q
+                sq, cq = ws.heading[i, 1], ws.heading[i, 2]
+            else:  # the same numbers, computed (so a plant's result never depends on it)
+                sq, cq = math.sin(q), math.cos(q)
+            x, y, q = unicycle_arc_turned(x, y, q, sq, cq, v, w, h)
             st.poses[b, i, 0] = x + vx * h
             st.poses[b, i, 1] = y + vy * h
             st.poses[b, i, 2] = wrap(q + wa * h)
@@ -850,7 +858,7 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
             sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
                               st, D, record, rec_poses, rec_measured, sig, ws, sf, fws)
             if k < n_steps - 1:
-                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b])
+                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws)
 
 
 _ADVANCE_PARAMETERS = """
@@ -930,7 +938,7 @@ def _tail_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, d
         for k in range(k0, k1):
             after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws,
                           sf, fws)
-            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b])
+            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws)
 
 
 #: The stage wrappers whose kernels :func:`precompile_tail` compiles.

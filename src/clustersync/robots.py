@@ -119,12 +119,24 @@ SINC_SERIES_LIMIT = 0.0625
 
 
 @kernel(inline="always")
+def _sinc_series(z: float) -> float:
+    """sin(u)/u for z = u², |u| < SINC_SERIES_LIMIT: its Taylor series to u⁸."""
+    return 1.0 - z * (1.0 / 6.0 - z * (1.0 / 120.0 - z * (1.0 / 5040.0 - z * (1.0 / 362880.0))))
+
+
+@kernel(inline="always")
+def _cos_series(z: float) -> float:
+    """cos u for z = u², |u| < SINC_SERIES_LIMIT: its Taylor series to u¹⁰ (the next term,
+    u¹²/12!, is < 7e-24)."""
+    return 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0 - z * (1.0 / 40320.0
+                                                                      - z / 3628800.0))))
+
+
+@kernel(inline="always")
 def _sinc(u: float) -> float:
     """sin(u)/u, within 2 ulp (a libm call only for |u| ≥ SINC_SERIES_LIMIT)."""
     if abs(u) < SINC_SERIES_LIMIT:
-        z = u * u
-        return 1.0 - z * (1.0 / 6.0 - z * (1.0 / 120.0 - z * (1.0 / 5040.0
-                                                                 - z * (1.0 / 362880.0))))
+        return _sinc_series(u * u)
     return math.sin(u) / u
 
 
@@ -135,6 +147,41 @@ def unicycle_arc(x: float, y: float, q: float, v: float, w: float, dt: float):
     s = v * dt * _sinc(half)
     mid = q + half
     return x + s * math.cos(mid), y + s * math.sin(mid), wrap(q + w * dt)
+
+
+@kernel(inline="always")
+def unicycle_arc_turned(x: float, y: float, q: float, sq: float, cq: float, v: float,
+                        w: float, dt: float):
+    """:func:`unicycle_arc` with sin q and cos q given (kernel).
+
+    The mid-step heading's sin and cos follow by rotating (sq, cq) through the half turn,
+    whose sin and cos are series below :data:`SINC_SERIES_LIMIT`: no libm call. Larger turns
+    take :func:`unicycle_arc`. Agrees with it to rounding (a few ulp).
+
+    Parameters
+    ----------
+    x, y, q : float
+        Pose at the start of the step (m, m, rad).
+    sq, cq : float
+        sin q and cos q.
+    v, w : float
+        Body velocity held over the step (m/s, rad/s).
+    dt : float
+        Step (s).
+
+    Returns
+    -------
+    tuple of float
+        (x, y, q) at the end of the step, q wrapped to (−π, π].
+    """
+    half = 0.5 * w * dt
+    if not abs(half) < SINC_SERIES_LIMIT:
+        return unicycle_arc(x, y, q, v, w, dt)
+    z = half * half
+    sinc = _sinc_series(z)
+    sh, ch = half * sinc, _cos_series(z)
+    s = v * dt * sinc
+    return (x + s * (cq * ch - sq * sh), y + s * (sq * ch + cq * sh), wrap(q + w * dt))
 
 
 @kernel(inline="always")

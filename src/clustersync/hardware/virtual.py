@@ -43,6 +43,7 @@ from dataclasses import replace
 import numpy as np
 
 from .. import engine as E
+from ..controllers import make_workspace
 from ..errors import ClusterSyncError
 from ..scenario import Scenario
 from . import messages as msg
@@ -154,6 +155,8 @@ class VirtualRobots:
             raise ClusterSyncError(f"virtual robots (stepped at the capture rate {rate:g} Hz):"
                                    f" {exc}") from None
         self._st, _ = new_state(self._batch, 1)
+        # no controller runs here: its heading cache stays NaN, the plant computes the same
+        self._ws = make_workspace(int(self._st.poses.shape[1]))
         self.dt = self._batch.dt
         # the disturbance table, timed on the bridge's control clock: inactive (start = ∞)
         # until the first command, then shifted by that step's time
@@ -301,7 +304,8 @@ class VirtualRobots:
         b = self._batch
         st = self._st
         st.cmd[0] = self.commands
-        E.plant_step(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0])
+        E.plant_step(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0],
+                     self._ws)
         self.steps += 1
 
     def run(self, duration: float | None = None) -> dict[str, object]:
