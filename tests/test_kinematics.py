@@ -312,3 +312,30 @@ def test_fk_trig_of_coincident_robots_is_that_of_atan2_zero():
     c2, trig2 = np.empty(4), np.empty(4)
     K.fk_position_kernel(X[:1].repeat(2, 0), K.kernel_code(K.DEF_PAIR), c2, trig2)
     assert c2[2] == 0.0 and trig2[:2].tolist() == [0.0, 1.0]
+
+
+def test_wrap_angle_equals_the_kernel_wrap_number_for_number():
+    """wrap_angle (numpy, for Python callers) and the kernels' wrap give the same bits, on
+    every scale of argument, the boundaries ±π, ±0, infinities and NaN."""
+    import numba
+
+    from clustersync.angles import wrap
+
+    @numba.njit
+    def kernel_wrap(x):
+        out = np.empty_like(x)
+        for i in range(x.size):
+            out[i] = wrap(x[i])
+        return out
+
+    rng = np.random.default_rng(12)
+    x = np.concatenate([
+        rng.uniform(-4.0, 4.0, 200_000), rng.uniform(-1e3, 1e3, 200_000),
+        rng.standard_normal(100_000) * 1e12, np.nextafter(np.pi, [0.0, 10.0]),
+        np.nextafter(-np.pi, [0.0, -10.0]), [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 0.0, -0.0,
+                                             np.inf, -np.inf, np.nan, 1e300, -1e300]])
+    got, want = wrap_angle(x), kernel_wrap(x)
+    same = (got == want) | (np.isnan(got) & np.isnan(want))
+    assert same.all(), x[~same][:5]
+    assert np.signbit(got[want == 0]).tolist() == np.signbit(want[want == 0]).tolist()
+    assert isinstance(wrap_angle(4.0), float)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import vectorize
 
 from ._jit import kernel
 
@@ -27,11 +26,6 @@ def wrap(a: float) -> float:
     return r
 
 
-@vectorize(["float64(float64)"], cache=True)
-def _wrap_ufunc(a):  # pragma: no cover - compiled
-    return wrap(a)
-
-
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles to the half-open interval (-pi, pi].
 
@@ -46,8 +40,14 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
         ``angle + 2*pi*k`` for the integer ``k`` that puts it in (-pi, pi]; same shape.
         pi maps to pi and -pi maps to pi.
     """
-    out = _wrap_ufunc(np.asarray(angle, dtype=np.float64))
-    return float(out) if np.ndim(out) == 0 else out
+    a = np.asarray(angle, dtype=np.float64)
+    # :func:`wrap` in numpy, number for number (np.remainder is Python's floored modulo, as
+    # numba's): no compiled ufunc to load at import (100 ms a process) or to compile cold
+    with np.errstate(invalid="ignore"):
+        r = math.pi - np.remainder(math.pi - a, TWO_PI)
+        r = np.where(r <= -math.pi, r + TWO_PI, r)
+        out = np.where((a > -math.pi) & (a <= math.pi), a, r)
+    return float(out) if out.ndim == 0 else out
 
 
 def angle_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
