@@ -61,7 +61,7 @@ def _metrics(st, P, D, n):
 def _plant(st, plant, dists, n):
     ws = make_workspace(st.poses.shape[1])  # no controller step: the plant's own sin and cos
     for k in range(n):
-        E.plant_step(st, 0, k, 0.02, 1, plant, dists, 0, ws)
+        E.plant_step(st, 0, k, 0.02, 1, plant, dists, 0, ws, True)
 
 
 @njit

@@ -106,3 +106,17 @@ def test_every_lowering_sizes_the_rings_as_powers_of_two(overrides):
         assert size & (size - 1) == 0, size
     delay_steps = round(s.actuation.command_delay * s.controller.rate_hz)
     assert b.ring_len >= delay_steps + 1
+
+
+@pytest.mark.parametrize("overrides, needed", [
+    ({}, False), ({"sensing.latency": 0.02}, True), ({"sensing.capture_rate_hz": 100.0}, True),
+    ({"sensing.capture_rate_hz": 25.0}, True), ({"sensing.position_noise": 0.01}, False)])
+def test_the_plant_records_its_substeps_only_when_capture_can_read_them(overrides, needed):
+    """history_needed: a latency or a capture period other than the control period reads
+    past poses; noise alone does not. (Without the rule's True cases, the noisy-mocap golden
+    runs, with latency and a 120 Hz capture, move: tests/test_golden_n3.py.)"""
+    from clustersync import batch as cb
+
+    s = with_overrides(load_scenario("s1"), {"duration": 2.0, **overrides})
+    b = cb.compile_batch([s])
+    assert bool(E.history_needed(b.sensing[0], b.dt)) is needed

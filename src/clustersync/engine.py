@@ -296,6 +296,29 @@ def _pose_at(st, b, i, tau, h, sub_now):
     return x + rec[H_VX] * dtau, y + rec[H_VY] * dtau, wrap(q + rec[H_WA] * dtau)
 
 
+@kernel(inline="always")
+def history_needed(sensing, dt):
+    """Whether :func:`capture` can read a past pose from the substep history.
+
+    Without latency and with one capture per control period, every sample is taken at the
+    control instant itself, from the current pose (:func:`_pose_at`), provided capture
+    keeps pace with the steps from step 0 (the engine's loop does): the plant need not
+    record its substeps.
+
+    Parameters
+    ----------
+    sensing : ndarray, shape (SENSING_COLS,)
+        The run's sensing parameters.
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    bool
+    """
+    return sensing[S_LATENCY] > 0 or sensing[S_CAPTURE_PERIOD] != dt
+
+
 @kernel(inline="numba")
 def capture(st, b, k, dt, h, n_sub, sensing, key):
     """Process every motion-capture sample available at control step ``k`` (stage 2).
@@ -745,7 +768,7 @@ def motor_lag_decay(h, lag):
 
 
 @kernel(inline="numba")
-def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws):
+def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws, keep_history):
     """Integrate run ``b``'s kinematic plant over [t_k, t_k + dt) (stage 7).
 
     Parameters
@@ -769,6 +792,9 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws):
         The controller's scratch: its ``heading`` (sin and cos of each measured heading of
         this step) spares the first substep's sin and cos where the true heading is the
         same number (exact sensing).
+    keep_history : bool
+        Record the substeps in ``st.history`` (:func:`history_needed`; a driver whose
+        capture may start behind the plant keeps it always).
     """
     n = st.poses.shape[1]
     h = dt / n_sub
@@ -800,10 +826,11 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws):
                 v = w = vx = vy = wa = 0.0
                 st.wheels[b, i, 0] = 0.0
                 st.wheels[b, i, 1] = 0.0
-            rec = st.history[b, sub & (H - 1), i]
             x, y, q = st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
-            rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W] = x, y, q, v, w
-            rec[H_VX], rec[H_VY], rec[H_WA], rec[H_T] = vx, vy, wa, t
+            if keep_history:
+                rec = st.history[b, sub & (H - 1), i]
+                rec[H_X], rec[H_Y], rec[H_Q], rec[H_V], rec[H_W] = x, y, q, v, w
+                rec[H_VX], rec[H_VY], rec[H_WA], rec[H_T] = vx, vy, wa, t
             if s == 0 and q == ws.heading[i, 0]:  # the inner law's sin and cos of this q
                 sq, cq = ws.heading[i, 1], ws.heading[i, 2]
             else:  # the same numbers, computed (so a plant's result never depends on it)
@@ -858,7 +885,8 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
             sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
                               st, D, record, rec_poses, rec_measured, sig, ws, sf, fws)
             if k < n_steps - 1:
-                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws)
+                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
+                           history_needed(sensing[b], dt))
 
 
 _ADVANCE_PARAMETERS = """
@@ -938,7 +966,8 @@ def _tail_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, d
         for k in range(k0, k1):
             after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws,
                           sf, fws)
-            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws)
+            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
+                           history_needed(sensing[b], dt))
 
 
 #: The stage wrappers whose kernels :func:`precompile_tail` compiles.

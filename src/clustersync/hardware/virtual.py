@@ -304,8 +304,9 @@ class VirtualRobots:
         b = self._batch
         st = self._st
         st.cmd[0] = self.commands
+        # keep the history always: the capture of the control clock may start behind
         E.plant_step(st, 0, k, b.dt, b.n_sub[0], b.plant[0], b.dists[0], b.delay[0],
-                     self._ws)
+                     self._ws, True)
         self.steps += 1
 
     def run(self, duration: float | None = None) -> dict[str, object]:
