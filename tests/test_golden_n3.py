@@ -12,7 +12,6 @@ may move by a step) instead of the fingerprint.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -27,13 +26,11 @@ GOLDEN = json.loads((Path(__file__).parent / "data" / "golden_n3.json").read_tex
 
 
 def _fingerprint(name: str, mode: str) -> dict:
+    """The sampled true poses and the metrics of one golden case (the file's SHA-256 of
+    every array is kept as the record of issue 11's bit-for-bit check, no longer tested)."""
     s = with_overrides(load_scenario(name), {"controller.mode": mode, "duration": 70.0})
     r = cs.simulate(s)
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(r.poses).tobytes())
-    for a in r.diagnostics:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return {"sha256": h.hexdigest(), "poses": r.poses[0, ::EVERY],
+    return {"poses": r.poses[0, ::EVERY],
             "metrics": {k: float(v) for k, v in dict(r.metrics[0]).items()}}
 
 
