@@ -339,3 +339,11 @@ def test_wrap_angle_equals_the_kernel_wrap_number_for_number():
     assert same.all(), x[~same][:5]
     assert np.signbit(got[want == 0]).tolist() == np.signbit(want[want == 0]).tolist()
     assert isinstance(wrap_angle(4.0), float)
+
+
+def test_fk_trig_of_a_non_finite_pose_is_nan():
+    """A NaN position gives NaN trig (never the (0, 1) of coincident robots)."""
+    X = np.array([[np.nan, 2.0, 0.0], [1.0, 2.0, 0.3], [4.0, 2.0, 0.0]])
+    c, trig = np.empty(6), np.zeros(4)
+    K.fk_position_kernel(X, K.kernel_code(K.DEF_TRIANGLE), c, trig)
+    assert np.isnan(trig).all()

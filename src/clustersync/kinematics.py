@@ -333,13 +333,16 @@ def fk_position_kernel(X, defn, out, trig=None):
 @kernel(inline="always")
 def _unit(y, x, r, trig, j):
     """trig[j], trig[j + 1] = sin, cos of atan2(y, x), r = |(x, y)|: (0, 1) where r = 0, as
-    atan2(0, 0) = 0 gives."""
+    atan2(0, 0) = 0 gives; NaN stays NaN."""
     if r > 0:
         trig[j] = y / r
         trig[j + 1] = x / r
-    else:
+    elif r == 0:
         trig[j] = 0.0
         trig[j + 1] = 1.0
+    else:  # a non-finite pose: its trig says so too
+        trig[j] = math.nan
+        trig[j + 1] = math.nan
 
 
 @kernel
