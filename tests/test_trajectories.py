@@ -313,3 +313,28 @@ def test_formation_and_low_speed_are_flagged():
 def test_bad_input_raises_named_errors(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_sinusoids_evaluate_as_their_formula_whatever_the_phase_and_shared_frequency():
+    """The kernel evaluates a·sin(ωt + φ) as A·sin ωt + B·cos ωt, sharing sin and cos between
+    terms of one frequency: values and both derivatives equal the textbook formula to
+    rounding, for terms that share ω and for terms that do not."""
+    rng = np.random.default_rng(21)
+    t = rng.uniform(-50.0, 500.0, 400)
+    for _ in range(30):
+        w = rng.uniform(0.01, 3.0, 3)
+        terms = [(rng.uniform(-2, 2), w[j % 2], rng.uniform(-7, 7)) for j in range(4)]
+        terms.append((rng.uniform(-2, 2), w[2], rng.uniform(-7, 7)))
+        sig = tr.Signal(offset=rng.uniform(-1, 1), rate=rng.uniform(-0.1, 0.1), terms=tuple(terms))
+        v, d1, d2 = sig.evaluate(t)
+        want = sig.offset + sig.rate * t
+        want1 = np.full_like(t, sig.rate)
+        want2 = np.zeros_like(t)
+        for a, om, ph in sig.terms:
+            want = want + a * np.sin(om * t + ph)
+            want1 = want1 + a * om * np.cos(om * t + ph)
+            want2 = want2 - a * om * om * np.sin(om * t + ph)
+        scale = sum(abs(a) for a, _, _ in sig.terms)
+        np.testing.assert_allclose(v, want, rtol=0, atol=1e-13 * (1 + scale))
+        np.testing.assert_allclose(d1, want1, rtol=0, atol=1e-13 * (1 + scale) * 3.0)
+        np.testing.assert_allclose(d2, want2, rtol=0, atol=1e-13 * (1 + scale) * 9.0)

@@ -78,15 +78,20 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
     Parameters
     ----------
     coeffs : ndarray, shape (m, 2 + 3K)
-        Rows ``[offset, rate, a1, w1, ph1, a2, w2, ph2, ...]`` as returned by
-        :meth:`ClusterTrajectory.coefficients` (zero padding contributes nothing). A triple
-        with w < 0 is a quintic blend (amplitude, −1/duration, start) (:class:`Signal`).
+        Rows ``[offset, rate, A1, w1, B1, A2, w2, B2, ...]`` as returned by
+        :meth:`ClusterTrajectory.coefficients`: each sinusoid a·sin(w t + φ) as
+        A·sin(w t) + B·cos(w t) (zero padding contributes nothing). A triple with w < 0 is a
+        quintic blend (amplitude, −1/duration, start) (:class:`Signal`).
     t : float
         Time (s).
     c0, c1, c2 : ndarray, shape (m,)
         Receive the values, first and second derivatives.
     """
     n_terms = (coeffs.shape[1] - 2) // 3
+    # sin and cos of w·t of the last frequency: signals that share one (S1's x_c and y_c)
+    # share the call
+    last_w = math.nan
+    s = c = 0.0
     for i in range(coeffs.shape[0]):
         rate = coeffs[i, 1]
         v = coeffs[i, 0] + rate * t
@@ -94,11 +99,10 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
         d2 = 0.0
         for k in range(n_terms):
             a = coeffs[i, 2 + 3 * k]
-            if a == 0.0:  # padding or a still signal: it adds nothing, skip its sin and cos
-                continue
             w = coeffs[i, 3 + 3 * k]
-            if w < 0.0:  # a quintic blend (a, −1/duration, start), see Signal.blends
-                u = (t - coeffs[i, 4 + 3 * k]) * -w
+            bc = coeffs[i, 4 + 3 * k]
+            if w < 0.0:  # a quintic blend (a, −1/duration, start = bc), see Signal.blends
+                u = (t - bc) * -w
                 if u >= 1.0:
                     v += a
                 elif u > 0.0:
@@ -106,11 +110,15 @@ def eval_trajectory_kernel(coeffs, t, c0, c1, c2):
                     d1 -= a * w * 30.0 * u * u * (1.0 - u) * (1.0 - u)
                     d2 += a * w * w * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
                 continue
-            arg = w * t + coeffs[i, 4 + 3 * k]
-            s = math.sin(arg)
-            v += a * s
-            d1 += a * w * math.cos(arg)
-            d2 -= a * w * w * s
+            if a == 0.0 and bc == 0.0:  # padding or a still signal: skip its sin and cos
+                continue
+            if w != last_w:
+                s, c = math.sin(w * t), math.cos(w * t)
+                last_w = w
+            y = a * s + bc * c
+            v += y
+            d1 += w * (a * c - bc * s)
+            d2 -= w * w * y
         c0[i] = v
         c1[i] = d1
         c2[i] = d2
@@ -242,18 +250,20 @@ class Signal:
         return len(self.terms) + len(self.blends)
 
     def coefficients(self, n_terms: int | None = None) -> np.ndarray:
-        """Coefficient row ``[offset, rate, a1, w1, ph1, ...]``, shape (2 + 3·n_terms,).
+        """Coefficient row ``[offset, rate, A1, w1, B1, ...]``, shape (2 + 3·n_terms,).
 
-        Sinusoids first, then each blend as (A, −1/duration, start). ``n_terms`` (default:
-        :attr:`n_terms`) pads with zero terms; it may not be smaller than :attr:`n_terms`.
+        Sinusoids first, each a·sin(ω t + φ) as (A, ω, B) = (a cos φ, ω, a sin φ), the form
+        :func:`eval_trajectory_kernel` evaluates as A·sin(ω t) + B·cos(ω t); then each blend
+        as (A, −1/duration, start). ``n_terms`` (default: :attr:`n_terms`) pads with zero
+        terms; it may not be smaller than :attr:`n_terms`.
         """
         k = self.n_terms if n_terms is None else int(n_terms)
         if k < self.n_terms:
             raise RangeError(f"n_terms: expected at least {self.n_terms}, got {k}")
         row = np.zeros(2 + 3 * k)
         row[:2] = self.offset, self.rate
-        if self.terms:
-            row[2:2 + 3 * len(self.terms)] = np.ravel(self.terms)
+        for j, (a, w, ph) in enumerate(self.terms):
+            row[2 + 3 * j: 5 + 3 * j] = a * math.cos(ph), w, a * math.sin(ph)
         j = 2 + 3 * len(self.terms)
         for a, t0, T in self.blends:
             row[j:j + 3] = a, -1.0 / T, t0
@@ -501,8 +511,9 @@ class ClusterTrajectory:
         Returns
         -------
         ndarray, float64, shape (m, 2 + 3K)
-            One row ``[offset, rate, a1, w1, ph1, a2, w2, ph2, ...]`` per position cluster
-            variable, K the largest number of sinusoidal terms, zero-padded.
+            One row ``[offset, rate, A1, w1, B1, A2, w2, B2, ...]`` per position cluster
+            variable (:meth:`Signal.coefficients`), K the largest number of sinusoidal terms,
+            zero-padded.
         """
         sigs = self.signals
         k = max(s.n_terms for s in sigs)
