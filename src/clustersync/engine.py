@@ -406,7 +406,7 @@ def _signals(b, d, poses, D, P, out, ws, fk_done):
         cpos = ws.cpos
     else:
         cpos = ws.cv
-        fk_position_kernel(poses[b], defn, cpos)
+        fk_position_kernel(poses[b], defn, cpos, ws.trig)  # the controller is done with it
     ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]

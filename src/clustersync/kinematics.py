@@ -284,7 +284,7 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
 @kernel(inline="always")
-def fk_position_kernel(X, defn, out, trig=None):
+def fk_position_kernel(X, defn, out, trig):
     """Position cluster variables of one formation (kernel).
 
     Parameters
@@ -295,10 +295,11 @@ def fk_position_kernel(X, defn, out, trig=None):
         Cluster definition code (:data:`DEF_TRIANGLE`, :data:`DEF_PAIR`, :data:`DEF_FRAME`).
     out : ndarray, shape (2n,)
         Receives (x_c, y_c, θ_c, shape).
-    trig : ndarray, shape (4,), optional
+    trig : ndarray, shape (4,)
         Receives (sin θ_c, cos θ_c, sin β_c, cos β_c) of the triangle (the first two of
         the pair; nothing for the frame definition), from the positions by division, as
         :func:`jinv_position_kernel` takes them: J⁻¹ at this c then needs no sin or cos.
+        Always an array (one compiled specialisation; the division costs less).
     """
     if defn == DEF_FRAME:
         _frame_fk(defn, X, out)
@@ -315,9 +316,8 @@ def fk_position_kernel(X, defn, out, trig=None):
         out[3] = math.sqrt(ax * ax + ay * ay)
         out[4] = math.sqrt(bx * bx + by * by)
         out[5] = wrap(math.atan2(cross, dot))
-        if trig is not None:
-            _unit(ux, uy, math.sqrt(ux * ux + uy * uy), trig, 0)
-            _unit(cross, dot, out[3] * out[4], trig, 2)
+        _unit(ux, uy, math.sqrt(ux * ux + uy * uy), trig, 0)
+        _unit(cross, dot, out[3] * out[4], trig, 2)
     else:
         x1, y1, x2, y2 = X[0, 0], X[0, 1], X[1, 0], X[1, 1]
         out[0] = 0.5 * (x1 + x2)
@@ -326,8 +326,7 @@ def fk_position_kernel(X, defn, out, trig=None):
         dist = math.sqrt(ux * ux + uy * uy)  # not hypot: a slow libm call
         out[2] = wrap(math.atan2(ux, uy))
         out[3] = 0.5 * dist
-        if trig is not None:
-            _unit(ux, uy, dist, trig, 0)
+        _unit(ux, uy, dist, trig, 0)
 
 
 @kernel(inline="always")
@@ -360,7 +359,7 @@ def fk_kernel(P, defn, out):
     """
     n = P.shape[0]
     pos = np.empty(2 * n)
-    fk_position_kernel(P, defn, pos)
+    fk_position_kernel(P, defn, pos, np.empty(4))
     th = pos[2]
     out[0], out[1], out[2] = pos[0], pos[1], th
     for i in range(n):
