@@ -220,7 +220,7 @@ def test_warm_up_compiles_once_per_cache_directory(tmp_path):
     from clustersync.safety import FILTER_ONLY_KERNELS
 
     tail = {_jit._name(d) for d in sim._tail_kernels(FILTER_ONLY_KERNELS)}
-    assert {"engine.safety_step", "metrics.update", "engine.disturbance_effects"} <= tail
+    assert {"engine.safety_step", "metrics.update", "disturbances.disturbance_effects"} <= tail
     assert not tail & set(compiled)
     # a triangle run's int32 definition code compiles no frame-definition kernel
     assert not [k for k in compiled if k.startswith("frame.")]

@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import disturbances as Dist
 from . import engine as E
 from . import metrics as M
 from . import safety as SF
@@ -198,9 +199,19 @@ def seed_key(seed: int) -> np.uint64:
     return np.random.SeedSequence(int(seed)).generate_state(1, dtype=np.uint64)[0]
 
 
-def _seed_keys(seeds) -> np.ndarray:
+def seed_keys(seeds: Sequence[int]) -> np.ndarray:
     """:func:`seed_key` of every seed, each distinct seed once (a SeedSequence costs ~6 µs;
-    a sweep's runs often share their seeds)."""
+    a sweep's runs often share their seeds).
+
+    Parameters
+    ----------
+    seeds : sequence of int
+        Non-negative seeds.
+
+    Returns
+    -------
+    ndarray of uint64, shape (len(seeds),)
+    """
     keys = {x: seed_key(x) for x in dict.fromkeys(int(x) for x in seeds)}
     return np.array([keys[int(x)] for x in seeds], dtype=np.uint64)
 
@@ -210,14 +221,14 @@ def _disturbance_rows(s: Scenario) -> list[list[float]]:
     for d in s.disturbances:
         i = d.robot - 1
         if isinstance(d, KickSpec):
-            rows.append([E.DIST_KICK, i, d.time, d.time, d.dx, d.dy, d.dtheta])
+            rows.append([Dist.DIST_KICK, i, d.time, d.time, d.dx, d.dy, d.dtheta])
         elif isinstance(d, BlockSpec):
-            rows.append([E.DIST_BLOCK, i, d.start, d.end, 0.0, 0.0, 0.0])
+            rows.append([Dist.DIST_BLOCK, i, d.start, d.end, 0.0, 0.0, 0.0])
         elif isinstance(d, SlipSpec):
-            rows.append([E.DIST_SLIP, i, d.start, d.end, 0.0 if d.wheel == "right" else 1.0,
+            rows.append([Dist.DIST_SLIP, i, d.start, d.end, 0.0 if d.wheel == "right" else 1.0,
                          d.factor, 0.0])
         elif isinstance(d, VelocitySpec):
-            rows.append([E.DIST_VELOCITY, i, d.start, d.end, d.vx, d.vy, d.omega])
+            rows.append([Dist.DIST_VELOCITY, i, d.start, d.end, d.vx, d.vy, d.omega])
         else:  # pragma: no cover - the scenario schema admits nothing else
             raise RangeError(f"disturbances: unknown disturbance {d!r}")
     return rows
@@ -357,7 +368,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                          1.0 / (s.sensing.capture_rate_hz or rate), s.sensing.dropout]
                         for s in uniq])
     rows = [_disturbance_rows(s) for s in uniq]
-    dists = np.zeros((len(uniq), max(1, max(len(r) for r in rows)), E.DIST_COLS))
+    dists = np.zeros((len(uniq), max(1, max(len(r) for r in rows)), Dist.DIST_COLS))
     for b, r in enumerate(rows):
         if r:
             dists[b, : len(r)] = r
@@ -382,7 +393,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                                     if isinstance(getattr(params, f), np.ndarray)})
     return CompiledBatch(scen, sd, n, n_steps, n_sub, dt, coeffs, params,
                          plant, sensing, dists, delay,
-                         _seed_keys(sd), poses,
+                         seed_keys(sd), poses,
                          history, ring_size(int(delay.max()) + 1), safety, obstacles)
 
 

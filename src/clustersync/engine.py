@@ -2,9 +2,10 @@
 
 One control step of one run is a sequence of stages, each a compiled kernel here:
 
-1. **disturbances** — :func:`apply_kicks` (a kick acts at the first step at or after its
-   time, :func:`kick_due`); held, slipping or drifting robots act inside the plant
-   (:func:`disturbance_effects`);
+1. **disturbances** — :func:`~clustersync.disturbances.apply_kicks` (a kick acts at the
+   first step at or after its time, :func:`~clustersync.disturbances.kick_due`); held,
+   slipping or drifting robots act inside the plant
+   (:func:`~clustersync.disturbances.disturbance_effects`);
 2. **capture** — :func:`capture`: the motion-capture samples available after the latency,
    with noise and dropouts, at the capture rate;
 3. **control step** — :func:`control_step`: the desired trajectory's jets and the
@@ -23,11 +24,11 @@ One control step of one run is a sequence of stages, each a compiled kernel here
 
 :func:`sense_and_control` runs stages 2–6 (the part every plant shares);
 :func:`run_steps` adds 1 and 7 for the kinematic plant. The MuJoCo driver
-(:mod:`clustersync.physics`) calls :func:`sense_and_control`, :func:`kick_due`,
-:func:`delayed_command`, :func:`wheel_targets` and :func:`motor_lag_decay` around its own
-physics; the virtual robots and the bag replay call :func:`kick_due` and
-:func:`account_step`. A kick, a motor lag or a command delay therefore means one thing in
-every driver.
+(:mod:`clustersync.physics`) calls :func:`sense_and_control`,
+:func:`~clustersync.disturbances.kick_due`, :func:`delayed_command`, :func:`wheel_targets`
+and :func:`motor_lag_decay` around its own physics; the virtual robots and the bag replay
+call :func:`~clustersync.disturbances.kick_due` and :func:`account_step`. A kick, a motor
+lag or a command delay therefore means one thing in every driver.
 
 :func:`run_steps` steps runs of a batch from control step ``k0`` to ``k1``;
 :func:`advance_serial` calls it once for all the runs, :func:`advance_parallel` once per run
@@ -64,6 +65,7 @@ from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from .angles import wrap
 from .controllers import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
+from .disturbances import EPS_T, apply_kicks, disturbance_effects
 from .kinematics import fk_position_kernel
 from .robots import unicycle_arc, unicycle_arc_turned, wheel_from_body
 from .safety import (
@@ -78,9 +80,6 @@ from .safety import (
 )
 from .trajectories import eval_trajectory_kernel
 
-# disturbance table columns: type, robot (0-based), t0, t1, a, b, c
-DIST_NONE, DIST_KICK, DIST_BLOCK, DIST_SLIP, DIST_VELOCITY = 0, 1, 2, 3, 4
-DIST_COLS = 7
 # plant parameter columns
 P_WHEEL_MAX, P_RW, P_B, P_LIMITS, P_LAG = range(5)
 PLANT_COLS = 5
@@ -91,8 +90,6 @@ SENSING_COLS = 5
 # world-frame velocity, and the substep's start time
 H_X, H_Y, H_Q, H_V, H_W, H_VX, H_VY, H_WA, H_T = range(9)
 H_COLS = 9
-
-_EPS_T = 1e-9  # s: tolerance when comparing sample instants
 
 
 class EngineState(NamedTuple):
@@ -185,105 +182,9 @@ def _normal(key, counter):
 
 
 @kernel(inline="always")
-def _active(dist, t):
-    return dist[2] - _EPS_T <= t < dist[3] - _EPS_T
-
-
-@kernel(inline="always")
-def kick_due(dist, t, dt):
-    """Whether disturbance row ``dist`` is a kick that acts at the control step at ``t``.
-
-    A kick acts once, at the first control step at or after its time.
-
-    Parameters
-    ----------
-    dist : ndarray, shape (DIST_COLS,)
-        One row of the disturbance table (type, robot, t0, t1, a, b, c).
-    t : float
-        Time of the control step (s).
-    dt : float
-        Control period (s).
-
-    Returns
-    -------
-    bool
-    """
-    return int(dist[0]) == DIST_KICK and t >= dist[2] - _EPS_T > t - dt
-
-
-@kernel(inline="numba")
-def apply_kicks(poses, b, t, dt, dists):
-    """Displace the robots of run ``b`` kicked at the control step at ``t`` (stage 1).
-
-    Parameters
-    ----------
-    poses : ndarray, shape (B, n, 3)
-        True poses (m, m, rad), changed in place.
-    b : int
-        Run index.
-    t, dt : float
-        Time of the control step and control period (s).
-    dists : ndarray, shape (R, DIST_COLS)
-        The run's disturbance table.
-    """
-    for r in range(dists.shape[0]):
-        dist = dists[r]
-        if kick_due(dist, t, dt):
-            i = int(dist[1])
-            poses[b, i, 0] += dist[4]
-            poses[b, i, 1] += dist[5]
-            poses[b, i, 2] = wrap(poses[b, i, 2] + dist[6])
-
-
-@kernel(inline="always")
-def disturbance_effects(dists, i, t):
-    """What the active disturbances do to robot ``i`` at time ``t`` (inside the plant).
-
-    Parameters
-    ----------
-    dists : ndarray, shape (R, DIST_COLS)
-        The run's disturbance table.
-    i : int
-        Robot index (0-based).
-    t : float
-        Time (s).
-
-    Returns
-    -------
-    tuple
-        (blocked: bool, right wheel factor, left wheel factor, vx m/s, vy m/s, ω rad/s):
-        whether the robot is held, the slip factors on its wheel speeds and the additive
-        world-frame velocity.
-    """
-    blocked = False
-    fr = 1.0
-    fl = 1.0
-    vx = 0.0
-    vy = 0.0
-    wa = 0.0
-    for r in range(dists.shape[0]):
-        dist = dists[r]
-        if int(dist[1]) != i or not _active(dist, t):
-            continue
-        kind = int(dist[0])
-        if kind == DIST_BLOCK:
-            blocked = True
-        elif kind == DIST_SLIP:
-            if dist[4] < 0.5:
-                fr *= dist[5]
-            else:
-                fl *= dist[5]
-        elif kind == DIST_VELOCITY:
-            vx += dist[4]
-            vy += dist[5]
-            wa += dist[6]
-    return blocked, fr, fl, vx, vy, wa
-
-
-@kernel(inline="always")
 def _pose_at(st, b, i, tau, h, sub_now):
     """True pose of robot i at time tau ≤ now, exact from the substep history."""
-    s = math.floor(tau / h + _EPS_T)
+    s = math.floor(tau / h + EPS_T)
     if s >= sub_now:
         return st.poses[b, i, 0], st.poses[b, i, 1], st.poses[b, i, 2]
     H = st.history.shape[1]
@@ -345,7 +246,7 @@ def capture(st, b, k, dt, h, n_sub, sensing, key):
     Tc = sensing[S_CAPTURE_PERIOD]
     t_avail = k * dt - sensing[S_LATENCY]
     sub_now = k * n_sub
-    while st.next_capture[b] * Tc <= t_avail + _EPS_T:
+    while st.next_capture[b] * Tc <= t_avail + EPS_T:
         j = st.next_capture[b]
         tau = j * Tc
         for i in range(n):
@@ -573,7 +474,13 @@ def account_safety(t, dt, poses, params, table, filt, acc):
                     infeasible, stalled)
 
 
-# the loop buffers every stage wrapper passes on, documented once
+# a step's first arguments and the loop buffers every stage wrapper passes on, documented once
+_STEP_ARGS = """\
+    b, k, n_steps : int
+        Run, control step and the run's number of steps.
+    dt : float
+        Control period (s).
+"""
 _STAGE_BUFFERS = """\
     st : EngineState
         Loop state.
@@ -595,8 +502,10 @@ _STAGE_BUFFERS = """\
 
 
 def _stage_doc(func):
-    """Fill the ``{buffers}`` of a stage wrapper's docstring with :data:`_STAGE_BUFFERS`."""
-    func.__doc__ = func.__doc__.replace("{buffers}", _STAGE_BUFFERS)
+    """Fill the ``{step}`` and ``{buffers}`` of a stage wrapper's docstring with
+    :data:`_STEP_ARGS` and :data:`_STAGE_BUFFERS`."""
+    func.__doc__ = func.__doc__.replace("{step}", _STEP_ARGS).replace("{buffers}",
+                                                                      _STAGE_BUFFERS)
     return func
 
 
@@ -608,11 +517,7 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
 
     Parameters
     ----------
-    b, k, n_steps : int
-        Run, control step and the run's number of steps.
-    dt : float
-        Control period (s).
-    n_sub : int
+{step}    n_sub : int
         Plant substeps per control step.
     coeffs : ndarray, shape (m, W)
         The run's desired-trajectory coefficients.
@@ -649,11 +554,7 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
 
     Parameters
     ----------
-    b, k, n_steps : int
-        Run, control step and the run's number of steps.
-    dt : float
-        Control period (s).
-    P : ControllerParams
+{step}    P : ControllerParams
         Controller configuration(s).
 {buffers}    """
     t = k * dt
@@ -672,11 +573,12 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
 
 
 @kernel(inline="always")
-def _same_poses(a, b_, b):
-    """Whether run ``b``'s poses in ``a`` and ``b_`` are equal, value for value."""
-    for i in range(a.shape[1]):
+def _same_poses(first, second, b):
+    """Whether run ``b``'s poses in ``first`` and ``second`` (B, n, 3) are equal, value for
+    value."""
+    for i in range(first.shape[1]):
         for c in range(3):
-            if a[b, i, c] != b_[b, i, c]:
+            if first[b, i, c] != second[b, i, c]:
                 return False
     return True
 
@@ -880,13 +782,14 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
         sig, ws, sf, fws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st,
                                       D, rec_poses, rec_measured, sig, ws, sf, fws))
     for b in range(b0, b1):
+        keep_history = history_needed(sensing[b], dt)  # a run's sensing is fixed
         for k in range(k0, k1):
             apply_kicks(st.poses, b, k * dt, dt, dists[b])
             sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
                               st, D, record, rec_poses, rec_measured, sig, ws, sf, fws)
             if k < n_steps - 1:
                 plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
-                           history_needed(sensing[b], dt))
+                           keep_history)
 
 
 _ADVANCE_PARAMETERS = """
@@ -963,11 +866,11 @@ def _tail_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, d
         sig, ws, sf, fws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st,
                                       D, rec_poses, rec_measured, sig, ws, sf, fws))
     for b in range(b0, b1):
+        keep_history = history_needed(sensing[b], dt)
         for k in range(k0, k1):
             after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws,
                           sf, fws)
-            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
-                           history_needed(sensing[b], dt))
+            plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws, keep_history)
 
 
 #: The stage wrappers whose kernels :func:`precompile_tail` compiles.

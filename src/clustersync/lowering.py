@@ -60,7 +60,7 @@ from .batch import (
     compile_batch,
     history_length,
     ring_size,
-    seed_key,
+    seed_keys,
 )
 from .controllers import MODES, ControllerParams
 from .kinematics import pair_distances
@@ -709,9 +709,7 @@ class SweepLowering:
         worst = _Rates(float(sensing[:, 2].max()), float(capture[int(np.argmax(
             sensing[:, 3]))]))
         sd = np.array([int(seeds[j]) for j in rows.tolist()], dtype=np.int64)
-        cache: dict[int, np.uint64] = {}
-        keys = np.array([cache[x] if x in cache else cache.setdefault(x, seed_key(x))
-                         for x in sd.tolist()], dtype=np.uint64)
+        keys = seed_keys(sd.tolist())
         n, n_steps = a0["initial_poses"].shape[1], a0["n_steps"]
         batch = CompiledBatch(
             _LazyScenarios(lambda i: make(int(rows[i])), len(rows)), sd, n, n_steps, n_sub,

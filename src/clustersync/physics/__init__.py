@@ -2,11 +2,11 @@
 
 A scenario with ``plant = "mujoco"`` runs here instead of on exact unicycles
 (:data:`clustersync.sim.PLANTS` names this driver). Everything but the plant is the engine's
-stage kernels: kicks (:func:`clustersync.engine.kick_due`), motion capture, the control
+stage kernels: kicks (:func:`clustersync.disturbances.kick_due`), motion capture, the control
 step, saturation and accounting (:func:`clustersync.engine.sense_and_control`), the command
 delay, wheel targets, motor lag and blocks/slips/drifts
 (:func:`~clustersync.engine.delayed_command`, :func:`~clustersync.engine.wheel_targets`,
-:func:`~clustersync.engine.motor_lag_decay`, :func:`~clustersync.engine.disturbance_effects`),
+:func:`~clustersync.engine.motor_lag_decay`, :func:`~clustersync.disturbances.disturbance_effects`),
 so a physics run is a :class:`~clustersync.results.SimulationResult` like a kinematic one and
 writes the same result directory.
 

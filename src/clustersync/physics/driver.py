@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from .. import disturbances as Dist
 from .. import engine as E
 from ..controllers import make_workspace
 from ..errors import RangeError
@@ -118,8 +119,8 @@ def _physics_batch(scen: Sequence[Scenario], seeds):
 def _busy(dists: np.ndarray, t0: float, t1: float) -> bool:
     """Whether a block, slip or drift of the disturbance table acts during [t0, t1)."""
     kind = dists[:, 0].astype(int)
-    lasting = (kind == E.DIST_BLOCK) | (kind == E.DIST_SLIP) | (kind == E.DIST_VELOCITY)
-    overlap = (dists[:, 2] - E._EPS_T < t1) & (t0 < dists[:, 3] - E._EPS_T)
+    lasting = (kind == Dist.DIST_BLOCK) | (kind == Dist.DIST_SLIP) | (kind == Dist.DIST_VELOCITY)
+    overlap = (dists[:, 2] - Dist.EPS_T < t1) & (t0 < dists[:, 3] - Dist.EPS_T)
     return bool(np.any(lasting & overlap))
 
 
@@ -127,11 +128,11 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar, sf) -> Conta
     """Advance run b of a physics batch from t = 0 to the end.
 
     The control side is the engine's: :func:`clustersync.engine.sense_and_control` each
-    step, kicks by :func:`~clustersync.engine.kick_due`, the command delay by
+    step, kicks by :func:`~clustersync.disturbances.kick_due`, the command delay by
     :func:`~clustersync.engine.delayed_command`, wheel targets and their limit by
     :func:`~clustersync.engine.wheel_targets`, the motor lag by
     :func:`~clustersync.engine.motor_lag_decay` and blocks, slips and drifts by
-    :func:`~clustersync.engine.disturbance_effects`. Only the plant is MuJoCo's.
+    :func:`~clustersync.disturbances.disturbance_effects`. Only the plant is MuJoCo's.
 
     Returns the contacts MuJoCo saw.
     """
@@ -165,7 +166,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar, sf) -> Conta
     for k in range(T):
         t = k * dt
         for row in dists:
-            if E.kick_due(row, t, dt):
+            if Dist.kick_due(row, t, dt):
                 world.displace(int(row[1]), row[4], row[5], row[6])
         st.poses[b] = world.poses()
         E.sense_and_control(b, k, T, dt, n_sub, coeffs, params, sensing, key, st, D, record,
@@ -196,7 +197,7 @@ def _run_one(batch, b: int, st, D, record: bool, rec_p, rec_m, bar, sf) -> Conta
             tj = (k * n_sub + j) * h
             drift = []
             for i in range(n) if busy else ():
-                blocked, fr, fl, vx, vy, wa = E.disturbance_effects(dists, i, tj)
+                blocked, fr, fl, vx, vy, wa = Dist.disturbance_effects(dists, i, tj)
                 u[i, 0] *= fr  # a slip scales the wheel after its motor, as in the engine
                 u[i, 1] *= fl
                 if blocked:  # held where it was when the block began, wheels stopped
