@@ -39,13 +39,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._fastmath import atan2_rows, sincos_rows
 from ._jit import kernel
 from ._validate import as_float_array, as_poses, positive, require_finite
 from .angles import wrap
 from .defaults import DEFAULTS
 from .errors import RangeError, ShapeError
 from .gains import Gains, check_robot_count, n_position_vars
-from ._fastmath import atan2_rows, sincos_rows
 from .kinematics import (
     DEF_FRAME,
     DEF_TRIANGLE,

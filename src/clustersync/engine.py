@@ -61,17 +61,17 @@ from numba import prange
 
 from . import metrics as M
 from . import obstacles as O
+from ._fastmath import atan2_rows, fsincos, sincos_rows
 from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from .angles import wrap
-from ._fastmath import atan2_rows, fsincos, sincos_rows
 from .controllers import (
     LANES,
     MODE_CLASSIC,
     TR_A,
     TR_AX,
-    TR_FIRST,
     TR_AY,
+    TR_FIRST,
     TR_HC,
     TR_HQ,
     TR_HS,
@@ -775,17 +775,17 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
               keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
     """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
 
-    Each step is stages 1–7 (module notes), over groups of :data:`~clustersync.controllers.LANES` runs in
-    lockstep: for every run of the group the kicks, the capture, the desired trajectory and
-    the arguments of the step's transcendentals (:func:`~clustersync.controllers.step_arguments`);
-    the group's FK angles and heading sines and cosines in one vectorised loop each; every
-    run's references (:func:`~clustersync.controllers.reference_step`); the group's tangent
-    headings; and every run's inner law
-    (:func:`~clustersync.controllers.inner_law_step`), :func:`after_control` and
-    :func:`plant_step` (except after the last step). These are the stages
-    :func:`sense_and_control` runs for one run, and each lane of a vectorised loop computes
-    what the scalar code does, so a run's result depends neither on the others nor on its
-    place in a group.
+    Each step is stages 1–7 (module notes), over groups of
+    :data:`~clustersync.controllers.LANES` runs in lockstep: for every run of the group the
+    kicks, the capture, the desired trajectory and the arguments of the step's
+    transcendentals (:func:`~clustersync.controllers.step_arguments`); the group's FK angles
+    and heading sines and cosines in one vectorised loop each; every run's references
+    (:func:`~clustersync.controllers.reference_step`); the group's tangent headings; and
+    every run's inner law (:func:`~clustersync.controllers.inner_law_step`),
+    :func:`after_control` and :func:`plant_step` (except after the last step). These are
+    the stages :func:`sense_and_control` runs for one run, and each lane of a vectorised
+    loop computes what the scalar code does, so a run's result depends neither on the
+    others nor on its place in a group.
 
     Parameters
     ----------
