@@ -79,10 +79,6 @@ KNOWN_DOCSTRING_DEFECTS: dict[str, tuple[str, ...]] = {
         "no Parameters section (signature: batch, n)",
         "no Returns (or Yields) section",
     ),
-    "clustersync.controllers.make_workspace": (
-        "no Parameters section (signature: n)",
-        "no Returns (or Yields) section",
-    ),
     "clustersync.controllers.state_size": (
         "no Parameters section (signature: n)",
         "no Returns (or Yields) section",

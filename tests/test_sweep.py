@@ -24,6 +24,7 @@ import pandas as pd
 import pytest
 
 import clustersync.sim
+import clustersync.sweep as sweep_mod
 from clustersync.metrics import metric_names
 from clustersync.scenario import (
     DEFAULT_INITIAL_OFFSET,
@@ -111,23 +112,74 @@ def test_rerun_of_a_finished_sweep_skips_every_chunk(reference, tmp_path):
     assert_same_rows(rows(again.table), table)
 
 
-@pytest.mark.slow  # > 5 s: a pool of 2 processes
-def test_local_processes_match_in_process(reference, tmp_path, monkeypatch):
+@pytest.mark.slow  # > 5 s
+def test_local_threads_match_in_process(reference, tmp_path, monkeypatch):
     import concurrent.futures
+    import threading
 
     spec, _, table = reference
     pools = []
+    threads = set()
 
-    class SpyPool(concurrent.futures.ProcessPoolExecutor):
+    class SpyPool(concurrent.futures.ThreadPoolExecutor):
         def __init__(self, max_workers=None, *args, **kwargs):
             pools.append(max_workers)
             super().__init__(max_workers, *args, **kwargs)
 
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", SpyPool)
+    real_task = sweep_mod._chunk_task
+
+    def spy_task(spec, chunk):
+        threads.add(threading.current_thread().name)
+        return real_task(spec, chunk)
+
+    monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", SpyPool)
+    monkeypatch.setattr(sweep_mod, "_chunk_task", spy_task)
     res = run_sweep(spec, tmp_path / "out", workers=2, progress=False, figures=False)
-    assert pools == [2], "workers=2 must run the chunks in a pool of 2 processes"
+    assert pools == [2], "workers=2 must run the chunks on a pool of 2 threads"
+    assert threads and all(t.startswith("sweep") for t in threads), threads
     assert (res.ran, res.skipped) == (4, 0)
     assert_same_rows(rows(res.table), table)
+
+
+def test_the_engine_loop_releases_the_gil():
+    # the threads of a local sweep compute side by side only if it does: while one thread
+    # is inside one long call of the compiled loop, this one keeps running Python (with
+    # the GIL held it would not run at all until the call returned)
+    import threading
+
+    from clustersync import batch as cb
+    from clustersync import engine as E
+
+    def call(runs, duration):
+        lowered = cb.compile_batch([with_overrides(load_scenario("s1"),
+                                                   {"duration": duration})] * runs)
+        st, D = cb.new_state(lowered, runs)
+        rec = np.zeros((1, 1, 3, 3))
+        return lambda: E.advance_serial(
+            0, lowered.n_steps, lowered.n_steps, lowered.dt, lowered.n_sub, lowered.coeffs,
+            lowered.params, lowered.plant, lowered.sensing, lowered.dists, lowered.delay,
+            lowered.keys, st, D, False, rec, rec, cb.safety_inputs(lowered, False),
+            cb.filter_shape(lowered))
+
+    call(1, 1.0)()  # compiled (or loaded) before the measurement
+    long_call = call(600, 20.0)  # ~0.4 s in one call
+    inside = threading.Event()
+    done = threading.Event()
+
+    def work():
+        inside.set()
+        long_call()
+        done.set()
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    inside.wait()
+    beats = 0
+    while not done.is_set():
+        beats += 1
+    worker.join()
+    # ~6e6 with the GIL released; ~1e5 without (the Python before the call enters the loop)
+    assert beats > 1_000_000, f"the main thread ran {beats} times while the loop ran"
 
 
 @pytest.mark.slow  # > 5 s: a cluster or a subprocess

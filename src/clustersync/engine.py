@@ -9,11 +9,11 @@ One control step of one run is a sequence of stages, each a compiled kernel here
 2. **capture** — :func:`capture`: the motion-capture samples available after the latency,
    with noise and dropouts, at the capture rate;
 3. **control step** — :func:`control_step`: the desired trajectory's jets and the
-   controller (:func:`clustersync.controllers.step_kernel`), leaving *raw* commands (v, ω)
+   controller (:func:`clustersync.control_step.step_kernel`), leaving *raw* commands (v, ω)
    in ``st.cmd``;
 4. **safety filter** — :func:`safety_step`: the control-barrier-function QP of
    :mod:`clustersync.safety` on the raw commands, when the run's filter is on;
-5. **saturation** — :func:`clustersync.controllers.saturate_step`, on the same (v, ω)
+5. **saturation** — :func:`clustersync.control_step.saturate_step`, on the same (v, ω)
    currency;
 6. **accounting** — :func:`account_step`: the metric signals from the true poses and the
    metric accumulation (:func:`clustersync.metrics.update`), and :func:`account_safety`
@@ -65,7 +65,7 @@ from ._fastmath import atan2_rows, fsincos, sincos_rows
 from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from .angles import wrap
-from .controllers import (
+from .control_step import (
     LANES,
     MODE_CLASSIC,
     TR_A,
@@ -769,19 +769,19 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws, keep_history):
     M.note_applied_wheels(st.acc[b], applied_peak)
 
 
-@kernel
+@kernel(nogil=True)  # the sweep's threads step chunks side by side
 @_stage_doc
 def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
               keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
     """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
 
     Each step is stages 1–7 (module notes), over groups of
-    :data:`~clustersync.controllers.LANES` runs in lockstep: for every run of the group the
+    :data:`~clustersync.control_step.LANES` runs in lockstep: for every run of the group the
     kicks, the capture, the desired trajectory and the arguments of the step's
-    transcendentals (:func:`~clustersync.controllers.step_arguments`); the group's FK angles
+    transcendentals (:func:`~clustersync.control_step.step_arguments`); the group's FK angles
     and heading sines and cosines in one vectorised loop each; every run's references
-    (:func:`~clustersync.controllers.reference_step`); the group's tangent headings; and
-    every run's inner law (:func:`~clustersync.controllers.inner_law_step`),
+    (:func:`~clustersync.control_step.reference_step`); the group's tangent headings; and
+    every run's inner law (:func:`~clustersync.control_step.inner_law_step`),
     :func:`after_control` and :func:`plant_step` (except after the last step). These are
     the stages :func:`sense_and_control` runs for one run, and each lane of a vectorised
     loop computes what the scalar code does, so a run's result depends neither on the

@@ -54,7 +54,7 @@ chunks in flight. ``results.parquet`` holds one row per run: the varied values, 
 every metric of :mod:`clustersync.metrics` (``diverged`` and ``converged`` among them).
 
 The counter-based noise of the engine makes a run depend only on its scenario and seed, so
-the same rows come out whichever executor (in-process, local processes, Dask) ran them.
+the same rows come out whichever executor (in-process, local threads, Dask) ran them.
 """
 
 from __future__ import annotations
@@ -690,10 +690,13 @@ def _executor_iter(spec: SweepSpec, todo: list[int], workers: int, scheduler: st
         for c in todo:
             yield _chunk_task(spec, c)
     else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        # threads, not processes: the engine's loop releases the GIL (run_steps is nogil),
+        # so chunks compute side by side while another thread lowers or writes; a thread
+        # starts in microseconds where a spawned process took ~1 s to import and load the
+        # kernels, and the kernels and tables are loaded once
+        with ThreadPoolExecutor(workers, thread_name_prefix="sweep") as pool:
             futs = [pool.submit(_chunk_task, spec, c) for c in todo]
             for f in as_completed(futs):
                 yield f.result()
@@ -762,7 +765,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     out : str or Path
         Output folder (chunks, results.parquet, manifest.json, figures).
     workers : int, optional
-        Local worker processes (default: the CPU count); 1 runs in this process.
+        Local worker threads (default: the CPU count), each stepping one chunk at a
+        time with the GIL released; 1 runs the chunks one after another.
     scheduler : str, optional
         Address ``tcp://HOST:PORT`` of an existing Dask scheduler to run the chunks on.
     dask_local : int, optional

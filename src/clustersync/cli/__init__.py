@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", help="sweep file (.toml); see clustersync.sweep for the format")
     sw.add_argument("--out", help="output directory (default clustersync-out/sweep-<name>)")
     sw.add_argument("--workers", type=int, default=None,
-                    help="local worker processes (default: CPU count; 1 = in this process)")
+                    help="local worker threads (default: CPU count; 1 = one chunk at a time)")
     sw.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                     help="run the chunks on an existing Dask scheduler")
     sw.add_argument("--dask-local", type=int, metavar="N",
