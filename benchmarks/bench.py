@@ -225,11 +225,12 @@ def main() -> int:
     peak = sw["self_mib"] + cores * sw["child_mib"]
     print(f"sweep of {sw['runs']:,} runs: {sw['wall']:.1f} s, peak {peak:.0f} MiB", flush=True)
     rows.append((f"sweep of {sw['runs']:,} runs × 120 s × 50 Hz, wall", "65.9 s", "≤ 10 s",
-                 f"{sw['wall']:.1f} s ({cores} workers, parse_sweep included)",
+                 f"{sw['wall']:.1f} s ({cores} worker threads, parse_sweep included)",
                  f"{np_wall:.0f} s (numpy loop's rate extrapolated, one core)",
                  _cmp(sw["wall"], 10.0 * n_sweep / SWEEP_RUNS, False)))
     rows.append(("peak RSS of that sweep", "743 MiB", "≤ 1 GiB",
-                 f"{peak:.0f} MiB (main {sw['self_mib']:.0f} + {cores} × worker "
+                 f"{peak:.0f} MiB (one process, its threads included)" if not sw["child_mib"]
+                 else f"{peak:.0f} MiB (main {sw['self_mib']:.0f} + {cores} × worker "
                  f"≤ {sw['child_mib']:.0f})", "–", _cmp(peak, 1024.0, False)))
     # cold start
     if q:
@@ -286,8 +287,9 @@ def main() -> int:
                "not depend on the duration).",
                "- Sweep: `SWEEP_CODE` in a fresh interpreter, a 100 × 100 gain grid "
                "(controller.mu_bar × controller.beta_bar) on S1, 120 s runs, chunks of 500, "
-               "every core; wall from `parse_sweep` to the last chunk written; peak RSS = "
-               "main + cores × the largest worker. One measurement, no median.",
+               "one worker thread per core; wall from `parse_sweep` to the last chunk written; "
+               "peak RSS of the process (+ cores × the largest child, were there any). One "
+               "measurement, no median.",
                "- Cold start: `benchmarks/coldstart.py` (`measure('HEAD', reuse_venv=True)`): "
                "`clustersync run` in a fresh clone of HEAD with an empty `NUMBA_CACHE_DIR`, "
                "this venv's interpreter on the clone's sources (no pip install timed); the "
