@@ -45,7 +45,7 @@ def _controller(st, P, D, n):
 @njit
 def _saturation(st, P, D, n):
     for _ in range(n):
-        saturate_step(0, P, st.cmd, D, 0)
+        saturate_step(0, P, st.cmd, D, 0, True)
 
 
 @njit

@@ -80,7 +80,7 @@ def test_saturation_is_a_stage_between_controller_and_plant():
     E.control_step(0, 0.0, b.coeffs[0], b.params, st, D, 0, ws)
     raw = st.cmd[0].copy()
     np.testing.assert_array_equal(raw[:, 0], D.v_raw[0])
-    controllers.saturate_step(0, b.params, st.cmd, D, 0)
+    controllers.saturate_step(0, b.params, st.cmd, D, 0, True)
     robot = s.robot()
     assert np.abs(raw[:, 0]).max() > robot.v_max  # the raw command was out of range
     assert np.abs(st.cmd[0, :, 0]).max() <= robot.v_max * (1 + 1e-12)

@@ -229,14 +229,15 @@ def _angles(buf, j, count):
 
 
 @kernel(inline="always")
-def reference_step(b, poses, cd, P, state, D, d, ws, buf, j):
+def reference_step(b, poses, cd, P, state, D, d, ws, buf, j, log):
     """First half of a control step: the measured cluster and the references (kernel).
 
     The FK from the angles in ``buf[TR_A, j:]`` (:func:`step_arguments`), the cluster
     error, and each robot's reference position and velocity (``D.r_d``, ``D.rdot_d``,
     clamped) and, in mode B, ω_id: what :func:`inner_law_step` takes once the tangent
-    headings atan2(ẏ_id, ẋ_id) are known. Also the position entries of ``D.c``, ``D.c_d``
-    and ``D.e_c``.
+    headings atan2(ẏ_id, ẋ_id) are known. Also the position entries of ``D.c`` and
+    ``D.c_d`` (the metrics read them), and with ``log`` those of ``D.e_c`` and the
+    reference-clamp flags.
 
     Parameters
     ----------
@@ -260,6 +261,9 @@ def reference_step(b, poses, cd, P, state, D, d, ws, buf, j):
         Transcendental buffer with the FK angles of the run at ``j``.
     j : int
         The run's first FK column.
+    log : bool
+        Write the diagnostics only a log reads (the engine's recording; the Python API
+        always): without it they are left as they were, and a step costs ~7 % less.
     """
     n = poses.shape[1]
     m = 2 * n
@@ -272,8 +276,9 @@ def reference_step(b, poses, cd, P, state, D, d, ws, buf, j):
     fk_position_angles(poses[b], defn, ws.cpos, ws.trig, theta, beta)
     cluster_error_positions(cd[b, 0], ws.cpos, defn, ws.ecp)
     # reference velocities and positions
-    for i in range(n):
-        D.ref_clamped[d, i] = False
+    if log:
+        for i in range(n):
+            D.ref_clamped[d, i] = False
     if mode == MODE_B:
         ik_jet_kernel(cd[b, 0], cd[b, 1], cd[b, 2], defn, ws.pos, ws.vel, ws.acc)
     else:
@@ -293,7 +298,8 @@ def reference_step(b, poses, cd, P, state, D, d, ws, buf, j):
                 s = vmax_ref / math.sqrt(sp2)
                 ws.vel[i, 0] *= s
                 ws.vel[i, 1] *= s
-                D.ref_clamped[d, i] = True
+                if log:
+                    D.ref_clamped[d, i] = True
     v_min = P.v_min[p]
     for i in range(n):  # the inner law's inputs, through the diagnostics row
         vx, vy = ws.vel[i, 0], ws.vel[i, 1]
@@ -307,11 +313,14 @@ def reference_step(b, poses, cd, P, state, D, d, ws, buf, j):
     for c in range(3):
         D.c[d, c] = ws.cpos[c]
         D.c_d[d, c] = cd[b, 0, c]
-        D.e_c[d, c] = ws.ecp[c]
     for c in range(3, m):
         D.c[d, n + c] = ws.cpos[c]
         D.c_d[d, n + c] = cd[b, 0, c]
-        D.e_c[d, n + c] = ws.ecp[c]
+    if log:
+        for c in range(3):
+            D.e_c[d, c] = ws.ecp[c]
+        for c in range(3, m):
+            D.e_c[d, n + c] = ws.ecp[c]
 
 
 @kernel(inline="always")
@@ -336,7 +345,7 @@ def tangent_arguments(D, d, buf, h):
 
 
 @kernel(inline="always")
-def inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, h):
+def inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, h, log):
     """Second half of a control step: headings, state and the synchronized inner law
     (kernel).
 
@@ -368,6 +377,9 @@ def inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, h):
         Transcendental buffer.
     h : int
         The run's first column of headings.
+    log : bool
+        Also write Δ, the raw commands and the relative headings φ of ``D.c``, ``D.c_d``
+        and ``D.e_c``, which only a log reads (see :func:`reference_step`).
     """
     n = poses.shape[1]
     p = b if P.k.shape[0] > 1 else 0
@@ -411,23 +423,31 @@ def inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, h):
                 new_state[b, 2 * i] = poses[b, i, 0] + dx * (leash / dist)
                 new_state[b, 2 * i + 1] = poses[b, i, 1] + dy * (leash / dist)
     # synchronization errors Δ = S_G e / n and the inner law
+    k_sync = P.k[p]
     for i in range(n):
-        for k in range(2):
-            acc = 0.0
-            for j in range(n):
-                acc += P.S_G[p, i, j] * D.e[d, j, k]
-            D.delta[d, i, k] = acc / n
+        dx = 0.0
+        dy = 0.0
+        for j in range(n):
+            dx += P.S_G[p, i, j] * D.e[d, j, 0]
+            dy += P.S_G[p, i, j] * D.e[d, j, 1]
+        dx /= n
+        dy /= n
         q = poses[b, i, 2]
         sq, cq = buf[TR_HS, h + i], buf[TR_HC, h + i]
         ws.heading[i, 0], ws.heading[i, 1], ws.heading[i, 2] = q, sq, cq
-        ux = D.rdot_d[d, i, 0] + P.k[p] * D.delta[d, i, 0]
-        uy = D.rdot_d[d, i, 1] + P.k[p] * D.delta[d, i, 1]
+        ux = D.rdot_d[d, i, 0] + k_sync * dx
+        uy = D.rdot_d[d, i, 1] + k_sync * dy
         v = ux * cq + uy * sq
         w = D.omega_d[d, i] + P.k_q[p, i] * D.e_q[d, i]
-        D.v_raw[d, i] = v
-        D.omega_raw[d, i] = w
+        if log:
+            D.delta[d, i, 0] = dx
+            D.delta[d, i, 1] = dy
+            D.v_raw[d, i] = v
+            D.omega_raw[d, i] = w
         cmd[b, i, 0] = v  # the raw command: saturate_step (or a safety filter) comes next
         cmd[b, i, 1] = w
+    if not log:
+        return
     # the relative headings of the cluster vectors for the log: φ_id = q_id + θ_cd
     th, thd = D.c[d, 2], cd[b, 0, 2]
     for i in range(n):
@@ -473,14 +493,14 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws):
     count = step_arguments(b, poses, P, state, ws, buf, 0, 0)
     atan2_rows(buf, TR_AY, TR_AX, TR_A, count)
     sincos_rows(buf, TR_HQ, TR_HS, TR_HC, n)
-    reference_step(b, poses, cd, P, state, D, d, ws, buf, 0)
+    reference_step(b, poses, cd, P, state, D, d, ws, buf, 0, True)
     tangent_arguments(D, d, buf, 0)
     atan2_rows(buf, TR_TY, TR_TX, TR_T, n)
-    inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, 0)
+    inner_law_step(b, poses, cd, P, state, new_state, cmd, D, d, ws, buf, 0, True)
 
 
 @kernel(inline="always")
-def saturate_step(b, P, cmd, D, d):
+def saturate_step(b, P, cmd, D, d, log):
     """Bring run ``b``'s commands within the robot's limits (stage kernel after the control step).
 
     The control step (:func:`step_kernel`) leaves the raw commands in ``cmd``; this stage
@@ -496,9 +516,12 @@ def saturate_step(b, P, cmd, D, d):
     cmd : ndarray, shape (B, n, 2)
         Commands (v m/s, ω rad/s): raw in, saturated out.
     D : Diagnostics
-        Receives v, omega, wheels (ω_R, ω_L rad/s) and the saturated flags at row ``d``.
+        Receives wheels (ω_R, ω_L rad/s) and the saturated flags at row ``d`` (the metrics
+        read them), and with ``log`` v and omega.
     d : int
         Row of ``D`` to write.
+    log : bool
+        Write v and omega too (see :func:`reference_step`).
     """
     p = b if P.k.shape[0] > 1 else 0
     # the limits once, in locals: the stores below could alias P's arrays for the compiler
@@ -507,8 +530,9 @@ def saturate_step(b, P, cmd, D, d):
     for i in range(cmd.shape[1]):
         v, w, sat = saturate_kernel(cmd[b, i, 0], cmd[b, i, 1], v_max, w_max, wheel_max, r_w,
                                     sep, mode)
-        D.v[d, i] = v
-        D.omega[d, i] = w
+        if log:
+            D.v[d, i] = v
+            D.omega[d, i] = w
         D.saturated[d, i] = sat
         D.wheels[d, i, 0], D.wheels[d, i, 1] = wheel_from_body(v, w, r_w, sep)
         cmd[b, i, 0] = v
@@ -520,7 +544,7 @@ def _step_batch(poses, cd, P, state, new_state, cmd, D):
     ws = make_workspace(poses.shape[1])
     for b in range(poses.shape[0]):
         step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws)
-        saturate_step(b, P, cmd, D, b)
+        saturate_step(b, P, cmd, D, b, True)
 
 
 @kernel

@@ -585,7 +585,7 @@ def after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, 
     t = k * dt
     d = b * n_steps + k if record else b
     safety_step(b, k, t, dt, P, st, sf, record, fws)
-    saturate_step(b, P, st.cmd, D, d)
+    saturate_step(b, P, st.cmd, D, d, record)
     # with exact sensing the controller's FK (of the measured poses) is that of the true ones
     account_step(b, d, t, dt, st.poses, D, P, sig, ws, st.acc[b],
                  _same_poses(st.measured, st.poses, b))
@@ -836,14 +836,14 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
             for b in range(g0, g1):
                 d = b * n_steps + k if record else b
                 reference_step(b, st.measured, st.cd, P, st.ctrl, D, d, ws, buf,
-                               int(buf[TR_FIRST, b - g0]))
+                               int(buf[TR_FIRST, b - g0]), record)
                 tangent_arguments(D, d, buf, (b - g0) * n)
             atan2_rows(buf, TR_TY, TR_TX, TR_T, runs * n)
             # stage 3, second half, and stages 4–7, run after run
             for b in range(g0, g1):
                 d = b * n_steps + k if record else b
                 inner_law_step(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d,
-                               ws, buf, (b - g0) * n)
+                               ws, buf, (b - g0) * n, record)
                 for c in range(st.ctrl.shape[1]):
                     st.ctrl[b, c] = st.ctrl_next[b, c]
                 after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured,
