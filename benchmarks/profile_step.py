@@ -39,7 +39,7 @@ def _trajectory(coeffs, st, n):
 def _controller(st, P, D, n):
     ws = make_workspace(st.poses.shape[1])
     for _ in range(n):
-        step_kernel(0, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, 0, ws)
+        step_kernel(0, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, 0, ws, True)
 
 
 @njit

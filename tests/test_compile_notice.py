@@ -182,8 +182,8 @@ def test_engine_kernels_are_found_by_the_walk():
     from clustersync.sim import simulate
 
     names = {_jit._name(d) for d in _jit._reachable([simulate, default_scenario])}
-    assert {"engine.run_steps", "control_step.inner_law_step", "control_step._init_batch"} <= names
-    assert "engine.after_control" in names  # reached, never compiled alone (inline="numba")
+    assert {"engine.run_steps", "control_step.step_kernel", "control_step._init_batch"} <= names
+    assert "engine.sense_and_control" in names  # reached, never compiled alone (inline="numba")
     assert "engine.advance_parallel" in names  # filtered by cold_kernels(parallel=False)
 
 

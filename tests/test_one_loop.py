@@ -77,7 +77,7 @@ def test_saturation_is_a_stage_between_controller_and_plant():
     st, D = new_state(b, 1)
     ws = controllers.make_workspace(b.n)
     E.capture(st, 0, 0, b.dt, b.dt, 1, b.sensing[0], b.keys[0])
-    E.control_step(0, 0.0, b.coeffs[0], b.params, st, D, 0, ws)
+    E.control_step(0, 0.0, b.coeffs[0], b.params, st, D, 0, ws, True)
     raw = st.cmd[0].copy()
     np.testing.assert_array_equal(raw[:, 0], D.v_raw[0])
     controllers.saturate_step(0, b.params, st.cmd, D, 0, True)

@@ -288,58 +288,6 @@ def fatan2(y, x):
     return math.copysign(a, y)
 
 
-#: Doubles per vector register the loops are rounded to (AVX2's 4; AVX-512's 8 would also
-#: be whole multiples of it).
-VECTOR_WIDTH = 4
-
-
-@kernel(inline="always")
-def _whole_vectors(count):
-    """``count`` rounded up to whole vectors: the loop never runs its scalar remainder,
-    which for a short loop (one run of three robots: 3 headings) would be all of it."""
-    return (count + VECTOR_WIDTH - 1) // VECTOR_WIDTH * VECTOR_WIDTH
-
-
-@kernel(inline="always")
-def atan2_rows(buf, ry, rx, ro, count):
-    """``buf[ro, j] = fatan2(buf[ry, j], buf[rx, j])`` for j < ``count``: rows of one
-    buffer, inlined into the caller's loop (the engine's step over a group of runs), which
-    LLVM vectorises.
-
-    Parameters
-    ----------
-    buf : ndarray, shape (R, ≥ count)
-        The rows.
-    ry, rx, ro : int
-        Rows of y, x and of the result (rad); ``ro`` differs from both.
-    count : int
-        Elements; the loop runs to the next multiple of :data:`VECTOR_WIDTH` (the buffer
-        must have those columns; what they hold is computed and ignored).
-    """
-    y, x, out = buf[ry], buf[rx], buf[ro]
-    for j in range(_whole_vectors(count)):
-        out[j] = fatan2(y[j], x[j])
-
-
-@kernel(inline="always")
-def sincos_rows(buf, ri, rs, rc, count):
-    """``buf[rs, j], buf[rc, j] = fsincos(buf[ri, j])`` for j < ``count`` (see
-    :func:`atan2_rows`).
-
-    Parameters
-    ----------
-    buf : ndarray, shape (R, ≥ count)
-        The rows.
-    ri, rs, rc : int
-        Rows of the angles (rad), of their sines and of their cosines.
-    count : int
-        Elements, rounded up as in :func:`atan2_rows`.
-    """
-    x, s, c = buf[ri], buf[rs], buf[rc]
-    for j in range(_whole_vectors(count)):
-        s[j], c[j] = fsincos(x[j])
-
-
 # --- array forms: the vectorised loops that tests/test_fastmath.py and benchmarks/fastmath.py
 # measure (the engine inlines the scalar kernels into its own loops instead)
 

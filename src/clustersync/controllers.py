@@ -42,7 +42,6 @@ import numpy as np
 
 from ._validate import as_float_array, as_poses, positive, require_finite
 from .control_step import (  # noqa: F401 - the compiled step, re-exported
-    LANES,
     MODE_A,
     MODE_B,
     MODE_C,

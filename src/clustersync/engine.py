@@ -61,31 +61,10 @@ from numba import prange
 
 from . import metrics as M
 from . import obstacles as O
-from ._fastmath import atan2_rows, fsincos, sincos_rows
 from ._jit import borrowed as _borrowed
 from ._jit import kernel
 from .angles import wrap
-from .control_step import (
-    LANES,
-    MODE_CLASSIC,
-    TR_A,
-    TR_AX,
-    TR_AY,
-    TR_FIRST,
-    TR_HC,
-    TR_HQ,
-    TR_HS,
-    TR_T,
-    TR_TX,
-    TR_TY,
-    inner_law_step,
-    make_workspace,
-    reference_step,
-    saturate_step,
-    step_arguments,
-    step_kernel,
-    tangent_arguments,
-)
+from .control_step import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
 from .disturbances import EPS_T, apply_kicks, disturbance_effects
 from .kinematics import fk_position_kernel
 from .robots import unicycle_arc, unicycle_arc_turned, wheel_from_body
@@ -287,7 +266,7 @@ def capture(st, b, k, dt, h, n_sub, sensing, key):
 
 
 @kernel(inline="numba")
-def control_step(b, t, coeffs, P, st, D, d, ws):
+def control_step(b, t, coeffs, P, st, D, d, ws, log):
     """The desired trajectory at ``t`` and one controller step on the measured poses (stage 3).
 
     Parameters
@@ -308,9 +287,12 @@ def control_step(b, t, coeffs, P, st, D, d, ws):
         Row of ``D``.
     ws : Workspace
         Controller scratch arrays.
+    log : bool
+        Write the diagnostics only a log reads too (see
+        :func:`clustersync.control_step.step_kernel`): the engine passes ``record``.
     """
     eval_trajectory_kernel(coeffs, t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
-    step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws)
+    step_kernel(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d, ws, log)
     for j in range(st.ctrl.shape[1]):
         st.ctrl[b, j] = st.ctrl_next[b, j]
 
@@ -561,7 +543,7 @@ def sense_and_control(b, k, n_steps, dt, n_sub, coeffs, P, sensing, key, st, D, 
     t = k * dt
     capture(st, b, k, dt, dt / n_sub, n_sub, sensing, key)
     d = b * n_steps + k if record else b
-    control_step(b, t, coeffs, P, st, D, d, ws)
+    control_step(b, t, coeffs, P, st, D, d, ws, record)
     after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured, sig, ws, sf,
                   fws)
     return d
@@ -761,7 +743,7 @@ def plant_step(st, b, k, dt, n_sub, plant, dists, delay, ws, keep_history):
             if s == 0 and q == ws.heading[i, 0]:  # the inner law's sin and cos of this q
                 sq, cq = ws.heading[i, 1], ws.heading[i, 2]
             else:  # the same numbers, computed (so a plant's result never depends on it)
-                sq, cq = fsincos(q)
+                sq, cq = math.sin(q), math.cos(q)
             x, y, q = unicycle_arc_turned(x, y, q, sq, cq, v, w, h)
             st.poses[b, i, 0] = x + vx * h
             st.poses[b, i, 1] = y + vy * h
@@ -775,17 +757,9 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
               keys, st, D, record, rec_poses, rec_measured, sig, ws, sf, fws):
     """Advance runs ``b0 … b1 − 1`` of the kinematic plant from control step ``k0`` to ``k1``.
 
-    Each step is stages 1–7 (module notes), over groups of
-    :data:`~clustersync.control_step.LANES` runs in lockstep: for every run of the group the
-    kicks, the capture, the desired trajectory and the arguments of the step's
-    transcendentals (:func:`~clustersync.control_step.step_arguments`); the group's FK angles
-    and heading sines and cosines in one vectorised loop each; every run's references
-    (:func:`~clustersync.control_step.reference_step`); the group's tangent headings; and
-    every run's inner law (:func:`~clustersync.control_step.inner_law_step`),
-    :func:`after_control` and :func:`plant_step` (except after the last step). These are
-    the stages :func:`sense_and_control` runs for one run, and each lane of a vectorised
-    loop computes what the scalar code does, so a run's result depends neither on the
-    others nor on its place in a group.
+    Each step is stages 1–7 (module notes): kicks, :func:`sense_and_control`, and
+    :func:`plant_step` (except after the last step). Runs one after another, each over its
+    steps; a run's result never depends on the others.
 
     Parameters
     ----------
@@ -814,43 +788,15 @@ def run_steps(b0, b1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dis
     n_sub, coeffs, P, plant, sensing, dists, delay, keys, st, D, rec_poses, rec_measured, \
         sig, ws, sf, fws = _borrowed((n_sub, coeffs, P, plant, sensing, dists, delay, keys, st,
                                       D, rec_poses, rec_measured, sig, ws, sf, fws))
-    n = st.poses.shape[1]
-    buf = ws.lane  # borrowed with ws: an array made here would be reference-counted
-    for g0 in range(b0, b1, LANES):
-        g1 = min(g0 + LANES, b1)
-        runs = g1 - g0
+    for b in range(b0, b1):
+        keep_history = history_needed(sensing[b], dt)  # a run's sensing is fixed
         for k in range(k0, k1):
-            t = k * dt
-            # stages 1, 2 and the step's inputs; then every run's FK angles and heading
-            # sines and cosines of the group, each kind in one vectorised loop
-            j = 0
-            for b in range(g0, g1):
-                apply_kicks(st.poses, b, t, dt, dists[b])
-                capture(st, b, k, dt, dt / n_sub[b], n_sub[b], sensing[b], keys[b])
-                eval_trajectory_kernel(coeffs[b], t, st.cd[b, 0], st.cd[b, 1], st.cd[b, 2])
-                buf[TR_FIRST, b - g0] = j  # the run's first FK column
-                j = step_arguments(b, st.measured, P, st.ctrl, ws, buf, j, (b - g0) * n)
-            atan2_rows(buf, TR_AY, TR_AX, TR_A, j)
-            sincos_rows(buf, TR_HQ, TR_HS, TR_HC, runs * n)
-            # stage 3, first half: references; then the tangent headings of the group
-            for b in range(g0, g1):
-                d = b * n_steps + k if record else b
-                reference_step(b, st.measured, st.cd, P, st.ctrl, D, d, ws, buf,
-                               int(buf[TR_FIRST, b - g0]), record)
-                tangent_arguments(D, d, buf, (b - g0) * n)
-            atan2_rows(buf, TR_TY, TR_TX, TR_T, runs * n)
-            # stage 3, second half, and stages 4–7, run after run
-            for b in range(g0, g1):
-                d = b * n_steps + k if record else b
-                inner_law_step(b, st.measured, st.cd, P, st.ctrl, st.ctrl_next, st.cmd, D, d,
-                               ws, buf, (b - g0) * n, record)
-                for c in range(st.ctrl.shape[1]):
-                    st.ctrl[b, c] = st.ctrl_next[b, c]
-                after_control(b, k, n_steps, dt, P, st, D, record, rec_poses, rec_measured,
-                              sig, ws, sf, fws)
-                if k < n_steps - 1:
-                    plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
-                               history_needed(sensing[b], dt))
+            apply_kicks(st.poses, b, k * dt, dt, dists[b])
+            sense_and_control(b, k, n_steps, dt, n_sub[b], coeffs[b], P, sensing[b], keys[b],
+                              st, D, record, rec_poses, rec_measured, sig, ws, sf, fws)
+            if k < n_steps - 1:
+                plant_step(st, b, k, dt, n_sub[b], plant[b], dists[b], delay[b], ws,
+                           keep_history)
 
 
 _ADVANCE_PARAMETERS = """
@@ -964,10 +910,8 @@ def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists
 def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
                      keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
     # the prange body only calls run_steps: parfor transforms nothing inside it
-    B = st.poses.shape[0]
-    for group in prange((B + LANES - 1) // LANES):
-        b0 = np.int64(group) * LANES  # prange may index with uint64: keep it integral
-        run_steps(b0, min(b0 + LANES, B), k0, k1, n_steps, dt, n_sub, coeffs, P, plant,
-                  sensing, dists, delay, keys, st, D, record, rec_poses, rec_measured,
-                  np.empty(6), make_workspace(st.poses.shape[1]), sf,
-                  fresh_filter_workspace(filter_shape))
+    for run in prange(st.poses.shape[0]):
+        b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
+        run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                  delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
+                  make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))

@@ -44,7 +44,6 @@ import math
 
 import numpy as np
 
-from ._fastmath import fatan2
 from ._jets import jadd, jatan2, jcos, jmul, jscale, jsin, jsqrt, jsub
 from ._jit import kernel
 from ._validate import as_cluster, as_poses
@@ -150,41 +149,8 @@ _COINCIDENT_TOL = 1e-9  # m; below this two robots are "the same point"
 # kernels on one formation. ``X`` is (n, >=2): poses or bare positions.
 
 @kernel(inline="always")
-def fk_angle_arguments(X, defn):
-    """The arguments of the atan2 calls of :func:`fk_position_angles` (kernel).
-
-    The FK's angles come apart from the rest of it so that a caller with many formations
-    can evaluate every atan2 in one vectorised loop (:func:`clustersync._fastmath.fatan2`,
-    the engine's step over a group of runs).
-
-    Parameters
-    ----------
-    X : ndarray, shape (n, ≥ 2)
-        Robot positions (m) in the first two columns.
-    defn : int
-        Cluster definition code.
-
-    Returns
-    -------
-    tuple
-        (y_0, x_0, y_1, x_1, count): θ_c = atan2(y_0, x_0), and the triangle's
-        β_c = atan2(y_1, x_1); ``count`` of them are used (2 for the triangle, 1 for the
-        pair, 0 for the frame definition, whose kernel takes its own).
-    """
-    if defn == DEF_TRIANGLE:
-        x1, y1, x2, y2, x3, y3 = X[0, 0], X[0, 1], X[1, 0], X[1, 1], X[2, 0], X[2, 1]
-        xc = (x1 + x2 + x3) / 3.0
-        yc = (y1 + y2 + y3) / 3.0
-        ax, ay, bx, by = x2 - x1, y2 - y1, x3 - x1, y3 - y1
-        return x1 - xc, y1 - yc, ax * by - ay * bx, ax * bx + ay * by, 2
-    if defn == DEF_FRAME:
-        return 0.0, 0.0, 0.0, 0.0, 0
-    return X[0, 0] - X[1, 0], X[0, 1] - X[1, 1], 0.0, 0.0, 1
-
-
-@kernel(inline="always")
-def fk_position_angles(X, defn, out, trig, theta, beta):
-    """Position cluster variables of one formation, its atan2 values given (kernel).
+def fk_position_kernel(X, defn, out, trig):
+    """Position cluster variables of one formation (kernel).
 
     Parameters
     ----------
@@ -198,10 +164,7 @@ def fk_position_angles(X, defn, out, trig, theta, beta):
         Receives (sin θ_c, cos θ_c, sin β_c, cos β_c) of the triangle (the first two of
         the pair; nothing for the frame definition), from the positions by division, as
         :func:`jinv_position_kernel` takes them: J⁻¹ at this c then needs no sin or cos.
-    theta, beta : float
-        atan2 of :func:`fk_angle_arguments`' first and second pair (rad; ``beta`` unused
-        but by the triangle, both unused by the frame definition). θ_c keeps the spec's
-        convention (§2.3): clockwise from +y.
+        Always an array (one compiled specialisation; the division costs less).
     """
     if defn == DEF_FRAME:
         _frame_fk(defn, X, out)
@@ -214,10 +177,10 @@ def fk_position_angles(X, defn, out, trig, theta, beta):
         cross, dot = ax * by - ay * bx, ax * bx + ay * by
         out[0] = xc
         out[1] = yc
-        out[2] = wrap(theta)
+        out[2] = wrap(math.atan2(ux, uy))
         out[3] = math.sqrt(ax * ax + ay * ay)
         out[4] = math.sqrt(bx * bx + by * by)
-        out[5] = wrap(beta)
+        out[5] = wrap(math.atan2(cross, dot))
         _unit(ux, uy, math.sqrt(ux * ux + uy * uy), trig, 0)
         _unit(cross, dot, out[3] * out[4], trig, 2)
     else:
@@ -226,34 +189,9 @@ def fk_position_angles(X, defn, out, trig, theta, beta):
         out[1] = 0.5 * (y1 + y2)
         ux, uy = x1 - x2, y1 - y2
         dist = math.sqrt(ux * ux + uy * uy)  # not hypot: a slow libm call
-        out[2] = wrap(theta)
+        out[2] = wrap(math.atan2(ux, uy))
         out[3] = 0.5 * dist
         _unit(ux, uy, dist, trig, 0)
-
-
-@kernel(inline="always")
-def fk_position_kernel(X, defn, out, trig):
-    """Position cluster variables of one formation (kernel).
-
-    :func:`fk_angle_arguments`, :func:`clustersync._fastmath.fatan2` and
-    :func:`fk_position_angles`: the numbers of the engine's vectorised path.
-
-    Parameters
-    ----------
-    X : ndarray, shape (n, ≥ 2)
-        Robot positions (m) in the first two columns.
-    defn : int
-        Cluster definition code (:data:`DEF_TRIANGLE`, :data:`DEF_PAIR`, :data:`DEF_FRAME`).
-    out : ndarray, shape (2n,)
-        Receives (x_c, y_c, θ_c, shape).
-    trig : ndarray, shape (4,)
-        Receives (sin θ_c, cos θ_c, sin β_c, cos β_c), as :func:`fk_position_angles`.
-        Always an array (one compiled specialisation; the division costs less).
-    """
-    y0, x0, y1, x1, count = fk_angle_arguments(X, defn)
-    theta = fatan2(y0, x0) if count > 0 else 0.0
-    beta = fatan2(y1, x1) if count > 1 else 0.0
-    fk_position_angles(X, defn, out, trig, theta, beta)
 
 
 @kernel(inline="always")
