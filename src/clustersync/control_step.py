@@ -8,7 +8,7 @@ any batch; the engine (:mod:`clustersync.engine`) calls them from its own loop �
 no second copy.
 
 Without recording, the engine asks the step for only the diagnostics its metrics read
-(``log``): Δ, the raw commands, e_c and the relative headings are for logs.
+(``log``): Δ, the raw commands, c, e_c and the relative headings are for logs.
 
 θ_c in every cluster vector here is the spec's clockwise-from-+y angle (§2.3).
 """
@@ -142,11 +142,11 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
     ws : Workspace
         Scratch arrays (:func:`make_workspace`).
     log : bool
-        Also write the diagnostics only a log reads: Δ, the raw commands, the cluster
-        error e_c, the relative headings φ of ``c`` and ``c_d`` and the reference-clamp
-        flags (the engine's recording; the Python API always). The metrics read the rest:
-        the position entries of ``c`` and ``c_d``, r_id, q_id. Without it a step costs
-        ~10 % less.
+        Also write the diagnostics only a log reads: Δ, the raw commands, ``c`` and the
+        cluster error e_c, the relative headings φ of ``c_d`` and the reference-clamp flags
+        (the engine's recording; the Python API always). The metrics read the rest: the
+        position entries of ``c_d``, r_id, q_id (and the controller's FK from
+        ``ws.cpos``).
     """
     n = poses.shape[1]
     m = 2 * n
@@ -244,20 +244,20 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
             D.omega_raw[d, i] = w
         cmd[b, i, 0] = v  # the raw command: saturate_step (or a safety filter) comes next
         cmd[b, i, 1] = w
-    # the position entries of c and c_d (the metrics read them); with the log, e_c and the
+    # the position entries of c_d (the metrics read them); with the log, c, e_c and the
     # relative headings too (φ_id = q_id + θ_cd)
     for j in range(3):
-        D.c[d, j] = ws.cpos[j]
         D.c_d[d, j] = cd[b, 0, j]
     for j in range(3, m):
-        D.c[d, n + j] = ws.cpos[j]
         D.c_d[d, n + j] = cd[b, 0, j]
     if not log:
         return
     th, thd = ws.cpos[2], cd[b, 0, 2]
     for j in range(3):
+        D.c[d, j] = ws.cpos[j]
         D.e_c[d, j] = ws.ecp[j]
     for j in range(3, m):
+        D.c[d, n + j] = ws.cpos[j]
         D.e_c[d, n + j] = ws.ecp[j]
     for i in range(n):
         D.c[d, 3 + i] = wrap(poses[b, i, 2] + th)
@@ -308,10 +308,9 @@ def saturate_step(b, P, cmd, D, d, log):
 @kernel
 def _step_batch(poses, cd, P, state, new_state, cmd, D):
     ws = make_workspace(poses.shape[1])
-    always = poses.shape[0] > 0  # True as a run-time bool: a literal compiles the step twice
     for b in range(poses.shape[0]):
-        step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws, always)
-        saturate_step(b, P, cmd, D, b, always)
+        step_kernel(b, poses, cd, P, state, new_state, cmd, D, b, ws, True)
+        saturate_step(b, P, cmd, D, b, True)
 
 
 @kernel

@@ -301,19 +301,16 @@ def control_step(b, t, coeffs, P, st, D, d, ws, log):
 def _signals(b, d, poses, D, P, out, ws, fk_done):
     """Metric signals of run b from the true poses and the step's references (uses the
     controller workspace's cv and u as scratch: the step is done with them). ``fk_done``:
-    ``D.c[d]`` already holds the FK of these poses."""
+    ``ws.cpos`` already holds the FK of these poses."""
     n = poses.shape[1]
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     defn = P.definition[p]
-    cpos = ws.cv  # the controller is done with it
-    if fk_done:  # the controller's FK, from the diagnostics row (its workspace may be
-        for j in range(3):  # another run's by now: the engine steps runs in groups)
-            cpos[j] = D.c[d, j]
-        for j in range(3, m):
-            cpos[j] = D.c[d, n + j]
+    if fk_done:
+        cpos = ws.cpos
     else:
-        fk_position_kernel(poses[b], defn, cpos, ws.trig)
+        cpos = ws.cv
+        fk_position_kernel(poses[b], defn, cpos, ws.trig)  # the controller is done with it
     ec = ws.u
     for j in range(3):
         ec[j] = D.c_d[d, j] - cpos[j]
@@ -382,9 +379,8 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, fk_done=False):
     acc : ndarray, shape (metrics.SIZE,)
         The run's accumulator.
     fk_done : bool
-        Row ``d`` of ``D.c`` holds the position cluster variables of ``poses[b]`` already
-        (the controller's FK, when the measured poses are the true ones): the FK is
-        skipped.
+        ``ws.cpos`` holds the position cluster variables of ``poses[b]`` already (the
+        controller's FK, when the measured poses are the true ones): the FK is skipped.
     """
     V = _signals(b, d, poses, D, P, sig, ws, fk_done)
     sat = D.saturated[d, 0]  # not the literal False: that types (and compiles) update twice
