@@ -112,3 +112,22 @@ def test_a_plant_without_a_driver_is_a_named_error():
 
     with pytest.raises(RangeError, match="plant: no driver for 'nope'"):
         sim._driver("nope")
+
+
+@pytest.mark.parametrize("mode", ["A", "B", "C", "classic"])
+def test_metrics_from_the_controllers_errors_equal_a_replay_bit_for_bit(mode):
+    """With exact sensing the measured poses are the true ones, and the accounting takes
+    c_d − c, e_i, e_qi and S_G e from the controller's step instead of computing them again;
+    the bag replay (``engine.account_step`` without ``fk_done``) computes them from the true
+    poses. Every metric agrees to the last bit, through a kick and its recovery."""
+    from clustersync.hardware.bag import replay_metrics
+
+    s = with_overrides(load_scenario("s1"), {"duration": 10.0, "controller.mode": mode,
+                                             "disturbances": [KICK], "name": "loop"})
+    r = sim.simulate(s, record=True)
+    got = replay_metrics(s, r.t, r.poses[0], r.diagnostics.map(lambda a: a[0]))
+    unlogged = {"peak_wheel_speed_applied", "filter_active_time", "infeasible_steps",
+                "stalls"}
+    for k, v in r.metrics[0].items():
+        if k not in unlogged:
+            assert got[k] == v or (v != v and got[k] != got[k]), (mode, k, got[k], v)

@@ -43,7 +43,9 @@ class Workspace(NamedTuple):
     u : ndarray, shape (2n,)
         Position-cluster rates fed to J⁻¹; scratch for the metric signals.
     pos, vel, acc : ndarray, shape (n, 2)
-        Reference positions (m), velocities (m/s) and accelerations (m/s²).
+        Reference positions (m), velocities (m/s) and accelerations (m/s², mode B). The
+        inner law then leaves S_G e in ``acc`` (m, before the division by n): the metric
+        signals read it when the measured poses are the true ones.
     trig : ndarray, shape (4,)
         sin θ_c, cos θ_c, sin β_c, cos β_c of the last FK, for J⁻¹ at that c.
     heading : ndarray, shape (n, 3)
@@ -103,13 +105,12 @@ def cluster_error_positions(cd0, c, defn, out):
 
 
 @kernel(inline="always")
-def _resolved_rate(cd0, cd1, c, K, defn, ws):
-    """ṙ_r = J⁻¹(c)(ċ_d + K(c_d − c)) into ws.vel (before the clamp); ``c`` is the FK that
-    left ``ws.trig``."""
+def _resolved_rate(cd1, c, e, K, defn, ws):
+    """ṙ_r = J⁻¹(c)(ċ_d + K e) into ws.vel (before the clamp), e = c_d − c; ``c`` is the FK
+    that left ``ws.trig``."""
     m = c.shape[0]
-    cluster_error_positions(cd0, c, defn, ws.u)
     for j in range(m):
-        ws.u[j] = cd1[j] + K[j] * ws.u[j]
+        ws.u[j] = cd1[j] + K[j] * e[j]
     jinv_apply_kernel(c, defn, ws.u, ws.vel, ws.trig)
 
 
@@ -169,9 +170,10 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
             ws.pos[i, 1] = state[b, 2 * i + 1]
         if mode == MODE_C:
             fk_position_kernel(ws.pos, defn, ws.cv, ws.trig)  # virtual cluster c_v = FK(r_v)
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cv, P.K[p], defn, ws)
+            cluster_error_positions(cd[b, 0], ws.cv, defn, ws.u)
+            _resolved_rate(cd[b, 1], ws.cv, ws.u, P.K[p], defn, ws)
         else:
-            _resolved_rate(cd[b, 0], cd[b, 1], ws.cpos, P.K[p], defn, ws)
+            _resolved_rate(cd[b, 1], ws.cpos, ws.ecp, P.K[p], defn, ws)
         vmax_ref = P.ref_speed_max[p]
         for i in range(n):
             sp2 = ws.vel[i, 0] ** 2 + ws.vel[i, 1] ** 2
@@ -228,6 +230,8 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
         for j in range(n):
             dx += P.S_G[p, i, j] * D.e[d, j, 0]
             dy += P.S_G[p, i, j] * D.e[d, j, 1]
+        ws.acc[i, 0] = dx  # S_G e, for the metrics (the references are done with ws.acc)
+        ws.acc[i, 1] = dy
         dx /= n
         dy /= n
         q = poses[b, i, 2]

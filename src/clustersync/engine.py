@@ -300,44 +300,52 @@ def control_step(b, t, coeffs, P, st, D, d, ws, log):
 @kernel(inline="always")
 def _signals(b, d, poses, D, P, out, ws, fk_done):
     """Metric signals of run b from the true poses and the step's references (uses the
-    controller workspace's cv and u as scratch: the step is done with them). ``fk_done``:
-    ``ws.cpos`` already holds the FK of these poses."""
+    controller workspace's cv, u and acc as scratch: the step is done with them).
+    ``fk_done``: the controller measured these very poses, so its c_d − c (``ws.ecp``),
+    e_i, e_qi and S_G e (``ws.acc``) are the signals' numbers, bit for bit."""
     n = poses.shape[1]
     m = 2 * n
     p = b if P.k.shape[0] > 1 else 0
     defn = P.definition[p]
+    tr = 0.0
+    hd = 0.0
+    sy = 0.0
     if fk_done:
-        cpos = ws.cpos
+        # the controller's own numbers: its c_d − c, e_i, e_qi and S_G e were computed from
+        # these very poses, in the same order
+        ec = ws.ecp
+        for i in range(n):
+            ex, ey = D.e[d, i, 0], D.e[d, i, 1]
+            tr += ex * ex + ey * ey
+            hd = max(hd, abs(D.e_q[d, i]))
+            sy += ws.acc[i, 0] * ws.acc[i, 0] + ws.acc[i, 1] * ws.acc[i, 1]
     else:
         cpos = ws.cv
         fk_position_kernel(poses[b], defn, cpos, ws.trig)  # the controller is done with it
-    ec = ws.u
-    for j in range(3):
-        ec[j] = D.c_d[d, j] - cpos[j]
-    for j in range(3, m):
-        ec[j] = D.c_d[d, n + j] - cpos[j]
-    ec[2] = wrap(ec[2])
-    if defn == 0:  # the triangle's β_c is an angle
-        ec[5] = wrap(ec[5])
-    classic = P.mode[p] == MODE_CLASSIC  # no reference positions, only velocities
-    tr = 0.0
-    hd = 0.0
-    err = ws.acc  # the tracking errors e_i, once (the controller is done with ws.acc)
-    for i in range(n):
-        ex = 0.0 if classic else D.r_d[d, i, 0] - poses[b, i, 0]
-        ey = 0.0 if classic else D.r_d[d, i, 1] - poses[b, i, 1]
-        err[i, 0] = ex
-        err[i, 1] = ey
-        tr += ex * ex + ey * ey
-        hd = max(hd, abs(wrap(D.q_d[d, i] - poses[b, i, 2])))
-    sy = 0.0
-    for i in range(n):
-        dx = 0.0
-        dy = 0.0
-        for j in range(n):
-            dx += P.S_G[p, i, j] * err[j, 0]
-            dy += P.S_G[p, i, j] * err[j, 1]
-        sy += dx * dx + dy * dy
+        ec = ws.u
+        for j in range(3):
+            ec[j] = D.c_d[d, j] - cpos[j]
+        for j in range(3, m):
+            ec[j] = D.c_d[d, n + j] - cpos[j]
+        ec[2] = wrap(ec[2])
+        if defn == 0:  # the triangle's β_c is an angle
+            ec[5] = wrap(ec[5])
+        classic = P.mode[p] == MODE_CLASSIC  # no reference positions, only velocities
+        err = ws.acc  # the tracking errors e_i, once (the controller is done with ws.acc)
+        for i in range(n):
+            ex = 0.0 if classic else D.r_d[d, i, 0] - poses[b, i, 0]
+            ey = 0.0 if classic else D.r_d[d, i, 1] - poses[b, i, 1]
+            err[i, 0] = ex
+            err[i, 1] = ey
+            tr += ex * ex + ey * ey
+            hd = max(hd, abs(wrap(D.q_d[d, i] - poses[b, i, 2])))
+        for i in range(n):
+            dx = 0.0
+            dy = 0.0
+            for j in range(n):
+                dx += P.S_G[p, i, j] * err[j, 0]
+                dy += P.S_G[p, i, j] * err[j, 1]
+            sy += dx * dx + dy * dy
     sy /= n * n
     shape = 0.0
     for j in range(3, m):
@@ -379,8 +387,9 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, fk_done=False):
     acc : ndarray, shape (metrics.SIZE,)
         The run's accumulator.
     fk_done : bool
-        ``ws.cpos`` holds the position cluster variables of ``poses[b]`` already (the
-        controller's FK, when the measured poses are the true ones): the FK is skipped.
+        The controller's step measured ``poses[b]`` itself (exact sensing): its cluster
+        error, tracking and heading errors and S_G e are taken from the workspace and ``D``
+        instead of the FK and the errors being computed again.
     """
     V = _signals(b, d, poses, D, P, sig, ws, fk_done)
     sat = D.saturated[d, 0]  # not the literal False: that types (and compiles) update twice

@@ -126,10 +126,10 @@ def _sinc_series(z: float) -> float:
 
 @kernel(inline="always")
 def _cos_series(z: float) -> float:
-    """cos u for z = u², |u| < SINC_SERIES_LIMIT: its Taylor series to u¹⁰ (the next term,
-    u¹²/12!, is < 7e-24)."""
-    return 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0 - z * (1.0 / 40320.0
-                                                                      - z / 3628800.0))))
+    """cos u for z = u², |u| < SINC_SERIES_LIMIT: its Taylor series to u⁸ (the next term,
+    u¹⁰/10! < 2.6e-19, is a two-thousandth of an ulp of cos u; it cost a division on the
+    plant's dependency chain)."""
+    return 1.0 - z * (0.5 - z * (1.0 / 24.0 - z * (1.0 / 720.0 - z * (1.0 / 40320.0))))
 
 
 @kernel(inline="always")
