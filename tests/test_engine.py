@@ -120,3 +120,29 @@ def test_the_plant_records_its_substeps_only_when_capture_can_read_them(override
     s = with_overrides(load_scenario("s1"), {"duration": 2.0, **overrides})
     b = cb.compile_batch([s])
     assert bool(E.history_needed(b.sensing[0], b.dt)) is needed
+
+
+@pytest.mark.parametrize("overrides", [{}, {"sensing.position_noise": 0.01},
+                                       {"sensing.dropout": 0.5}, {"sensing.latency": 0.02}])
+def test_capture_takes_the_samples_due_and_only_those(overrides):
+    """capture at step k: a sample every capture period up to k·dt − latency, each once.
+    Exact sensing (the engine's shortcut: the current pose, copied) and the general path
+    agree on this: in step, the measured poses become the current ones only when exact; a
+    capture already past step k changes nothing, whatever the sensing."""
+    from clustersync import batch as cb
+
+    s = with_overrides(load_scenario("s1"), {"duration": 2.0, **overrides})
+    b = cb.compile_batch([s])
+    st, _ = cb.new_state(b, 1)
+    k = 7
+    rng = np.random.default_rng(3)
+    st.poses[0] += rng.normal(0.0, 0.05, st.poses[0].shape)  # moved since the start
+    before = st.measured.copy()
+    st.next_capture[0] = k + 1  # step k's sample already taken
+    E.capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
+    assert np.array_equal(st.measured, before) and st.next_capture[0] == k + 1
+    st.next_capture[0] = k
+    E.capture(st, 0, k, b.dt, b.dt / b.n_sub[0], b.n_sub[0], b.sensing[0], b.keys[0])
+    exact = not overrides
+    assert np.array_equal(st.measured, st.poses) is exact
+    assert st.next_capture[0] == (k if "sensing.latency" in overrides else k + 1)

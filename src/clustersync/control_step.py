@@ -210,7 +210,8 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
         D.e_q[d, i] = wrap(qd - poses[b, i, 2])
         for k in range(2):
             D.r_d[d, i, k] = ws.pos[i, k]
-            D.rdot_d[d, i, k] = ws.vel[i, k]
+            if log:
+                D.rdot_d[d, i, k] = ws.vel[i, k]
             D.e[d, i, k] = 0.0 if mode == MODE_CLASSIC else ws.pos[i, k] - poses[b, i, k]
             new_state[b, 2 * i + k] = ws.pos[i, k] + (0.0 if mode == MODE_B else
                                                       ws.vel[i, k] * P.dt)

@@ -244,6 +244,15 @@ def capture(st, b, k, dt, h, n_sub, sensing, key):
     """
     n = st.poses.shape[1]
     Tc = sensing[S_CAPTURE_PERIOD]
+    if Tc == dt and st.next_capture[b] == k and sensing[S_LATENCY] <= 0 and \
+            sensing[S_DROPOUT] <= 0 and sensing[S_POS_NOISE] <= 0 and \
+            sensing[S_HEAD_NOISE] <= 0:
+        # exact sensing, in step: the one sample due is the current pose, as it is
+        for i in range(n):
+            for c in range(3):
+                st.measured[b, i, c] = st.poses[b, i, c]
+        st.next_capture[b] = k + 1
+        return
     t_avail = k * dt - sensing[S_LATENCY]
     sub_now = k * n_sub
     while st.next_capture[b] * Tc <= t_avail + EPS_T:
@@ -478,10 +487,11 @@ def account_safety(t, dt, poses, params, table, filt, acc):
     active = False
     infeasible = False
     stalled = False
-    for i in range(n):
-        active = active or filt[i, F_ACTIVE] > 0
-        infeasible = infeasible or filt[i, F_INFEASIBLE] > 0
-        stalled = stalled or filt[i, F_STALLED] > 0
+    if params[SF_ENABLED] > 0:  # without the filter its rows stay as made: zeros
+        for i in range(n):
+            active = active or filt[i, F_ACTIVE] > 0
+            infeasible = infeasible or filt[i, F_INFEASIBLE] > 0
+            stalled = stalled or filt[i, F_STALLED] > 0
     M.update_safety(acc, dt, pair, clear, 2.0 * radius, params[SF_MARGIN], active,
                     infeasible, stalled)
 
