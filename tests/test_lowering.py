@@ -416,13 +416,18 @@ def test_rows_equal_the_per_run_path(monkeypatch):
                        "sensing.latency": {"choice": [0.0, 0.02]}}}
     spec = parse_sweep(data)
     calls = []
-    real = sweep_mod._batch_metrics
+    real, real_cols = sweep_mod._batch_metrics, sweep_mod._batch_columns
 
     def spy(batch):
         calls.append(len(batch.scenarios))
         return real(batch)
 
+    def spy_cols(batch, rows):  # a chunk in one batch: its metrics as columns
+        calls.append(len(batch.scenarios))
+        return real_cols(batch, rows)
+
     monkeypatch.setattr(sweep_mod, "_batch_metrics", spy)
+    monkeypatch.setattr(sweep_mod, "_batch_columns", spy_cols)
     for chunk in range(spec.n_chunks):
         monkeypatch.setenv("CLUSTERSYNC_SWEEP_LOWERING", "")
         fast = run_chunk(spec, chunk)

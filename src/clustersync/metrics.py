@@ -341,6 +341,32 @@ def finalize_batch(acc: np.ndarray, dt: float) -> tuple[Metrics, ...]:
     tuple of Metrics
         One per run, equal to :func:`finalize` of its row.
     """
+    # tolist gives Python floats and bools, the field types of Metrics; NaN as the one
+    # math.nan object, so two runs' equal metrics compare equal (dicts compare by identity
+    # first, and NaN != NaN)
+    lists = [[math.nan if x != x else x for x in c.tolist()] if np.isnan(c).any() else
+             c.tolist() for c in finalize_columns(acc, dt)]
+    return tuple(_metrics_of(row) for row in zip(*lists, strict=True))
+
+
+def finalize_columns(acc: np.ndarray, dt: float) -> list[np.ndarray]:
+    """The metrics of every run of a batch as columns, in :func:`metric_names` order.
+
+    What :func:`finalize_batch` turns into :class:`Metrics`; a sweep writes these columns
+    as they are (no object per run).
+
+    Parameters
+    ----------
+    acc : ndarray, shape (B, SIZE)
+        One accumulator of :func:`update` per run.
+    dt : float
+        Control period (s).
+
+    Returns
+    -------
+    list of ndarray, each shape (B,)
+        float64, and bool for ``diverged`` and ``converged``.
+    """
     acc = np.asarray(acc, dtype=float)
     if acc.ndim != 2 or acc.shape[1] != SIZE:
         raise ValueError(f"acc: expected shape (B, {SIZE}), got {acc.shape}")
@@ -368,12 +394,7 @@ def finalize_batch(acc: np.ndarray, dt: float) -> tuple[Metrics, ...]:
     cols += [acc[:, i] for i in (I_MIN_PAIR, I_MIN_CLEAR, I_COLLISIONS, I_CLEAR_VIOL,
                                  I_FILTER_TIME, I_INFEASIBLE, I_STALLS)]
     cols += [diverged, converged & ~diverged]
-    # tolist gives Python floats and bools, the field types of Metrics; NaN as the one
-    # math.nan object, so two runs' equal metrics compare equal (dicts compare by identity
-    # first, and NaN != NaN)
-    lists = [[math.nan if x != x else x for x in c.tolist()] if np.isnan(c).any() else
-             c.tolist() for c in cols]
-    return tuple(_metrics_of(row) for row in zip(*lists, strict=True))
+    return cols
 
 
 def _metrics_of(values) -> Metrics:

@@ -207,6 +207,33 @@ def simulate_compiled(batch: CompiledBatch, *, record: bool = True,
     -------
     SimulationResult
     """
+    st, D, rec_p, rec_m, sf = _advance_all(batch, record, progress, parallel, chunk_steps)
+    return _result(batch, st, D, record, rec_p, rec_m, sf)
+
+
+def batch_accumulators(batch: CompiledBatch, *, parallel: bool | None = None) -> np.ndarray:
+    """The metric accumulators of a lowered batch, metrics only: what
+    ``simulate_compiled(batch, record=False)`` finalizes into its metrics, without a result
+    or one :class:`clustersync.metrics.Metrics` per run (a sweep writes
+    :func:`clustersync.metrics.finalize_columns` of them).
+
+    Parameters
+    ----------
+    batch : CompiledBatch
+        The runs' arrays.
+    parallel : bool, optional
+        As for :func:`simulate`.
+
+    Returns
+    -------
+    ndarray, shape (B, metrics.SIZE)
+    """
+    return _advance_all(batch, False, False, parallel, 1500)[0].acc
+
+
+def _advance_all(batch, record, progress, parallel, chunk_steps):
+    """Every step of every run of ``batch``: (state, diagnostics, recorded poses, recorded
+    measured poses, safety inputs)."""
     B, T = len(batch.scenarios), batch.n_steps
     st, D, rec_p, rec_m, sf, fshape = _engine_inputs(batch, record)
     par = B >= 64 if parallel is None else parallel
@@ -227,7 +254,7 @@ def simulate_compiled(batch: CompiledBatch, *, record: bool = True,
             bar.update(B * (k1 - k0))
     if bar is not None:
         bar.close()
-    return _result(batch, st, D, record, rec_p, rec_m, sf)
+    return st, D, rec_p, rec_m, sf
 
 
 def _engine_inputs(batch: CompiledBatch, record: bool) -> tuple:

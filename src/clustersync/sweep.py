@@ -597,6 +597,7 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     data0 = _materialize(spec.base, spec.fields)
     seeds = [spec.base.seed + r % spec.seeds for r in runs]
     metrics: list[Metrics | None] = [None] * len(runs)
+    columns = None  # the metrics as columns, when one lowered batch holds every run
     low = _lowering(spec.base, data0, spec.fields)
     if low is None:
         scen = [_apply(spec.base, data0, spec.run_overrides(r)[0], seed,
@@ -609,10 +610,14 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     else:
         lowered = low.lower([spec.points[r // spec.seeds] for r in runs], seeds,
                             [f"{spec.base.name}-run{r}" for r in runs])
-        for rows, batch in lowered.batches:
-            for j, m in zip(rows.tolist(), _batch_metrics(batch), strict=True):
-                metrics[j] = m
         parts = [(rows.tolist(), list(s)) for rows, s in lowered.scenarios]
+        if len(lowered.batches) == 1 and not parts and len(lowered.batches[0][0]) == len(runs):
+            rows, batch = lowered.batches[0]
+            columns = _batch_columns(batch, rows)
+        else:
+            for rows, batch in lowered.batches:
+                for j, m in zip(rows.tolist(), _batch_metrics(batch), strict=True):
+                    metrics[j] = m
     for idx, group in parts:
         res = simulate(group, record=False, progress=False, parallel=False)
         for j, m in zip(idx, res.metrics, strict=True):
@@ -622,9 +627,25 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     for i, f in enumerate(spec.fields):
         vals = [spec.points[r // spec.seeds][i] for r in runs]
         cols[f] = [json.dumps(v) for v in vals] if f in spec.json_fields else vals
-    for k in metrics[0]:  # converged / diverged: a bool column
-        cols[k] = [m[k] for m in metrics]
+    if columns is not None:
+        cols |= columns
+    else:
+        for k in metrics[0]:  # converged / diverged: a bool column
+            cols[k] = [m[k] for m in metrics]
     return cols
+
+
+def _batch_columns(batch, rows: np.ndarray) -> dict[str, list]:
+    """The metrics of a lowered kinematic batch on one core, as columns in the order of
+    ``rows`` (chunk positions): the numbers of :func:`_batch_metrics`, without an object
+    per run."""
+    from .metrics import finalize_columns, metric_names
+    from .sim import batch_accumulators
+
+    acc = np.empty_like(acc0 := batch_accumulators(batch, parallel=False))
+    acc[rows] = acc0
+    return {k: c.tolist() for k, c in zip(metric_names(), finalize_columns(acc, batch.dt),
+                                          strict=True)}
 
 
 def _batch_metrics(batch) -> tuple[Metrics, ...]:
@@ -780,8 +801,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     -------
     SweepResult
     """
-    import pandas as pd
-
     if scheduler and dask_local:
         raise SweepError("give either a scheduler address or a LocalCluster size, not both",
                          "--scheduler")
@@ -808,11 +827,27 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
             bar.update(len(cols["run"]))
     if bar is not None:
         bar.close()
-    frames = [pd.read_parquet(_chunk_path(out, c)) for c in range(spec.n_chunks)]
-    table = pd.concat(frames, ignore_index=True).sort_values("run", kind="stable")
-    table.to_parquet(out / "results.parquet", index=False)
-    figs = summary_figures(spec, table, out) if figures else {}
+    table = _merge_chunks(out, spec.n_chunks)
+    figs = summary_figures(spec, table.to_pandas(), out) if figures else {}
     return SweepResult(out, out / "results.parquet", len(todo), done, figs)
+
+
+def _merge_chunks(out: Path, n_chunks: int):
+    """Write ``results.parquet``: every chunk's rows, in run order; returns the table.
+
+    In pyarrow: 10,000 rows merge in milliseconds, and pandas is not imported before the
+    first chunk runs (pyarrow imports it, 0.25 s, while the first chunk is written, beside
+    the compute). A column of whole numbers in one chunk and of fractions in another becomes
+    float64, as pandas' concat made it."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    table = pa.concat_tables([pq.read_table(_chunk_path(out, c)) for c in range(n_chunks)],
+                             promote_options="permissive")
+    table = table.take(pc.sort_indices(table, sort_keys=[("run", "ascending")]))
+    pq.write_table(table, out / "results.parquet")
+    return table
 
 
 def summary_figures(spec: SweepSpec, table, out: Path) -> dict[str, Path]:
