@@ -8,9 +8,9 @@ results, honest flags and commands within the robot's limits. ``benchmarks/fuzz.
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 
+import numpy as np
 import pytest
 import tomli_w
 from hypothesis import given, settings
@@ -55,13 +55,16 @@ def test_the_contract_checker_catches_a_lie(monkeypatch):
     """The checker itself can fail: a converged flag forced on an unconverged run."""
     import clustersync.metrics as M
 
-    real = M.finalize_batch
+    real = M.finalize_columns
 
     def lying(acc, dt):
-        return tuple(dataclasses.replace(m, converged=True, diverged=False)
-                     for m in real(acc, dt))
+        cols = real(acc, dt)
+        names = M.metric_names()
+        cols[names.index("converged")] = np.ones(len(acc), dtype=bool)
+        cols[names.index("diverged")] = np.zeros(len(acc), dtype=bool)
+        return cols
 
-    monkeypatch.setattr(M, "finalize_batch", lying)  # results calls it at run time
+    monkeypatch.setattr(M, "finalize_columns", lying)  # results calls it at run time
     s = scenario_from_dict({"duration": 2.0})  # 2 s: far from converged
     assert F.check_run(s) == "converged flag disagrees with the final errors"
 

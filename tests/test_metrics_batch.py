@@ -117,3 +117,70 @@ def test_batch_metrics_are_complete_frozen_metrics():
         with pytest.raises(dataclasses.FrozenInstanceError):
             m.tracking_iae = 1.0
         assert dataclasses.replace(m, converged=True).converged is True
+
+
+def _same_metrics(a, b) -> bool:
+    return all(type(a[k]) is type(b[k]) and (a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]))
+               for k in M.metric_names()) and list(a) == list(b)
+
+
+@np.errstate(invalid="ignore")
+def test_the_table_holds_the_batch_metrics_run_by_run():
+    """MetricsTable (simulate's result.metrics) builds each run's Metrics from its columns
+    when read: by index (negative too), by slice and by iteration it gives finalize_batch's
+    runs, field types included; its columns are those values, frozen."""
+    acc = _accumulators(np.random.default_rng(11), 500)
+    ref = M.finalize_batch(acc, 0.02)
+    table = M.MetricsTable.from_accumulators(acc, 0.02)
+    assert len(table) == 500 and repr(table) == "MetricsTable(500 runs × 51 metrics)"
+    for i in (0, 7, 499, -1, -500):
+        assert _same_metrics(table[i], ref[i]), i
+        assert table[i] is table[i]  # built once
+    part = table[10:20:3]
+    assert isinstance(part, M.MetricsTable) and len(part) == len(ref[10:20:3])
+    assert all(_same_metrics(a, b) for a, b in zip(part, ref[10:20:3], strict=True))
+    assert all(_same_metrics(a, b) for a, b in zip(table, ref, strict=True))
+    assert table == ref and ref == tuple(table) and table == list(ref)
+    assert table != ref[:-1] and table != ref[1:] + ref[:1]
+    cols = table.columns
+    assert list(cols) == M.metric_names()
+    for k, c in cols.items():
+        assert c.shape == (500,) and c.dtype == (bool if k in M.FLAGS else float), k
+        assert np.array_equal(c, [m[k] for m in ref], equal_nan=c.dtype != bool), k
+        with pytest.raises(ValueError, match="read-only"):
+            c[0] = 0
+
+
+def test_the_table_refuses_what_a_tuple_refuses():
+    table = M.MetricsTable.from_accumulators(np.zeros((3, M.SIZE)), 0.02)
+    for i in (3, -4):
+        with pytest.raises(IndexError):
+            table[i]
+    with pytest.raises(TypeError, match="integers or slices, not str"):
+        table["tracking_iae"]
+    with pytest.raises(TypeError, match="unhashable"):
+        hash(table)
+    with pytest.raises(ValueError, match="expected 51"):
+        M.MetricsTable([np.zeros(3)] * 5)
+    with pytest.raises(ValueError, match=r"tracking_ise must be one value per run"):
+        M.MetricsTable([np.zeros(3), np.zeros(4), *[np.zeros(3)] * 49])
+
+
+def test_a_batch_result_holds_its_metrics_as_a_table():
+    """simulate() of a batch: result.metrics is a MetricsTable equal to the one-run results
+    (a batch's runs do not depend on each other), and metrics_table() is its columns."""
+    import clustersync as cs
+
+    s = cs.with_overrides(cs.load_scenario("s1"), {"duration": 3.0})
+    runs = [s, cs.with_overrides(s, {"controller.k": 2.0}), s]
+    batch = cs.simulate(runs, record=False, progress=False)
+    assert isinstance(batch.metrics, M.MetricsTable)
+    alone = [cs.simulate(r, record=False, progress=False).metrics[0] for r in runs]
+    assert batch.metrics == alone
+    df = batch.metrics_table()
+    assert list(df.columns) == ["scenario", "seed", *M.metric_names()]
+    for k, c in batch.metrics.columns.items():
+        assert np.array_equal(df[k].to_numpy(), c, equal_nan=c.dtype != bool), k
+    df.loc[0, "tracking_iae"] = -1.0  # the frame is the user's: a copy of the columns
+    assert batch.metrics[0].tracking_iae != -1.0
+    assert batch.run(1).metrics == [alone[1]]

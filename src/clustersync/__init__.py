@@ -74,7 +74,7 @@ from .kinematics import (
     cluster_jacobian_inverse,
     robot_positions_jet,
 )
-from .metrics import Metrics
+from .metrics import Metrics, MetricsTable
 from .results import SimulationResult
 from .robots import (
     BURGER,
@@ -141,6 +141,7 @@ __all__ = [
     "GainCertificate",
     "Gains",
     "Metrics",
+    "MetricsTable",
     "OperationalLimits",
     "RangeError",
     "RobotParams",

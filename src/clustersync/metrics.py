@@ -43,7 +43,7 @@ without keeping the trajectories; :func:`finalize` turns it into a :class:`Metri
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import make_dataclass
 
 import numpy as np
@@ -395,6 +395,100 @@ def finalize_columns(acc: np.ndarray, dt: float) -> list[np.ndarray]:
                                  I_FILTER_TIME, I_INFEASIBLE, I_STALLS)]
     cols += [diverged, converged & ~diverged]
     return cols
+
+
+class MetricsTable(Sequence):
+    """The metrics of a batch: a sequence of :class:`Metrics`, one per run, over columns.
+
+    What :func:`clustersync.simulate` returns as ``result.metrics``. A run's
+    :class:`Metrics` is built when it is first read, so a batch of 10,000 runs costs no
+    Python object per run until then (7 µs a run, most of a batch's time outside the
+    compiled loop); :attr:`columns` gives every metric of every run as an array. Indexing,
+    negative indices, slices, iteration and ``len`` behave as for a tuple of Metrics, and
+    ``==`` compares run by run with any sequence of metric mappings (a tuple of Metrics
+    included).
+
+    Parameters
+    ----------
+    columns : sequence of ndarray, each shape (B,)
+        The metrics in :func:`metric_names` order (:func:`finalize_columns`).
+    """
+
+    __slots__ = ("_cols", "_rows")
+
+    def __init__(self, columns: Sequence[np.ndarray]):
+        if len(columns) != len(_NAMES):
+            raise ValueError(f"columns: expected {len(_NAMES)} (metric_names()), got "
+                             f"{len(columns)}")
+        cols = []
+        for name, c in zip(_NAMES, columns, strict=True):
+            c = np.array(c, dtype=bool if name in FLAGS else float)  # a copy, then frozen
+            if c.ndim != 1 or (cols and c.shape != cols[0].shape):
+                raise ValueError(f"columns: {name} must be one value per run, shape "
+                                 f"{cols[0].shape if cols else '(B,)'}, got {c.shape}")
+            c.flags.writeable = False
+            cols.append(c)
+        self._cols = tuple(cols)
+        self._rows: list[Metrics | None] = [None] * len(cols[0])
+
+    @classmethod
+    def from_accumulators(cls, acc: np.ndarray, dt: float) -> MetricsTable:
+        """The table of a batch's accumulators (:func:`finalize_columns`).
+
+        Parameters
+        ----------
+        acc : ndarray, shape (B, SIZE)
+            One accumulator of :func:`update` per run.
+        dt : float
+            Control period (s).
+
+        Returns
+        -------
+        MetricsTable
+        """
+        return cls(finalize_columns(acc, dt))
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every metric as a read-only array over the runs (float64; bool for ``diverged``
+        and ``converged``), in :func:`metric_names` order."""
+        return dict(zip(_NAMES, self._cols, strict=True))
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return MetricsTable([c[i] for c in self._cols])
+        try:
+            j = range(len(self._rows))[i]  # the index rules of a tuple, IndexError included
+        except TypeError:
+            raise TypeError(f"MetricsTable indices must be integers or slices, not "
+                            f"{type(i).__name__}") from None
+        m = self._rows[j]
+        if m is None:
+            # Python floats and bools, NaN as the one math.nan object (as finalize_batch)
+            vals = [c[j].item() for c in self._cols]
+            m = self._rows[j] = _metrics_of([math.nan if v != v else v for v in vals])
+        return m
+
+    def __iter__(self) -> Iterator[Metrics]:
+        if any(m is None for m in self._rows):  # every run at once: one tolist per column
+            lists = [[math.nan if x != x else x for x in c.tolist()] if c.dtype != bool
+                     and np.isnan(c).any() else c.tolist() for c in self._cols]
+            self._rows = [m if m is not None else _metrics_of(row) for m, row in
+                          zip(self._rows, zip(*lists, strict=True), strict=True)]
+        return iter(self._rows)
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Sequence) or isinstance(other, (str, bytes)):
+            return NotImplemented
+        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
+
+    __hash__ = None  # mutable cache, value equality: like a list, not hashable
+
+    def __repr__(self) -> str:
+        return f"MetricsTable({len(self)} runs × {len(_NAMES)} metrics)"
 
 
 def _metrics_of(values) -> Metrics:

@@ -103,9 +103,11 @@ class SimulationResult:
         Motion-capture poses the controller used.
     diagnostics : Diagnostics or None
         Every controller signal, arrays of shape (B, T, ...).
-    metrics : tuple of Metrics
+    metrics : sequence of Metrics
         One :class:`clustersync.metrics.Metrics` (:func:`clustersync.metrics.finalize`) per
-        run.
+        run: from the kinematic engine a :class:`clustersync.metrics.MetricsTable`, which
+        builds a run's Metrics when it is first read and holds every metric as a column
+        (``result.metrics.columns``); a tuple from the other drivers.
     safety : SafetyRecord or None
         The safety filter's signals of every step, when recorded by a driver that runs the
         filter (None otherwise, and for runs without it they hold the filter-off values).
@@ -117,7 +119,7 @@ class SimulationResult:
     poses: np.ndarray | None
     measured: np.ndarray | None
     diagnostics: Diagnostics | None
-    metrics: tuple[M.Metrics, ...]
+    metrics: Sequence[M.Metrics]
     safety: SafetyRecord | None = None
 
     @property
@@ -169,7 +171,10 @@ class SimulationResult:
         """
         import pandas as pd
 
-        df = pd.DataFrame([m.as_dict() for m in self.metrics])
+        if isinstance(self.metrics, M.MetricsTable):  # columns: no object per run
+            df = pd.DataFrame(self.metrics.columns)
+        else:
+            df = pd.DataFrame([m.as_dict() for m in self.metrics])
         df.insert(0, "seed", self.seeds)
         df.insert(0, "scenario", [s.name for s in self.scenarios])
         return df
@@ -216,7 +221,7 @@ class SimulationResult:
 def _result(batch: CompiledBatch, st, D, record: bool, rec_p, rec_m,
             sf=None) -> SimulationResult:
     B, T = len(batch.scenarios), batch.n_steps
-    mets = M.finalize_batch(st.acc, batch.dt)
+    mets = M.MetricsTable.from_accumulators(st.acc, batch.dt)
     t = np.arange(T) * batch.dt
     if not record:
         return SimulationResult(batch.scenarios, batch.seeds, t, None, None, None, mets)
