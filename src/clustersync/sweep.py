@@ -664,7 +664,8 @@ def _chunk_path(out: Path, chunk: int) -> Path:
     return out / "chunks" / f"chunk-{chunk:06d}.parquet"
 
 
-def _write_chunk(out: Path, chunk: int, cols: dict[str, list]) -> None:
+def _write_chunk(out: Path, chunk: int, cols: dict[str, list]):
+    """Write one chunk's file (atomically: complete or absent) and return its table."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -672,7 +673,8 @@ def _write_chunk(out: Path, chunk: int, cols: dict[str, list]) -> None:
     final = _chunk_path(out, chunk)
     tmp = final.with_suffix(".tmp")
     pq.write_table(table, tmp)
-    os.replace(tmp, final)  # atomic: a chunk file is complete or absent
+    os.replace(tmp, final)
+    return table
 
 
 def _column(values: list):
@@ -821,19 +823,22 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         initial = spec.n_runs - sum(len(chunk_runs(spec, c)) for c in todo)
         bar = tqdm(total=spec.n_runs, initial=initial, unit="run", desc=f"sweep {spec.name}",
                    smoothing=0.1)
+    written = {}
     for chunk, cols in _executor_iter(spec, todo, nw, scheduler, dask_local):
-        _write_chunk(out, chunk, cols)
+        written[chunk] = _write_chunk(out, chunk, cols)
         if bar is not None:
             bar.update(len(cols["run"]))
     if bar is not None:
         bar.close()
-    table = _merge_chunks(out, spec.n_chunks)
+    table = _merge_chunks(out, spec.n_chunks, written)
     figs = summary_figures(spec, table.to_pandas(), out) if figures else {}
     return SweepResult(out, out / "results.parquet", len(todo), done, figs)
 
 
-def _merge_chunks(out: Path, n_chunks: int):
+def _merge_chunks(out: Path, n_chunks: int, written: dict):
     """Write ``results.parquet``: every chunk's rows, in run order; returns the table.
+    ``written`` holds the tables of the chunks this call wrote; the others (a resumed sweep's)
+    are read from their files.
 
     In pyarrow: 10,000 rows merge in milliseconds, and pandas is not imported before the
     first chunk runs (pyarrow imports it, 0.25 s, while the first chunk is written, beside
@@ -843,8 +848,8 @@ def _merge_chunks(out: Path, n_chunks: int):
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    table = pa.concat_tables([pq.read_table(_chunk_path(out, c)) for c in range(n_chunks)],
-                             promote_options="permissive")
+    table = pa.concat_tables([written[c] if c in written else pq.read_table(_chunk_path(out, c))
+                              for c in range(n_chunks)], promote_options="permissive")
     table = table.take(pc.sort_indices(table, sort_keys=[("run", "ascending")]))
     pq.write_table(table, out / "results.parquet")
     return table
