@@ -341,12 +341,7 @@ def finalize_batch(acc: np.ndarray, dt: float) -> tuple[Metrics, ...]:
     tuple of Metrics
         One per run, equal to :func:`finalize` of its row.
     """
-    # tolist gives Python floats and bools, the field types of Metrics; NaN as the one
-    # math.nan object, so two runs' equal metrics compare equal (dicts compare by identity
-    # first, and NaN != NaN)
-    lists = [[math.nan if x != x else x for x in c.tolist()] if np.isnan(c).any() else
-             c.tolist() for c in finalize_columns(acc, dt)]
-    return tuple(_metrics_of(row) for row in zip(*lists, strict=True))
+    return tuple(MetricsTable.from_accumulators(acc, dt))
 
 
 def finalize_columns(acc: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -474,6 +469,9 @@ class MetricsTable(Sequence):
 
     def __iter__(self) -> Iterator[Metrics]:
         if any(m is None for m in self._rows):  # every run at once: one tolist per column
+            # tolist gives Python floats and bools, the field types of Metrics; NaN as the
+            # one math.nan object, so two runs' equal metrics compare equal (dicts compare
+            # by identity first, and NaN != NaN)
             lists = [[math.nan if x != x else x for x in c.tolist()] if c.dtype != bool
                      and np.isnan(c).any() else c.tolist() for c in self._cols]
             self._rows = [m if m is not None else _metrics_of(row) for m, row in
