@@ -320,37 +320,42 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     scen = tuple(scenarios)
     if not scen:
         raise RangeError("scenarios: expected at least one scenario, got none")
+    # Lowering does not read the seed (only the engine's random key does): each distinct
+    # scenario object is checked and lowered once and its rows repeated, so a Monte-Carlo of
+    # one scenario over many seeds pays one lowering, not one per run.
+    first: dict[int, int] = {}  # id of a given scenario object → its row among the distinct
+    inv = np.array([first.setdefault(id(s), len(first)) for s in scen], dtype=np.int64)
+    given = list({id(s): s for s in scen}.values())  # the distinct objects, in first-seen order
     s0 = scen[0]
     n, rate, dur = s0.robots.count, s0.controller.rate_hz, s0.duration
-    for s in scen:
+    for s in given:
         if (s.robots.count, s.controller.rate_hz, s.duration) != (n, rate, dur):
             raise RangeError(
                 "scenarios: a batch needs one robot count, control rate and duration; got "
                 f"{s.name!r} with ({s.robots.count}, {s.controller.rate_hz} Hz, {s.duration} s) "
                 f"beside ({n}, {rate} Hz, {dur} s)")
-    raw = [s.seed for s in scen] if seeds is None else list(seeds)
-    if len(raw) != len(scen):
-        raise RangeError(f"seeds: expected {len(scen)} seeds (one per scenario), got {len(raw)}")
-    for x in raw:
-        if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
-            raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
-    sd = np.array(raw, dtype=np.int64)
-    # the scenarios carry the seed actually used, so a saved scenario.toml reproduces the run
-    scen_in = scen
-    scen = tuple(s if s.seed == x else replace(s, seed=int(x)) for s, x in zip(scen, sd,
-                                                                             strict=True))
+    if seeds is None:  # the scenarios' own seeds, validated when they were built
+        raw = [s.seed for s in given]
+        sd = np.array(raw, dtype=np.int64)[inv]
+    else:
+        raw = list(seeds)
+        if len(raw) != len(scen):
+            raise RangeError(f"seeds: expected {len(scen)} seeds (one per scenario), got "
+                             f"{len(raw)}")
+        for x in raw:
+            if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or \
+                    not 0 <= x < 2**63:
+                raise RangeError(f"seeds: expected integers in [0, 2**63), got {x!r}")
+        sd = np.array(raw, dtype=np.int64)
+        # the scenarios carry the seed actually used, so a saved scenario.toml reproduces
+        # the run
+        scen = tuple(s if s.seed == x else replace(s, seed=int(x))
+                     for s, x in zip(scen, sd, strict=True))
     dt = 1.0 / rate
     n_steps = round(dur / dt) + 1
-    # Lowering does not read the seed (only the engine's random key does): each distinct
-    # scenario object is lowered once and its rows repeated, so a Monte-Carlo of one scenario
-    # over many seeds pays one lowering, not one per run.
-    first: dict[int, int] = {}  # id of a given scenario object → its row among the distinct
-    uniq: list[Scenario] = []
-    inv = np.empty(len(scen), dtype=np.int64)
-    for b, (given, s) in enumerate(zip(scen_in, scen, strict=True)):
-        inv[b] = first.setdefault(id(given), len(uniq))
-        if inv[b] == len(uniq):
-            uniq.append(s)
+    # the lowering's inputs: the distinct objects (with the first run's seed; lowering reads
+    # no seed)
+    uniq = [scen[b] for b in np.unique(inv, return_index=True)[1]]
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
                       for s in uniq], dtype=np.int64)
     robots = [s.robot() for s in uniq]
