@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 
-import clustersync.sweep as sweep_mod
+import clustersync.sim
 from clustersync.batch import compile_batch
 from clustersync.controllers import ControllerParams
 from clustersync.lowering import (
@@ -416,18 +416,13 @@ def test_rows_equal_the_per_run_path(monkeypatch):
                        "sensing.latency": {"choice": [0.0, 0.02]}}}
     spec = parse_sweep(data)
     calls = []
-    real, real_cols = sweep_mod._batch_metrics, sweep_mod._batch_columns
+    real = clustersync.sim.batch_accumulators
 
-    def spy(batch):
+    def spy(batch, **kwargs):  # every lowered batch of a chunk runs through it
         calls.append(len(batch.scenarios))
-        return real(batch)
+        return real(batch, **kwargs)
 
-    def spy_cols(batch, rows):  # a chunk in one batch: its metrics as columns
-        calls.append(len(batch.scenarios))
-        return real_cols(batch, rows)
-
-    monkeypatch.setattr(sweep_mod, "_batch_metrics", spy)
-    monkeypatch.setattr(sweep_mod, "_batch_columns", spy_cols)
+    monkeypatch.setattr(clustersync.sim, "batch_accumulators", spy)
     for chunk in range(spec.n_chunks):
         monkeypatch.setenv("CLUSTERSYNC_SWEEP_LOWERING", "")
         fast = run_chunk(spec, chunk)

@@ -141,6 +141,10 @@ def test_the_table_holds_the_batch_metrics_run_by_run():
     assert all(_same_metrics(a, b) for a, b in zip(part, ref[10:20:3], strict=True))
     assert all(_same_metrics(a, b) for a, b in zip(table, ref, strict=True))
     assert table == ref and ref == tuple(table) and table == list(ref)
+    assert M.MetricsTable.of(table) is table and M.MetricsTable.of(ref) == table
+    assert all(np.array_equal(a, b, equal_nan=a.dtype != bool) for a, b in
+               zip(M.MetricsTable.of(ref).columns.values(), table.columns.values(),
+                   strict=True))
     assert table != ref[:-1] and table != ref[1:] + ref[:1]
     cols = table.columns
     assert list(cols) == M.metric_names()

@@ -558,22 +558,15 @@ def _spy_simulate(monkeypatch) -> list:
 
 def _spy_engine(monkeypatch) -> list:
     """Every batch the sweep runs: scenarios through simulate(), lowered arrays through
-    simulate_compiled() or, a chunk in one batch, batch_accumulators() (metrics only: the
-    call records ``record=False``) (a sweep over controller gains lowers its chunks to
-    arrays)."""
+    batch_accumulators() (metrics only: the call records ``record=False``) (a sweep over
+    controller gains lowers its chunks to arrays)."""
     calls = _spy_simulate(monkeypatch)
-    real = clustersync.sim.simulate_compiled
     real_acc = clustersync.sim.batch_accumulators
-
-    def spy(batch, *args, **kwargs):
-        calls.append((list(batch.scenarios), kwargs))
-        return real(batch, *args, **kwargs)
 
     def spy_acc(batch, *args, **kwargs):
         calls.append((list(batch.scenarios), {"record": False, **kwargs}))
         return real_acc(batch, *args, **kwargs)
 
-    monkeypatch.setattr(clustersync.sim, "simulate_compiled", spy)
     monkeypatch.setattr(clustersync.sim, "batch_accumulators", spy_acc)
     return calls
 

@@ -443,6 +443,23 @@ class MetricsTable(Sequence):
         """
         return cls(finalize_columns(acc, dt))
 
+    @classmethod
+    def of(cls, metrics: Sequence[Mapping]) -> MetricsTable:
+        """``metrics`` as a table: itself if it is one, else the columns of its runs.
+
+        Parameters
+        ----------
+        metrics : sequence of Metrics
+            One per run (a driver's tuple, say).
+
+        Returns
+        -------
+        MetricsTable
+        """
+        if isinstance(metrics, MetricsTable):
+            return metrics
+        return cls([[m[k] for m in metrics] for k in _NAMES])
+
     @property
     def columns(self) -> dict[str, np.ndarray]:
         """Every metric as a read-only array over the runs (float64; bool for ``diverged``

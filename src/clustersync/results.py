@@ -171,10 +171,7 @@ class SimulationResult:
         """
         import pandas as pd
 
-        if isinstance(self.metrics, M.MetricsTable):  # columns: no object per run
-            df = pd.DataFrame(self.metrics.columns)
-        else:
-            df = pd.DataFrame([m.as_dict() for m in self.metrics])
+        df = pd.DataFrame(M.MetricsTable.of(self.metrics).columns)
         df.insert(0, "seed", self.seeds)
         df.insert(0, "scenario", [s.name for s in self.scenarios])
         return df

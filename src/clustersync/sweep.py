@@ -73,7 +73,7 @@ from typing import Any
 import numpy as np
 
 from .batch import batch_key
-from .metrics import Metrics
+from .metrics import FLAGS, MetricsTable, finalize_columns, metric_names
 from .scenario import Scenario, ScenarioError, load_scenario, scenario_to_dict
 
 _TOP_KEYS = ("name", "base", "seeds", "chunk_size", "overrides", "grid", "random", "summary")
@@ -363,8 +363,6 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>", root: Path | N
     if not isinstance(summary, dict) or set(summary) - {"heatmap", "distributions"}:
         raise _err("summary", "expected a table with heatmap and/or distributions", source)
     heat = summary.get("heatmap")
-    from .metrics import metric_names
-
     names = metric_names()
     if heat is not None:
         if not isinstance(heat, dict) or set(heat) != {"x", "y", "metric"}:
@@ -591,13 +589,19 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     dict of str to list
         Columns ``run``, ``point``, ``seed``, each varied field, every metric.
     """
-    from .sim import simulate
+    from .sim import batch_accumulators, simulate
 
     runs = list(chunk_runs(spec, chunk))
     data0 = _materialize(spec.base, spec.fields)
     seeds = [spec.base.seed + r % spec.seeds for r in runs]
-    metrics: list[Metrics | None] = [None] * len(runs)
-    columns = None  # the metrics as columns, when one lowered batch holds every run
+    # the metrics of the chunk's runs as columns, filled batch by batch (no object per run)
+    names = metric_names()
+    metrics = {k: np.empty(len(runs), dtype=bool if k in FLAGS else float) for k in names}
+
+    def put(rows, columns) -> None:
+        for k, c in zip(names, columns, strict=True):
+            metrics[k][rows] = c
+
     low = _lowering(spec.base, data0, spec.fields)
     if low is None:
         scen = [_apply(spec.base, data0, spec.run_overrides(r)[0], seed,
@@ -610,50 +614,20 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     else:
         lowered = low.lower([spec.points[r // spec.seeds] for r in runs], seeds,
                             [f"{spec.base.name}-run{r}" for r in runs])
+        for rows, batch in lowered.batches:  # kinematic runs: on one core, metrics only
+            put(rows, finalize_columns(batch_accumulators(batch, parallel=False), batch.dt))
         parts = [(rows.tolist(), list(s)) for rows, s in lowered.scenarios]
-        if len(lowered.batches) == 1 and not parts and len(lowered.batches[0][0]) == len(runs):
-            rows, batch = lowered.batches[0]
-            columns = _batch_columns(batch, rows)
-        else:
-            for rows, batch in lowered.batches:
-                for j, m in zip(rows.tolist(), _batch_metrics(batch), strict=True):
-                    metrics[j] = m
     for idx, group in parts:
         res = simulate(group, record=False, progress=False, parallel=False)
-        for j, m in zip(idx, res.metrics, strict=True):
-            metrics[j] = m
+        put(idx, MetricsTable.of(res.metrics).columns.values())
     cols: dict[str, list] = {"run": runs, "point": [r // spec.seeds for r in runs],
                              "seed": seeds}
     for i, f in enumerate(spec.fields):
         vals = [spec.points[r // spec.seeds][i] for r in runs]
         cols[f] = [json.dumps(v) for v in vals] if f in spec.json_fields else vals
-    if columns is not None:
-        cols |= columns
-    else:
-        for k in metrics[0]:  # converged / diverged: a bool column
-            cols[k] = [m[k] for m in metrics]
+    for k in names:  # Python floats, and bools for converged / diverged
+        cols[k] = metrics[k].tolist()
     return cols
-
-
-def _batch_columns(batch, rows: np.ndarray) -> dict[str, list]:
-    """The metrics of a lowered kinematic batch on one core, as columns in the order of
-    ``rows`` (chunk positions): the numbers of :func:`_batch_metrics`, without an object
-    per run."""
-    from .metrics import finalize_columns, metric_names
-    from .sim import batch_accumulators
-
-    acc = np.empty_like(acc0 := batch_accumulators(batch, parallel=False))
-    acc[rows] = acc0
-    return {k: c.tolist() for k, c in zip(metric_names(), finalize_columns(acc, batch.dt),
-                                          strict=True)}
-
-
-def _batch_metrics(batch) -> tuple[Metrics, ...]:
-    """The metrics of a lowered kinematic batch, on one core (as ``simulate(...,
-    record=False, parallel=False)``), from the batch instead of scenarios."""
-    from .sim import simulate_compiled
-
-    return simulate_compiled(batch, record=False, progress=False, parallel=False).metrics
 
 
 def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
