@@ -118,7 +118,7 @@ def test_a_plant_without_a_driver_is_a_named_error():
 def test_metrics_from_the_controllers_errors_equal_a_replay_bit_for_bit(mode):
     """With exact sensing the measured poses are the true ones, and the accounting takes
     c_d − c, e_i, e_qi and S_G e from the controller's step instead of computing them again;
-    the bag replay (``engine.account_step`` without ``fk_done``) computes them from the true
+    the bag replay (``engine.account_step`` without ``measured_true``) computes them from the true
     poses. Every metric agrees to the last bit, through a kick and its recovery."""
     from clustersync.hardware.bag import replay_metrics
 

@@ -325,7 +325,8 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     # one scenario over many seeds pays one lowering, not one per run.
     first: dict[int, int] = {}  # id of a given scenario object → its row among the distinct
     inv = np.array([first.setdefault(id(s), len(first)) for s in scen], dtype=np.int64)
-    given = list({id(s): s for s in scen}.values())  # the distinct objects, in first-seen order
+    firsts = np.unique(inv, return_index=True)[1]  # each distinct object's first run
+    given = [scen[b] for b in firsts]
     s0 = scen[0]
     n, rate, dur = s0.robots.count, s0.controller.rate_hz, s0.duration
     for s in given:
@@ -355,7 +356,7 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     n_steps = round(dur / dt) + 1
     # the lowering's inputs: the distinct objects (with the first run's seed; lowering reads
     # no seed)
-    uniq = [scen[b] for b in np.unique(inv, return_index=True)[1]]
+    uniq = [scen[b] for b in firsts]
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
                       for s in uniq], dtype=np.int64)
     robots = [s.robot() for s in uniq]

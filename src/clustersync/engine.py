@@ -244,7 +244,7 @@ def capture(st, b, k, dt, h, n_sub, sensing, key):
     """
     n = st.poses.shape[1]
     Tc = sensing[S_CAPTURE_PERIOD]
-    if Tc == dt and st.next_capture[b] == k and sensing[S_LATENCY] <= 0 and \
+    if not history_needed(sensing, dt) and st.next_capture[b] == k and \
             sensing[S_DROPOUT] <= 0 and sensing[S_POS_NOISE] <= 0 and \
             sensing[S_HEAD_NOISE] <= 0:
         # exact sensing, in step: the one sample due is the current pose, as it is
@@ -307,10 +307,10 @@ def control_step(b, t, coeffs, P, st, D, d, ws, log):
 
 
 @kernel(inline="always")
-def _signals(b, d, poses, D, P, out, ws, fk_done):
+def _signals(b, d, poses, D, P, out, ws, measured_true):
     """Metric signals of run b from the true poses and the step's references (uses the
     controller workspace's cv, u and acc as scratch: the step is done with them).
-    ``fk_done``: the controller measured these very poses, so its c_d − c (``ws.ecp``),
+    ``measured_true``: the controller measured these very poses, so its c_d − c (``ws.ecp``),
     e_i, e_qi and S_G e (``ws.acc``) are the signals' numbers, bit for bit."""
     n = poses.shape[1]
     m = 2 * n
@@ -319,7 +319,7 @@ def _signals(b, d, poses, D, P, out, ws, fk_done):
     tr = 0.0
     hd = 0.0
     sy = 0.0
-    if fk_done:
+    if measured_true:
         # the controller's own numbers: its c_d − c, e_i, e_qi and S_G e were computed from
         # these very poses, in the same order
         ec = ws.ecp
@@ -369,7 +369,7 @@ def _signals(b, d, poses, D, P, out, ws, fk_done):
 
 
 @kernel(inline="numba")
-def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, fk_done=False):
+def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, measured_true=False):
     """The step's metric signals, added to the run's accumulator (stage 6).
 
     The one measurement of a step, shared by the kinematic engine, the physics driver and
@@ -395,12 +395,12 @@ def account_step(b, d, t, dt, poses, D, P, sig, ws, acc, fk_done=False):
         Controller scratch arrays.
     acc : ndarray, shape (metrics.SIZE,)
         The run's accumulator.
-    fk_done : bool
+    measured_true : bool
         The controller's step measured ``poses[b]`` itself (exact sensing): its cluster
         error, tracking and heading errors and S_G e are taken from the workspace and ``D``
         instead of the FK and the errors being computed again.
     """
-    V = _signals(b, d, poses, D, P, sig, ws, fk_done)
+    V = _signals(b, d, poses, D, P, sig, ws, measured_true)
     sat = D.saturated[d, 0]  # not the literal False: that types (and compiles) update twice
     wpk = 0.0
     for i in range(poses.shape[1]):
