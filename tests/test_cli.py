@@ -281,6 +281,7 @@ def test_run_respects_outputs_figures_false(tmp_path):
     assert not list(out.glob("*.svg"))
 
 
+@pytest.mark.slow  # encodes an mp4: ~0.5 s
 def test_run_video_is_a_playable_mp4(tmp_path):
     import imageio_ffmpeg
 
@@ -423,6 +424,7 @@ def _sg_positive_definite(mu_bar, beta_bar, mu=1.0, beta=1.0):
     return bool(np.linalg.eigvalsh(S).min() > 0)
 
 
+@pytest.mark.slow  # a full gain map and its figures: ~0.7 s
 def test_gains_map_writes_png_svg_csv(tmp_path):
     out = tmp_path / "map"
     rc, stdout, err = cli("gains", "s1", "--map", "--grid", "3", "--duration", "20",

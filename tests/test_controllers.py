@@ -198,7 +198,8 @@ def test_batch_equals_per_sample():
             np.testing.assert_array_equal(a[idx], b)
 
 
-@pytest.mark.parametrize("mode", ["A", "B", "C"])
+@pytest.mark.parametrize("mode", ["A", pytest.param("B", marks=pytest.mark.slow),
+                                  pytest.param("C", marks=pytest.mark.slow)])  # ~0.7 s each
 def test_closed_loop_converges_on_s1(mode):
     _, d = simulate(C.ControllerConfig(mode=mode))
     pos = list(POSITION_INDEX[3])

@@ -23,10 +23,8 @@ def _digest(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-@pytest.mark.parametrize("kinds", [
-    ("paths", "sync_errors", "wheel_speeds"),
-    pytest.param(None, marks=pytest.mark.slow),  # every figure of the run
-])
+@pytest.mark.slow  # forks a process pool and draws every figure twice: ~2 s
+@pytest.mark.parametrize("kinds", [("paths", "sync_errors", "wheel_speeds"), None])
 def test_workers_write_the_same_files_as_one_process(result, tmp_path, kinds):
     serial = write_figures(result, tmp_path / "one", kinds=kinds, workers=1)
     forked = write_figures(result, tmp_path / "two", kinds=kinds, workers=2)
@@ -77,6 +75,7 @@ def _write_in_daemon(result, out, queue):
     queue.put(sorted(write_figures(result, out, kinds=["paths", "velocities"])))
 
 
+@pytest.mark.slow  # forks a process that draws: ~0.8 s
 def test_a_daemonic_process_draws_them_itself(result, tmp_path):
     """A Dask or Pool worker is daemonic and may not fork workers: no error, same files."""
     import multiprocessing as mp
