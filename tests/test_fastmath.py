@@ -184,6 +184,20 @@ def test_the_loops_vectorise_without_libm_calls():
     assert LIBM_CALL.search(_probe(_libm_sincos, math.atan2))  # the probe can see a call
 
 
+@njit
+def _fused(a, b, c):
+    return F.fma(a, b, c)
+
+
+def test_fma_rounds_once():
+    """(1 + 2⁻³⁰)(1 − 2⁻³⁰) − 1 = −2⁻⁶⁰ exactly; a product rounded first gives 0."""
+    a, b = 1.0 + 2.0**-30, 1.0 - 2.0**-30
+    assert a * b - 1.0 == 0.0
+    assert _fused(a, b, -1.0) == -(2.0**-60)
+    assert _fused(3.0, 0.5, 0.25) == 1.75
+    assert math.isnan(_fused(math.inf, 0.0, 1.0))
+
+
 def test_ulp_error_measures_ulps():
     ref = np.array([1.0, 1.0, 0.0, math.nan, math.inf], dtype=LD)
     got = np.array([1.0 + 2**-52, 1.0 - 2**-53, 5e-324, math.nan, math.inf])

@@ -1,5 +1,12 @@
 """Branch-free sin, cos and atan2 that LLVM vectorises across runs (internal).
 
+The engine's step calls :func:`fatan2` for every atan2 it takes (the FK's θ_c and β_c, the
+tangent headings q_id, the IK's angles): its chain of dependent operations is a third shorter
+than glibc's atan2 (19 against 28 ns a dependent call, ``/tmp`` micro-benchmark of 2·10⁶
+calls), which made the closed loop 6–7 % faster (docs/performance.md, stop 21). sin and cos
+stay glibc's (``__sincos_fma``: 18 ns a dependent call, against 23 ns for :func:`fsincos`
+written with fused multiply-adds).
+
 numba lowers ``math.sin``/``math.cos``/``math.atan2`` to scalar libm calls: a loop over the
 runs of a structure-of-arrays state that calls them cannot be vectorised. The kernels here
 are plain float64 arithmetic (polynomials, one division, ``floor``, ``copysign``, compares
@@ -13,7 +20,8 @@ measures it per band of arguments; ``tests/test_fastmath.py`` checks 10⁶ and t
 * :func:`fsin`, :func:`fcos`, :func:`fsincos`: < 1 ulp (0.9 measured) for
   ``|x| ≤ TRIG_EXACT_LIMIT`` = 2²⁰·π/2 ≈ 1.65e6 rad, including the doubles nearest to
   multiples of π/2; sin(±0) = ±0, sin x = x below 2⁻²⁶, NaN for ±inf and NaN.
-* :func:`fatan2`: < 1.5 ulp for every pair of float64, subnormals and infinities included
+* :func:`fatan2`: < 1.5 ulp (1.48 measured) for every pair of float64, subnormals and
+  infinities included
   (the rounding of the quotient t = min/max decides it where the result lies just below a
   power of two), with the C99 special cases.
 
@@ -35,7 +43,8 @@ it, see ``benchmarks/fastmath.py``). The engine's angles are wrapped headings an
 trajectories up to t ~ 1e5 s, far inside the exact domain.
 
 Polynomials. ``sin r = r + r³·S(r²)`` and ``cos r = 1 − r²/2 + r⁴·C(r²)`` on |r| ≤ π/4,
-``atan u = u + u³·A(u²)`` on |u| ≤ 7/16: minimax fits (relative error of S, C, A 1.9e-16,
+``atan u = u + u³·A(u²)`` on |u| ≤ 7/16 (A by Estrin's scheme in fused multiply-adds, see
+below): minimax fits (relative error of S, C, A 1.9e-16,
 5.6e-17, 6.1e-17 after rounding the coefficients to float64) by ``tools/fit_fastmath.py``, a
 Remez exchange in long double against the Taylor series, which prints every constant of this
 module as written here. ``cos`` is evaluated as ``w + (((1 − w) − r²/2) + r⁴·C)`` with
@@ -58,7 +67,10 @@ vectorise, and the structure-of-arrays kernels should not use one:
   on the chunking over threads, or on where a run falls in a vector.
 * ``contract`` (fused multiply–add) would make results depend on the CPU (FMA or not) and on
   which expressions LLVM happens to fuse in the vector body versus the scalar remainder:
-  a run could get different bits at a different batch size. ``reassoc``/``fast`` are needed
+  a run could get different bits at a different batch size. Where a fused multiply–add is
+  wanted it is written out: :func:`fma` is ``llvm.fma.f64``, one rounding by definition,
+  so every CPU, lane and remainder computes the same bits (the FMA instruction where the CPU
+  has it, libm's exact ``fma`` where it does not). ``reassoc``/``fast`` are needed
   only for reductions *across* runs (a sum over the vectorised axis), which the step does
   not have (its reductions run over robots and fields, the outer loops); such a reduction,
   if ever needed, should stay strict and be written as a pairwise or per-lane sum.
@@ -74,6 +86,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
+from numba.core import types as nbtypes
+from numba.extending import intrinsic
 
 from ._jit import kernel
 
@@ -124,6 +139,33 @@ A8 = _h("-0x1.ab5e3114571b5p-5")  # -5.21689375479782794e-02  z^8
 A9 = _h("0x1.7012eb250503dp-5")  # +4.49308960598106891e-02  z^9
 A10 = _h("-0x1.0f88ee7dfa11dp-5")  # -3.31463487671632487e-02  z^10
 A11 = _h("0x1.e4a74160cef97p-7")  # +1.47904462079322795e-02  z^11
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a·b + c rounded once (kernel intrinsic: LLVM's ``llvm.fma.f64``).
+
+    The FMA instruction where the CPU has one, libm's exact ``fma`` otherwise: the same
+    bits everywhere, unlike numba's ``fastmath={"contract"}``, which lets LLVM fuse where
+    it likes.
+
+    Parameters
+    ----------
+    a, b, c : float
+        Operands.
+
+    Returns
+    -------
+    float
+        The exact a·b + c, rounded to float64.
+    """
+    sig = nbtypes.float64(nbtypes.float64, nbtypes.float64, nbtypes.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+    return sig, codegen
 
 
 @kernel(inline="always")
@@ -273,9 +315,15 @@ def fatan2(y, x):
     den = (m + n if one else 2.0 * n + m) if half else mx
     den = 1.0 if den == 0.0 else den  # atan2(±0, ±0)
     u = num / den
+    # atan u = u + u³·A(z): A by Estrin's scheme in fused multiply-adds, a chain of 6 (Horner's
+    # would be 12 multiplications and 12 additions, each waiting on the last)
     z = u * u
-    p = u + u * (z * (A0 + z * (A1 + z * (A2 + z * (A3 + z * (A4 + z * (
-        A5 + z * (A6 + z * (A7 + z * (A8 + z * (A9 + z * (A10 + z * A11))))))))))))
+    z2 = z * z
+    z4 = z2 * z2
+    q0 = fma(fma(A3, z, A2), z2, fma(A1, z, A0))
+    q1 = fma(fma(A7, z, A6), z2, fma(A5, z, A4))
+    q2 = fma(fma(A11, z, A10), z2, fma(A9, z, A8))
+    p = fma(u * z, fma(q2, z4 * z4, fma(q1, z4, q0)), u)
     off_hi = (PIO4_HI if one else ATAN_HALF_HI) if half else 0.0
     off_lo = (PIO4_LO if one else ATAN_HALF_LO) if half else 0.0
     # unfold: atan2 = base + sgn·(off + p); base = 0, π/2 or π, held as head + tail

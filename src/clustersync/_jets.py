@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from ._fastmath import fatan2
 from ._jit import kernel
 
 
@@ -57,4 +58,4 @@ def jatan2(y, x):
     r2 = x[0] * x[0] + y[0] * y[0]
     d1 = (x[0] * y[1] - y[0] * x[1]) / r2
     d2 = (x[0] * y[2] - y[0] * x[2]) / r2 - d1 * 2.0 * (x[0] * x[1] + y[0] * y[1]) / r2
-    return (math.atan2(y[0], x[0]), d1, d2)
+    return (fatan2(y[0], x[0]), d1, d2)

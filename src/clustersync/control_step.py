@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._fastmath import fatan2
 from ._jit import kernel
 from .angles import wrap
 from .kinematics import fk_position_kernel, ik_jet_kernel, jinv_apply_kernel
@@ -191,7 +192,7 @@ def step_kernel(b, poses, cd, P, state, new_state, cmd, D, d, ws, log):
         valid = state[b, 4 * n + i] > 0.5
         wf = state[b, 3 * n + i]
         if sp2 >= v_min * v_min:
-            qd = math.atan2(vy, vx)
+            qd = fatan2(vy, vx)
             if mode == MODE_B:
                 wd = (vx * ws.acc[i, 1] - vy * ws.acc[i, 0]) / sp2
             else:

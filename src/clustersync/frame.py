@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+from ._fastmath import fatan2
 from ._jets import jadd, jcos, jmul, jscale, jsin, jsub
 from ._jit import kernel
 from .angles import wrap
@@ -64,7 +65,7 @@ def frame_fk_kernel(X, out):
     st, ct = ux / d1, uy / d1  # sin θ_c, cos θ_c without a trig call
     out[0] = xc
     out[1] = yc
-    out[2] = wrap(math.atan2(ux, uy))
+    out[2] = wrap(fatan2(ux, uy))
     out[3] = d1
     for i in range(1, n - 1):
         dx, dy = X[i, 0] - xc, X[i, 1] - yc

@@ -44,6 +44,7 @@ import math
 
 import numpy as np
 
+from ._fastmath import fatan2
 from ._jets import jadd, jatan2, jcos, jmul, jscale, jsin, jsqrt, jsub
 from ._jit import kernel
 from ._validate import as_cluster, as_poses
@@ -177,10 +178,10 @@ def fk_position_kernel(X, defn, out, trig):
         cross, dot = ax * by - ay * bx, ax * bx + ay * by
         out[0] = xc
         out[1] = yc
-        out[2] = wrap(math.atan2(ux, uy))
+        out[2] = wrap(fatan2(ux, uy))
         out[3] = math.sqrt(ax * ax + ay * ay)
         out[4] = math.sqrt(bx * bx + by * by)
-        out[5] = wrap(math.atan2(cross, dot))
+        out[5] = wrap(fatan2(cross, dot))
         _unit(ux, uy, math.sqrt(ux * ux + uy * uy), trig, 0)
         _unit(cross, dot, out[3] * out[4], trig, 2)
     else:
@@ -189,7 +190,7 @@ def fk_position_kernel(X, defn, out, trig):
         out[1] = 0.5 * (y1 + y2)
         ux, uy = x1 - x2, y1 - y2
         dist = math.sqrt(ux * ux + uy * uy)  # not hypot: a slow libm call
-        out[2] = wrap(math.atan2(ux, uy))
+        out[2] = wrap(fatan2(ux, uy))
         out[3] = 0.5 * dist
         _unit(ux, uy, dist, trig, 0)
 
