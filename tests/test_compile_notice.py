@@ -249,3 +249,28 @@ def test_gain_map_warms_up_first(monkeypatch, tmp_path):
     monkeypatch.setattr(sim, "simulate", spy_simulate)
     gainmap.gain_map(load_scenario("s1"), tmp_path, points=2, duration=2.0, progress=False)
     assert calls == [("warm_up", "s1", False, False), ("simulate",)]
+
+
+def _guard_in_a_fresh_process(env_cache_dir) -> None:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(env_cache_dir)}
+    subprocess.run([sys.executable, "-c", "import clustersync._jit"], env=env, check=True,
+                   timeout=120)
+
+
+@pytest.mark.slow  # three fresh interpreters: ~1.3 s
+def test_an_edited_kernel_source_clears_the_numba_cache_dir_too(tmp_path):
+    """The stale-cache guard keeps its stamp in the directory numba uses, NUMBA_CACHE_DIR
+    included: an entry written for other sources (a kernel of one file inlined into
+    another's) is dropped, and one written for these sources is kept."""
+    _guard_in_a_fresh_process(tmp_path)
+    (sub,) = [d for d in tmp_path.iterdir() if d.name.startswith("clustersync_")]
+    stamp = sub / "numba-sources.sha256"
+    assert len(stamp.read_text()) == 64
+    entry = sub / "engine.run_steps-800.py311.nbi"
+    entry.write_bytes(b"written for these sources")
+    _guard_in_a_fresh_process(tmp_path)
+    assert entry.exists()  # same sources: the cache stays
+    stamp.write_text("0" * 64)  # as if a kernel source had changed since
+    _guard_in_a_fresh_process(tmp_path)
+    assert not entry.exists()
+    assert stamp.read_text() != "0" * 64

@@ -23,6 +23,7 @@ with a progress bar (:func:`compile_notice`).
 from __future__ import annotations
 
 import hashlib
+import os
 import sys
 import threading
 import types
@@ -45,29 +46,64 @@ if TYPE_CHECKING:  # pragma: no cover
 _PKG = Path(__file__).resolve().parent
 
 
+def _kernel_sources() -> list[Path]:
+    """The package's source files that define kernels (``_jit.py`` itself included)."""
+    return [f for f in sorted(_PKG.rglob("*.py"))  # subpackages (physics, hardware) too
+            if f.name == "_jit.py" or b"_jit import kernel" in f.read_bytes()]
+
+
+def _cache_dirs(sources: Iterable[Path]) -> list[Path]:
+    """The directories where numba keeps the cache files of ``sources``, made if missing.
+
+    numba's locators, in its order: ``NUMBA_CACHE_DIR`` when set (one subdirectory per source
+    directory), else ``__pycache__`` beside the sources when it can write there, else the
+    user-wide cache directory (a read-only install).
+    """
+    from numba.core import caching, config
+
+    found = []
+    for folder in sorted({f.parent for f in sources}):
+        probe = str(folder / "_.py")  # the subpath depends on the directory alone
+        sub = caching.UserProvidedCacheLocator.get_suitable_cache_subpath(probe)
+        if config.CACHE_DIR:
+            candidates = [Path(config.CACHE_DIR) / sub]
+        else:
+            user = caching.AppDirs(appname="numba", appauthor=False).user_cache_dir
+            candidates = [folder / "__pycache__", Path(user) / sub]
+        for place in candidates:
+            try:
+                place.mkdir(parents=True, exist_ok=True)
+                if os.access(place, os.W_OK):
+                    found.append(place)
+                    break
+            except OSError:
+                continue
+    return found
+
+
 def _invalidate_stale_cache() -> None:
-    """Drop numba's cache files when any source of the package changed.
+    """Drop numba's cache files of the package when any of its kernel sources changed.
 
     numba keys a cached function by its own file's timestamp only, but our kernels inline
     kernels of other files: after an edit (or a ``git pull``) to one file, a dependent
-    kernel could load stale machine code. A stamp of every source file's hash guards it.
+    kernel could load stale machine code. A stamp of every kernel source's hash, kept in
+    each cache directory numba may use (``NUMBA_CACHE_DIR`` included), guards it.
     """
+    sources = _kernel_sources()
     digest = hashlib.sha256()
-    for f in sorted(_PKG.rglob("*.py")):  # subpackages (physics, hardware) hold kernels too
-        text = f.read_bytes()
-        if f.name == "_jit.py" or b"_jit import kernel" in text:  # kernel modules
-            digest.update(str(f.relative_to(_PKG)).encode())
-            digest.update(text)
-    stamp = _PKG / "__pycache__" / "numba-sources.sha256"
-    try:
-        if stamp.exists() and stamp.read_text() == digest.hexdigest():
-            return
-        stamp.parent.mkdir(exist_ok=True)
-        for cached in _PKG.rglob("__pycache__/*.nb[ic]"):
-            cached.unlink(missing_ok=True)
-        stamp.write_text(digest.hexdigest())
-    except OSError:  # read-only install: numba falls back to its user cache directory
-        pass
+    for f in sources:
+        digest.update(str(f.relative_to(_PKG)).encode())
+        digest.update(f.read_bytes())
+    for folder in _cache_dirs(sources):
+        stamp = folder / "numba-sources.sha256"
+        try:
+            if stamp.exists() and stamp.read_text() == digest.hexdigest():
+                continue
+            for cached in [*folder.glob("*.nbi"), *folder.glob("*.nbc")]:
+                cached.unlink(missing_ok=True)
+            stamp.write_text(digest.hexdigest())
+        except OSError:  # unwritable after all: numba then compiles in memory
+            pass
 
 
 _invalidate_stale_cache()
