@@ -20,8 +20,8 @@ measures it per band of arguments; ``tests/test_fastmath.py`` checks 10⁶ and t
 * :func:`fsin`, :func:`fcos`, :func:`fsincos`: < 1 ulp (0.9 measured) for
   ``|x| ≤ TRIG_EXACT_LIMIT`` = 2²⁰·π/2 ≈ 1.65e6 rad, including the doubles nearest to
   multiples of π/2; sin(±0) = ±0, sin x = x below 2⁻²⁶, NaN for ±inf and NaN.
-* :func:`fatan2`: < 1.5 ulp (1.48 measured) for every pair of float64, subnormals and
-  infinities included
+* :func:`fatan2`: ≤ 1.5 ulp (1.499 the largest of 4·10⁸ pairs in four bands) for every pair of
+  float64, subnormals and infinities included
   (the rounding of the quotient t = min/max decides it where the result lies just below a
   power of two), with the C99 special cases.
 
