@@ -554,3 +554,28 @@ def test_one_scenario_object_is_lowered_once_and_gives_the_same_runs(monkeypatch
     r4 = simulate(apart, seeds, progress=False)
     assert results_equal(r1, r4)
     assert not np.array_equal(r1.poses[0], r1.poses[2])  # the seeds (noise) differ
+
+
+def test_a_batch_that_repeats_scenario_objects_in_any_order_lowers_each_run_alone():
+    """compile_batch lowers each distinct object once and repeats its rows: every run's rows,
+    its seed and its key are those of the run lowered alone, whatever the order of the
+    objects (their ids sort differently from their first runs)."""
+    base = with_overrides(load_scenario("s1"), {"duration": 2.0})
+    b = with_overrides(base, {"controller.mode": "B", "seed": 3})
+    c = with_overrides(base, {"sensing.position_noise": 0.002, "seed": 9})
+    for runs in ([b, base, b, c, base, c, c], sorted([b, base, c], key=id, reverse=True)):
+        _assert_runs_lowered_alone(runs)
+
+
+def _assert_runs_lowered_alone(runs):
+    batch = compile_batch(runs)
+    for r, s in enumerate(runs):
+        alone = compile_batch([s])
+        assert batch.scenarios[r] is s
+        for f in ("seeds", "n_sub", "coeffs", "plant", "sensing", "dists", "delay", "keys",
+                  "initial_poses", "safety", "obstacles"):
+            np.testing.assert_array_equal(getattr(batch, f)[r], getattr(alone, f)[0], err_msg=f)
+        for f in ControllerParams._fields:
+            got, want = getattr(batch.params, f), getattr(alone.params, f)
+            if isinstance(got, np.ndarray):
+                np.testing.assert_array_equal(got[r], want[0], err_msg=f)

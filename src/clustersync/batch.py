@@ -212,8 +212,9 @@ def seed_keys(seeds: Sequence[int]) -> np.ndarray:
     -------
     ndarray of uint64, shape (len(seeds),)
     """
-    keys = {x: seed_key(x) for x in dict.fromkeys(int(x) for x in seeds)}
-    return np.array([keys[int(x)] for x in seeds], dtype=np.uint64)
+    distinct, inv = np.unique(np.asarray(seeds, dtype=np.int64), return_inverse=True)
+    keys = np.array([seed_key(x) for x in distinct.tolist()], dtype=np.uint64)
+    return keys[inv.reshape(-1)]
 
 
 def _disturbance_rows(s: Scenario) -> list[list[float]]:
@@ -323,9 +324,14 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
     # Lowering does not read the seed (only the engine's random key does): each distinct
     # scenario object is checked and lowered once and its rows repeated, so a Monte-Carlo of
     # one scenario over many seeds pays one lowering, not one per run.
-    first: dict[int, int] = {}  # id of a given scenario object → its row among the distinct
-    inv = np.array([first.setdefault(id(s), len(first)) for s in scen], dtype=np.int64)
-    firsts = np.unique(inv, return_index=True)[1]  # each distinct object's first run
+    # each distinct object's first run, and every run's row among the distinct objects
+    # (in the order of their first runs, so a batch of distinct objects needs no reindexing)
+    ids = np.fromiter(map(id, scen), dtype=np.uint64, count=len(scen))
+    _, firsts, inv = np.unique(ids, return_index=True, return_inverse=True)
+    order = np.argsort(firsts)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    firsts, inv = firsts[order], rank[inv.reshape(-1)]
     given = [scen[b] for b in firsts]
     s0 = scen[0]
     n, rate, dur = s0.robots.count, s0.controller.rate_hz, s0.duration

@@ -709,7 +709,7 @@ class SweepLowering:
         worst = _Rates(float(sensing[:, 2].max()), float(capture[int(np.argmax(
             sensing[:, 3]))]))
         sd = np.array([int(seeds[j]) for j in rows.tolist()], dtype=np.int64)
-        keys = seed_keys(sd.tolist())
+        keys = seed_keys(sd)
         n, n_steps = a0["initial_poses"].shape[1], a0["n_steps"]
         batch = CompiledBatch(
             _LazyScenarios(lambda i: make(int(rows[i])), len(rows)), sd, n, n_steps, n_sub,
