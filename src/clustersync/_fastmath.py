@@ -3,7 +3,7 @@
 The engine's step calls :func:`fatan2` for every atan2 it takes (the FK's θ_c and β_c, the
 tangent headings q_id, the IK's angles): its chain of dependent operations is a third shorter
 than glibc's atan2 (19 against 28 ns a dependent call, ``/tmp`` micro-benchmark of 2·10⁶
-calls), which made the closed loop 6–7 % faster (docs/performance.md, stop 21). sin and cos
+calls), which made the closed loop about 5 % faster (docs/performance.md, stop 21). sin and cos
 stay glibc's (``__sincos_fma``: 18 ns a dependent call, against 23 ns for :func:`fsincos`
 written with fused multiply-adds).
 
