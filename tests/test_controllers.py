@@ -217,6 +217,7 @@ def test_classic_and_uncoupled_converge_on_s1():
         assert np.abs(d.e_c[pos]).max() < 1e-2
 
 
+@pytest.mark.slow  # a Python closed loop of 2 robots: ~0.9 s
 def test_two_robot_controller_converges():
     _, d = simulate(C.ControllerConfig(mode="A", n=2), jets=lambda t: circle_jets(t, n=2))
     assert d.c.shape == (6,)

@@ -55,7 +55,8 @@ def _angles(rng, n, hi):
     return np.concatenate([uni, mag * rng.choice([-1.0, 1.0], mag.size)])
 
 
-@pytest.mark.parametrize("hi", [2 * math.pi, 1e3, F.TRIG_EXACT_LIMIT])
+@pytest.mark.parametrize("hi", [2 * math.pi, pytest.param(1e3, marks=pytest.mark.slow),
+                                pytest.param(F.TRIG_EXACT_LIMIT, marks=pytest.mark.slow)])
 def test_sin_cos_agree_with_libm_within_an_ulp(hi):
     x = _angles(np.random.default_rng(7), N, hi)
     xl = x.astype(LD)

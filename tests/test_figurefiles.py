@@ -40,6 +40,7 @@ def test_workers_write_the_same_files_as_one_process(result, tmp_path, kinds):
             assert_svg(path)
 
 
+@pytest.mark.slow  # draws two PDFs: ~0.6 s
 def test_a_subset_and_a_format(result, tmp_path):
     out = write_figures(result, tmp_path, kinds=["paths", "velocities"], formats=["pdf"])
     assert list(out) == ["paths.pdf", "velocities.pdf"]

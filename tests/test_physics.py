@@ -59,10 +59,13 @@ def phys(name: str, **overrides):
 
 OPEN = [(BURGER, 0.10, 0.30), (BURGER, 0.15, -0.40), (BURGER, 0.0, 1.0), (BURGER, 0.20, 0.0),
         (WAFFLE_PI, 0.10, 0.30), (WAFFLE_PI, 0.18, -0.40), (WAFFLE_PI, 0.0, -1.2)]
+OPEN_FAST = {(BURGER.name, 0.10, 0.30), (WAFFLE_PI.name, 0.0, -1.2)}  # the edit-test loop's two
 
 
-@pytest.mark.parametrize(("robot", "v", "w"), OPEN,
-                         ids=[f"{r.name}-v{v}-w{w}" for r, v, w in OPEN])
+@pytest.mark.parametrize(("robot", "v", "w"), [
+    pytest.param(r, v, w, id=f"{r.name}-v{v}-w{w}",
+                 marks=() if (r.name, v, w) in OPEN_FAST else pytest.mark.slow)  # ~0.25 s each
+    for r, v, w in OPEN])
 def test_open_loop_matches_the_unicycle_integral(robot, v, w):
     T = 10.0
     r = open_loop(robot, v, w, T)
