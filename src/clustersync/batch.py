@@ -323,26 +323,26 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
         raise RangeError("scenarios: expected at least one scenario, got none")
     # Lowering does not read the seed (only the engine's random key does): each distinct
     # scenario object is checked and lowered once and its rows repeated, so a Monte-Carlo of
-    # one scenario over many seeds pays one lowering, not one per run.
-    # each distinct object's first run, and every run's row among the distinct objects
-    # (in the order of their first runs, so a batch of distinct objects needs no reindexing)
+    # one scenario over many seeds pays one lowering, not one per run. ``uniq`` holds the
+    # distinct objects in the order of their first runs (so a batch of distinct objects
+    # needs no reindexing), ``inv`` every run's row among them.
     ids = np.fromiter(map(id, scen), dtype=np.uint64, count=len(scen))
     _, firsts, inv = np.unique(ids, return_index=True, return_inverse=True)
     order = np.argsort(firsts)
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
-    firsts, inv = firsts[order], rank[inv.reshape(-1)]
-    given = [scen[b] for b in firsts]
+    inv = rank[inv.reshape(-1)]
+    uniq = [scen[b] for b in firsts[order]]
     s0 = scen[0]
     n, rate, dur = s0.robots.count, s0.controller.rate_hz, s0.duration
-    for s in given:
+    for s in uniq:
         if (s.robots.count, s.controller.rate_hz, s.duration) != (n, rate, dur):
             raise RangeError(
                 "scenarios: a batch needs one robot count, control rate and duration; got "
                 f"{s.name!r} with ({s.robots.count}, {s.controller.rate_hz} Hz, {s.duration} s) "
                 f"beside ({n}, {rate} Hz, {dur} s)")
     if seeds is None:  # the scenarios' own seeds, validated when they were built
-        raw = [s.seed for s in given]
+        raw = [s.seed for s in uniq]
         sd = np.array(raw, dtype=np.int64)[inv]
     else:
         raw = list(seeds)
@@ -360,9 +360,6 @@ def compile_batch(scenarios: Sequence[Scenario], seeds: Sequence[int] | None = N
                      for s, x in zip(scen, sd, strict=True))
     dt = 1.0 / rate
     n_steps = round(dur / dt) + 1
-    # the lowering's inputs: the distinct objects (with the first run's seed; lowering reads
-    # no seed)
-    uniq = [scen[b] for b in firsts]
     n_sub = np.array([max(1, math.ceil(dt / LAG_SUBSTEP)) if s.actuation.motor_lag > 0 else 1
                       for s in uniq], dtype=np.int64)
     robots = [s.robot() for s in uniq]

@@ -479,18 +479,13 @@ class MetricsTable(Sequence):
                             f"{type(i).__name__}") from None
         m = self._rows[j]
         if m is None:
-            # Python floats and bools, NaN as the one math.nan object (as finalize_batch)
-            vals = [c[j].item() for c in self._cols]
-            m = self._rows[j] = _metrics_of([math.nan if v != v else v for v in vals])
+            m = self._rows[j] = _metrics_of(_one_nan([c[j].item() for c in self._cols]))
         return m
 
     def __iter__(self) -> Iterator[Metrics]:
         if any(m is None for m in self._rows):  # every run at once: one tolist per column
-            # tolist gives Python floats and bools, the field types of Metrics; NaN as the
-            # one math.nan object, so two runs' equal metrics compare equal (dicts compare
-            # by identity first, and NaN != NaN)
-            lists = [[math.nan if x != x else x for x in c.tolist()] if c.dtype != bool
-                     and np.isnan(c).any() else c.tolist() for c in self._cols]
+            lists = [_one_nan(c.tolist()) if c.dtype != bool and np.isnan(c).any() else
+                     c.tolist() for c in self._cols]
             self._rows = [m if m is not None else _metrics_of(row) for m, row in
                           zip(self._rows, zip(*lists, strict=True), strict=True)]
         return iter(self._rows)
@@ -504,6 +499,13 @@ class MetricsTable(Sequence):
 
     def __repr__(self) -> str:
         return f"MetricsTable({len(self)} runs × {len(_NAMES)} metrics)"
+
+
+def _one_nan(values: list) -> list:
+    """``values`` (Python floats and bools, the field types of Metrics: ``.item()`` or
+    ``tolist()``) with every NaN as the one ``math.nan`` object, so two runs' equal metrics
+    compare equal (dicts compare by identity first, and NaN != NaN)."""
+    return [math.nan if v != v else v for v in values]
 
 
 def _metrics_of(values) -> Metrics:
