@@ -126,19 +126,74 @@ def test_local_threads_match_in_process(reference, tmp_path, monkeypatch):
             pools.append(max_workers)
             super().__init__(max_workers, *args, **kwargs)
 
-    real_task = sweep_mod._chunk_task
+    real_task = sweep_mod._part_task
 
-    def spy_task(spec, chunk):
+    def spy_task(spec, chunk, runs):
         threads.add(threading.current_thread().name)
-        return real_task(spec, chunk)
+        return real_task(spec, chunk, runs)
 
     monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", SpyPool)
-    monkeypatch.setattr(sweep_mod, "_chunk_task", spy_task)
+    monkeypatch.setattr(sweep_mod, "_part_task", spy_task)
     res = run_sweep(spec, tmp_path / "out", workers=2, progress=False, figures=False)
     assert pools == [2], "workers=2 must run the chunks on a pool of 2 threads"
     assert threads and all(t.startswith("sweep") for t in threads), threads
     assert (res.ran, res.skipped) == (4, 0)
     assert_same_rows(rows(res.table), table)
+
+
+def test_the_last_chunks_of_a_local_sweep_are_stepped_in_parts_covering_each_run_once():
+    # the wall clock of a thread sweep ends with its last tasks: the last `workers` chunks
+    # are split so that no thread idles while another finishes a whole chunk
+    data = {"name": "parts", "base": "s1", "chunk_size": 300, "overrides": {"duration": 3.0},
+            "grid": {"controller.mu_bar": {"start": -0.3, "stop": 0.3, "num": 40},
+                     "controller.beta_bar": {"start": -0.3, "stop": 0.3, "num": 25}}}
+    spec = parse_sweep(data)  # 1,000 runs: chunks of 300, 300, 300 and 100
+    mini = sweep_mod.MIN_PART_RUNS
+    for todo, workers, split in (([0, 1, 2, 3], 2, {2: 4, 3: 1}),
+                                 ([0, 1, 2, 3], 3, {1: 4, 2: 4, 3: 1}),
+                                 ([1, 3], 2, {1: 4, 3: 1}),  # a resumed sweep
+                                 ([2], 4, {2: 4}),  # fewer chunks than workers
+                                 ([0, 1, 2, 3], 1, {3: 1})):
+        tasks = sweep_mod.thread_tasks(spec, todo, workers)
+        assert [c for c, _ in tasks] == sorted(c for c, _ in tasks)  # a chunk's parts together
+        for c in todo:
+            parts = [r for cc, r in tasks if cc == c]
+            assert [i for r in parts for i in r] == list(chunk_runs(spec, c)), (todo, c)
+            assert len(parts) == split.get(c, 1), (todo, workers, c, parts)
+            if len(parts) > 1:
+                assert min(map(len, parts)) >= mini, parts
+
+
+def test_a_chunk_stepped_in_parts_gives_the_rows_of_the_whole_chunk(reference, tmp_path,
+                                                                    monkeypatch):
+    spec, _, table = reference
+    monkeypatch.setattr(sweep_mod, "MIN_PART_RUNS", 1)  # 16 runs: split the last chunks
+    calls = []
+    real_part = sweep_mod._part_task
+
+    def spy_part(spec, chunk, runs):
+        calls.append((chunk, runs))
+        return real_part(spec, chunk, runs)
+
+    monkeypatch.setattr(sweep_mod, "_part_task", spy_part)
+    res = run_sweep(spec, tmp_path / "out", workers=2, progress=False, figures=False)
+    # chunks of 5, 5, 5 and 1 runs: the last two in up to 2 × 2 parts
+    assert sorted(calls, key=lambda t: (t[0], t[1].start)) == [
+        (0, range(0, 5)), (1, range(5, 10)), (2, range(10, 11)), (2, range(11, 12)),
+        (2, range(12, 14)), (2, range(14, 15)), (3, range(15, 16))]
+    assert_same_rows(rows(res.table), table)
+    for c in range(spec.n_chunks):  # each chunk's file holds its rows, in run order
+        got = pd.read_parquet(res.out / "chunks" / f"chunk-{c:06d}.parquet")
+        assert got["run"].tolist() == list(chunk_runs(spec, c))
+        assert_same_rows(got, table[table["run"].isin(chunk_runs(spec, c))]
+                         .reset_index(drop=True))
+
+
+def test_run_chunk_refuses_runs_that_are_not_a_part_of_the_chunk(reference):
+    spec, _, _ = reference
+    for bad in (range(4, 7), range(5, 5), range(5, 10, 2), [5, 6]):
+        with pytest.raises(SweepError, match=r"not a part of chunk 1 \(range\(5, 10\)\)"):
+            run_chunk(spec, 1, bad)
 
 
 def test_the_engine_loop_releases_the_gil():

@@ -570,7 +570,7 @@ def chunk_runs(spec: SweepSpec, chunk: int) -> range:
     return range(chunk * spec.chunk_size, min(spec.n_runs, (chunk + 1) * spec.chunk_size))
 
 
-def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
+def run_chunk(spec: SweepSpec, chunk: int, runs: range | None = None) -> dict[str, list]:
     """Simulate one chunk (metrics only) and return its rows as columns.
 
     When a varied field is a column field, the chunk's runs are lowered to the engine's
@@ -583,6 +583,10 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     spec : SweepSpec
     chunk : int
         Chunk index.
+    runs : range, optional
+        Only these runs of the chunk (a part of :func:`chunk_runs`); the columns of a chunk's
+        parts, joined in order, are the chunk's columns bit for bit (each run's numbers do
+        not depend on the batch it is stepped in).
 
     Returns
     -------
@@ -591,7 +595,13 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
     """
     from .sim import batch_accumulators, simulate
 
-    runs = list(chunk_runs(spec, chunk))
+    whole = chunk_runs(spec, chunk)
+    if runs is None:
+        runs = whole
+    elif not (isinstance(runs, range) and runs.step == 1 and len(runs)
+              and whole.start <= runs.start and runs.stop <= whole.stop):
+        raise SweepError(f"runs {runs!r} are not a part of chunk {chunk} ({whole!r})", "runs")
+    runs = list(runs)
     data0 = _materialize(spec.base, spec.fields)
     seeds = [spec.base.seed + r % spec.seeds for r in runs]
     # the metrics of the chunk's runs as columns, filled batch by batch (no object per run)
@@ -632,6 +642,55 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict[str, list]:
 
 def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
     return chunk, run_chunk(spec, chunk)
+
+
+def _part_task(spec: SweepSpec, chunk: int, runs: range) -> tuple[int, dict[str, list]]:
+    return chunk, run_chunk(spec, chunk, runs)
+
+
+# a local sweep's last chunks are stepped in parts, so that no worker waits at the end for
+# another's whole chunk: parts of at least this many runs (a part pays the chunk's Python
+# lowering once, ~1 ms), at most workers × this many parts per chunk
+MIN_PART_RUNS = 64
+PARTS_PER_WORKER = 2
+
+
+def thread_tasks(spec: SweepSpec, todo: list[int], workers: int) -> list[tuple[int, range]]:
+    """The local threads' tasks: (chunk, runs) in the order they are started.
+
+    Every chunk of ``todo`` is one task but the last ``workers`` ones, each split into up to
+    ``workers × PARTS_PER_WORKER`` contiguous parts of at least :data:`MIN_PART_RUNS` runs.
+    The unit of work is then a fraction of a chunk where it decides the wall clock (the
+    tail, or a sweep of fewer chunks than workers), and stays the chunk elsewhere.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    todo : list of int
+        Chunks to run, in order.
+    workers : int
+        Worker threads.
+
+    Returns
+    -------
+    list of (int, range)
+        Each task's chunk and runs; a chunk's tasks are consecutive and cover its runs once,
+        in order.
+    """
+    tasks = []
+    for j, c in enumerate(todo):
+        runs = chunk_runs(spec, c)
+        parts = 1
+        if j >= len(todo) - workers:
+            parts = max(1, min(workers * PARTS_PER_WORKER, len(runs) // MIN_PART_RUNS))
+        edges = np.linspace(runs.start, runs.stop, parts + 1).round().astype(int)
+        tasks += [(c, range(int(a), int(b))) for a, b in zip(edges[:-1], edges[1:])]
+    return tasks
+
+
+def _join_parts(parts: list[dict[str, list]]) -> dict[str, list]:
+    """One chunk's columns from its parts' (in run order)."""
+    return {k: [v for p in parts for v in p[k]] for k in parts[0]}
 
 
 def _chunk_path(out: Path, chunk: int) -> Path:
@@ -683,7 +742,7 @@ def _executor_iter(spec: SweepSpec, todo: list[int], workers: int, scheduler: st
                    dask_local: int | None) -> Iterable[tuple[int, dict[str, list]]]:
     if scheduler or dask_local:
         yield from _dask_iter(spec, todo, scheduler, dask_local)
-    elif workers <= 1 or len(todo) <= 1:
+    elif workers <= 1 or not todo:
         for c in todo:
             yield _chunk_task(spec, c)
     else:
@@ -693,10 +752,17 @@ def _executor_iter(spec: SweepSpec, todo: list[int], workers: int, scheduler: st
         # so chunks compute side by side while another thread lowers or writes; a thread
         # starts in microseconds where a spawned process took ~1 s to import and load the
         # kernels, and the kernels and tables are loaded once
+        parts: dict[int, list] = {}  # each chunk's parts' columns, in run order
         with ThreadPoolExecutor(workers, thread_name_prefix="sweep") as pool:
-            futs = [pool.submit(_chunk_task, spec, c) for c in todo]
+            futs = {}
+            for c, runs in thread_tasks(spec, todo, workers):
+                parts.setdefault(c, []).append(None)
+                futs[pool.submit(_part_task, spec, c, runs)] = (c, len(parts[c]) - 1)
             for f in as_completed(futs):
-                yield f.result()
+                c, k = futs[f]
+                parts[c][k] = f.result()[1]
+                if all(p is not None for p in parts[c]):
+                    yield c, _join_parts(parts.pop(c))
 
 
 def _dask_iter(spec, todo, scheduler, dask_local):
@@ -763,7 +829,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         Output folder (chunks, results.parquet, manifest.json, figures).
     workers : int, optional
         Local worker threads (default: the CPU count), each stepping one chunk at a
-        time with the GIL released; 1 runs the chunks one after another.
+        time with the GIL released, and the last chunks in parts (:func:`thread_tasks`);
+        1 runs the chunks one after another.
     scheduler : str, optional
         Address ``tcp://HOST:PORT`` of an existing Dask scheduler to run the chunks on.
     dask_local : int, optional
