@@ -684,7 +684,7 @@ def thread_tasks(spec: SweepSpec, todo: list[int], workers: int) -> list[tuple[i
         if j >= len(todo) - workers:
             parts = max(1, min(workers * PARTS_PER_WORKER, len(runs) // MIN_PART_RUNS))
         edges = np.linspace(runs.start, runs.stop, parts + 1).round().astype(int)
-        tasks += [(c, range(int(a), int(b))) for a, b in zip(edges[:-1], edges[1:])]
+        tasks += [(c, range(int(a), int(b))) for a, b in itertools.pairwise(edges)]
     return tasks
 
 
