@@ -10,6 +10,7 @@ import pytest
 
 from clustersync import engine as E
 from clustersync import load_scenario, simulate, with_overrides
+from clustersync._jit import fetch_add
 from clustersync.sim import simulate_stepwise
 
 NOISY = {"duration": 12.0, "sensing.position_noise": 0.003, "sensing.heading_noise": 0.01,
@@ -58,6 +59,26 @@ def test_results_do_not_depend_on_the_build_or_the_thread_count():
         for a, b in zip(serial.diagnostics, other.diagnostics, strict=True):
             assert np.array_equal(a, b)
         assert [repr(dict(m)) for m in serial.metrics] == [repr(dict(m)) for m in other.metrics]
+
+
+@numba.njit(parallel=True, cache=True)
+def _claim_every_index(n, counter, owner):
+    for _ in numba.prange(n):  # as advance_parallel claims its runs
+        i = fetch_add(counter, 1)
+        while i < n:
+            owner[i] += 1
+            i = fetch_add(counter, 1)
+
+
+def test_fetch_add_hands_out_each_index_once_across_threads():
+    n = 400_000
+    counter, owner = np.zeros(1, np.int64), np.zeros(n, np.int64)
+    _claim_every_index(n, counter, owner)
+    assert np.all(owner == 1)  # no index claimed twice or never
+    # no claim lost: n that got an index, and one per iteration that found none left
+    assert counter[0] == 2 * n
+    with pytest.raises(numba.core.errors.TypingError):
+        numba.njit(lambda c: fetch_add(c, 1))(np.zeros(1))  # a float counter is refused
 
 
 @numba.njit

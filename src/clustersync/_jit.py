@@ -464,3 +464,22 @@ def borrowed(typingctx, x):
     def codegen(context, builder, signature, args):
         return _detach(context, builder, x, args[0])
     return x(x), codegen
+
+
+@intrinsic
+def fetch_add(typingctx, counter, value):
+    """``counter[0] += value`` as one atomic operation; the value before (kernel only).
+
+    ``counter`` is a 1-D int64 array shared by the threads of a parallel loop. Its threads
+    claim work by it: each call hands out a different range, whichever thread asks first.
+    """
+    if not (isinstance(counter, nbtypes.Array) and counter.dtype == nbtypes.int64
+            and counter.ndim == 1 and isinstance(value, nbtypes.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
+        inc = context.cast(builder, args[1], signature.args[1], nbtypes.int64)
+        return builder.atomic_rmw("add", ary.data, inc, "monotonic")
+    return nbtypes.int64(counter, value), codegen
+

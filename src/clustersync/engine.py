@@ -32,7 +32,8 @@ lag or a command delay therefore means one thing in every driver.
 
 :func:`run_steps` steps runs of a batch from control step ``k0`` to ``k1``;
 :func:`advance_serial` calls it once for all the runs, :func:`advance_parallel` once per run
-under ``prange`` (runs spread over cores). All loop state lives in explicit arrays
+on every core, each thread claiming blocks of runs as it finishes the last (a slowed core
+takes fewer). All loop state lives in explicit arrays
 (:class:`EngineState`) so long runs can be advanced in chunks (progress bars, checkpoints).
 Runs never interact and every path runs the same compiled :func:`run_steps`, so a batch of B
 runs equals B single runs bit for bit, whatever the thread count.
@@ -62,7 +63,7 @@ from numba import prange
 from . import metrics as M
 from . import obstacles as O
 from ._jit import borrowed as _borrowed
-from ._jit import kernel
+from ._jit import fetch_add, kernel
 from .angles import wrap
 from .control_step import MODE_CLASSIC, make_workspace, saturate_step, step_kernel
 from .disturbances import EPS_T, apply_kicks, disturbance_effects
@@ -916,17 +917,44 @@ def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists
     _tail_steps.compile(tuple(numba.typeof(a) for a in args))
 
 
+@kernel(nogil=True)
+def _claimed_runs(counter, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                  delay, keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
+    """Step blocks of runs claimed from ``counter`` (:func:`clustersync._jit.fetch_add`)
+    until none is left: :func:`advance_parallel`'s work on one thread.
+
+    A block is up to 32 consecutive runs: two threads stepping neighbouring runs would write
+    the same cache lines of the state at every step (one run's poses are 72 bytes), which
+    made the loop 3× slower when runs were claimed one at a time."""
+    B = st.poses.shape[0]
+    block = max(1, min(32, B // 16))
+    b0 = fetch_add(counter, block)
+    while b0 < B:
+        for b in range(b0, min(b0 + block, B)):
+            run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                      delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
+                      make_workspace(st.poses.shape[1]), sf,
+                      fresh_filter_workspace(filter_shape))
+        b0 = fetch_add(counter, block)
+
+
 @kernel(parallel=True)
 @_advance_doc("""Advance every run of a batch from control step ``k0`` to ``k1``, runs spread
     over the CPU cores.
 
-    ``prange`` over the runs, each one call of :func:`run_steps` (the same compiled code as
-    :func:`advance_serial`), so a batch's results do not depend on the thread count.""")
+    Each thread claims blocks of up to 32 runs from a shared counter as it finishes the last
+    (:func:`_claimed_runs`), so a core that another process slows takes fewer runs and the
+    threads finish together (``benchmarks/balance.py``). Each run is one call of
+    :func:`run_steps` (the same compiled code as :func:`advance_serial`), so a batch's
+    results do not depend on the thread count or on which thread stepped which run.""")
 def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
                      keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
-    # the prange body only calls run_steps: parfor transforms nothing inside it
-    for run in prange(st.poses.shape[0]):
-        b = np.int64(run)  # prange may index with uint64; keep index arithmetic integral
-        run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
-                  delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
-                  make_workspace(st.poses.shape[1]), sf, fresh_filter_workspace(filter_shape))
+    # Runs are claimed in blocks from a shared counter, not split in equal halves up
+    # front: a thread on a core that someone else slows takes fewer runs, and the threads
+    # finish together. A thread's first iteration claims runs until none is left; its
+    # other iterations find none. The prange body only calls _claimed_runs: parfor
+    # transforms nothing inside it.
+    counter = np.zeros(1, np.int64)
+    for _ in prange(st.poses.shape[0]):
+        _claimed_runs(counter, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
+                      delay, keys, st, D, record, rec_poses, rec_measured, sf, filter_shape)
