@@ -650,7 +650,7 @@ def _part_task(spec: SweepSpec, chunk: int, runs: range) -> tuple[int, dict[str,
 
 # a local sweep's last chunks are stepped in parts, so that no worker waits at the end for
 # another's whole chunk: parts of at least this many runs (a part pays the chunk's Python
-# lowering once, ~1 ms), at most workers × this many parts per chunk
+# once more, ~4 ms: lowering, metrics, columns), at most workers × this many parts a chunk
 MIN_PART_RUNS = 64
 PARTS_PER_WORKER = 2
 
