@@ -64,21 +64,42 @@ def test_results_do_not_depend_on_the_build_or_the_thread_count():
 @numba.njit(parallel=True, cache=True)
 def _claim_every_index(n, counter, owner):
     for _ in numba.prange(n):  # as advance_parallel claims its runs
-        i = fetch_add(counter, 1)
+        i = fetch_add(counter, 1, 1)
         while i < n:
             owner[i] += 1
-            i = fetch_add(counter, 1)
+            i = fetch_add(counter, 1, 1)
+
+
+@pytest.mark.parametrize("B", [1, 2, 3, 17, 64, 100, 517])
+def test_the_parallel_engine_steps_every_run_once_whatever_the_batch_size(B):
+    # advance_parallel's threads claim blocks from both ends (engine._claimed_runs): every
+    # run, and only once, whatever the block count's parity; noise with a seed per run makes
+    # every run different, so a run stepped twice, skipped or swapped shows
+    from clustersync import batch as cb
+
+    s = with_overrides(load_scenario("s1"), {"duration": 0.4, "sensing.position_noise": 0.01})
+    low = cb.compile_batch([s] * B, seeds=list(range(B)))
+    out = []
+    for advance in (E.advance_serial, E.advance_parallel):
+        st, D = cb.new_state(low, B)
+        rec = np.zeros((1, 1, low.n, 3))
+        advance(0, low.n_steps, low.n_steps, low.dt, low.n_sub, low.coeffs, low.params,
+                low.plant, low.sensing, low.dists, low.delay, low.keys, st, D, False, rec, rec,
+                cb.safety_inputs(low, False), cb.filter_shape(low))
+        out.append((st.poses.copy(), st.acc.copy()))
+    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert B == 1 or len(np.unique(out[0][0][:, 0, 0])) == B  # the runs differ
 
 
 def test_fetch_add_hands_out_each_index_once_across_threads():
     n = 400_000
-    counter, owner = np.zeros(1, np.int64), np.zeros(n, np.int64)
+    counter, owner = np.zeros(3, np.int64), np.zeros(n, np.int64)
     _claim_every_index(n, counter, owner)
     assert np.all(owner == 1)  # no index claimed twice or never
     # no claim lost: n that got an index, and one per iteration that found none left
-    assert counter[0] == 2 * n
+    assert counter[1] == 2 * n and counter[0] == counter[2] == 0  # and only counter[1]
     with pytest.raises(numba.core.errors.TypingError):
-        numba.njit(lambda c: fetch_add(c, 1))(np.zeros(1))  # a float counter is refused
+        numba.njit(lambda c: fetch_add(c, 0, 1))(np.zeros(1))  # a float counter is refused
 
 
 @numba.njit

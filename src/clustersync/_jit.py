@@ -467,19 +467,23 @@ def borrowed(typingctx, x):
 
 
 @intrinsic
-def fetch_add(typingctx, counter, value):
-    """``counter[0] += value`` as one atomic operation; the value before (kernel only).
+def fetch_add(typingctx, counter, index, value):
+    """``counter[index] += value`` as one atomic operation; the value before (kernel only).
 
-    ``counter`` is a 1-D int64 array shared by the threads of a parallel loop. Its threads
-    claim work by it: each call hands out a different range, whichever thread asks first.
+    ``counter`` is a 1-D int64 array shared by the threads of a parallel loop, which claim
+    work by it: each call hands out a different count, whichever thread asks first.
+    ``index`` is not checked against the array's length.
     """
     if not (isinstance(counter, nbtypes.Array) and counter.dtype == nbtypes.int64
-            and counter.ndim == 1 and isinstance(value, nbtypes.Integer)):
+            and counter.ndim == 1 and isinstance(index, nbtypes.Integer)
+            and isinstance(value, nbtypes.Integer)):
         return None
 
     def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
-        inc = context.cast(builder, args[1], signature.args[1], nbtypes.int64)
-        return builder.atomic_rmw("add", ary.data, inc, "monotonic")
-    return nbtypes.int64(counter, value), codegen
-
+        aryty, idxty, valty = signature.args
+        ary = context.make_array(aryty)(context, builder, value=args[0])
+        idx = context.cast(builder, args[1], idxty, nbtypes.intp)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [idx], wraparound=False)
+        inc = context.cast(builder, args[2], valty, nbtypes.int64)
+        return builder.atomic_rmw("add", ptr, inc, "monotonic")
+    return nbtypes.int64(counter, index, value), codegen

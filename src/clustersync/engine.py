@@ -920,41 +920,46 @@ def precompile_tail(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists
 @kernel(nogil=True)
 def _claimed_runs(counter, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
                   delay, keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
-    """Step blocks of runs claimed from ``counter`` (:func:`clustersync._jit.fetch_add`)
-    until none is left: :func:`advance_parallel`'s work on one thread.
+    """Step blocks of runs claimed through ``counter`` until none is left:
+    :func:`advance_parallel`'s work on one thread.
 
-    A block is up to 32 consecutive runs: two threads stepping neighbouring runs would write
-    the same cache lines of the state at every step (one run's poses are 72 bytes), which
-    made the loop 3× slower when runs were claimed one at a time."""
+    ``counter`` (int64, 4) counts the threads, the blocks taken, and those taken from the
+    front and from the back (:func:`clustersync._jit.fetch_add`). Threads take turns at
+    starting from the front and from the back of the batch, so two threads step runs far
+    apart until they meet: neighbouring runs on two threads would write the same cache lines
+    of the state at every step (one run's poses are 72 bytes, its saturation flags 3), which
+    made the loop 3× slower when every thread took runs from the front one at a time."""
     B = st.poses.shape[0]
     block = max(1, min(32, B // 16))
-    b0 = fetch_add(counter, block)
-    while b0 < B:
-        for b in range(b0, min(b0 + block, B)):
+    blocks = (B + block - 1) // block
+    from_back = fetch_add(counter, 0, 1) % 2 == 1
+    while fetch_add(counter, 1, 1) < blocks:  # a block is left: take the next at our end
+        j = blocks - 1 - fetch_add(counter, 3, 1) if from_back else fetch_add(counter, 2, 1)
+        for b in range(j * block, min((j + 1) * block, B)):
             run_steps(b, b + 1, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
                       delay, keys, st, D, record, rec_poses, rec_measured, np.empty(6),
                       make_workspace(st.poses.shape[1]), sf,
                       fresh_filter_workspace(filter_shape))
-        b0 = fetch_add(counter, block)
 
 
 @kernel(parallel=True)
 @_advance_doc("""Advance every run of a batch from control step ``k0`` to ``k1``, runs spread
     over the CPU cores.
 
-    Each thread claims blocks of up to 32 runs from a shared counter as it finishes the last
-    (:func:`_claimed_runs`), so a core that another process slows takes fewer runs and the
-    threads finish together (``benchmarks/balance.py``). Each run is one call of
-    :func:`run_steps` (the same compiled code as :func:`advance_serial`), so a batch's
-    results do not depend on the thread count or on which thread stepped which run.""")
+    Each thread claims blocks of up to 32 runs, from the front or from the back of the
+    batch, as it finishes the last (:func:`_claimed_runs`), so a core that another process
+    slows takes fewer runs and the threads finish together (``benchmarks/balance.py``).
+    Each run is one call of :func:`run_steps` (the same compiled code as
+    :func:`advance_serial`), so a batch's results do not depend on the thread count or on
+    which thread stepped which run.""")
 def advance_parallel(k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists, delay,
                      keys, st, D, record, rec_poses, rec_measured, sf, filter_shape):
-    # Runs are claimed in blocks from a shared counter, not split in equal halves up
+    # Runs are claimed in blocks through a shared counter, not split in equal halves up
     # front: a thread on a core that someone else slows takes fewer runs, and the threads
-    # finish together. A thread's first iteration claims runs until none is left; its
+    # finish together. A thread's first iteration claims blocks until none is left; its
     # other iterations find none. The prange body only calls _claimed_runs: parfor
     # transforms nothing inside it.
-    counter = np.zeros(1, np.int64)
+    counter = np.zeros(4, np.int64)
     for _ in prange(st.poses.shape[0]):
         _claimed_runs(counter, k0, k1, n_steps, dt, n_sub, coeffs, P, plant, sensing, dists,
                       delay, keys, st, D, record, rec_poses, rec_measured, sf, filter_shape)
