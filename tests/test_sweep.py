@@ -126,14 +126,14 @@ def test_local_threads_match_in_process(reference, tmp_path, monkeypatch):
             pools.append(max_workers)
             super().__init__(max_workers, *args, **kwargs)
 
-    real_task = sweep_mod._part_task
+    real_task = sweep_mod._chunk_task
 
     def spy_task(spec, chunk, runs):
         threads.add(threading.current_thread().name)
         return real_task(spec, chunk, runs)
 
     monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", SpyPool)
-    monkeypatch.setattr(sweep_mod, "_part_task", spy_task)
+    monkeypatch.setattr(sweep_mod, "_chunk_task", spy_task)
     res = run_sweep(spec, tmp_path / "out", workers=2, progress=False, figures=False)
     assert pools == [2], "workers=2 must run the chunks on a pool of 2 threads"
     assert threads and all(t.startswith("sweep") for t in threads), threads
@@ -169,13 +169,13 @@ def test_a_chunk_stepped_in_parts_gives_the_rows_of_the_whole_chunk(reference, t
     spec, _, table = reference
     monkeypatch.setattr(sweep_mod, "MIN_PART_RUNS", 1)  # 16 runs: split the last chunks
     calls = []
-    real_part = sweep_mod._part_task
+    real_part = sweep_mod._chunk_task
 
     def spy_part(spec, chunk, runs):
         calls.append((chunk, runs))
         return real_part(spec, chunk, runs)
 
-    monkeypatch.setattr(sweep_mod, "_part_task", spy_part)
+    monkeypatch.setattr(sweep_mod, "_chunk_task", spy_part)
     res = run_sweep(spec, tmp_path / "out", workers=2, progress=False, figures=False)
     # chunks of 5, 5, 5 and 1 runs: the last two in up to 2 × 2 parts
     assert sorted(calls, key=lambda t: (t[0], t[1].start)) == [

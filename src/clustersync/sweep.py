@@ -640,11 +640,8 @@ def run_chunk(spec: SweepSpec, chunk: int, runs: range | None = None) -> dict[st
     return cols
 
 
-def _chunk_task(spec: SweepSpec, chunk: int) -> tuple[int, dict[str, list]]:
-    return chunk, run_chunk(spec, chunk)
-
-
-def _part_task(spec: SweepSpec, chunk: int, runs: range) -> tuple[int, dict[str, list]]:
+def _chunk_task(spec: SweepSpec, chunk: int, runs: range | None = None
+                ) -> tuple[int, dict[str, list]]:
     return chunk, run_chunk(spec, chunk, runs)
 
 
@@ -757,7 +754,7 @@ def _executor_iter(spec: SweepSpec, todo: list[int], workers: int, scheduler: st
             futs = {}
             for c, runs in thread_tasks(spec, todo, workers):
                 parts.setdefault(c, []).append(None)
-                futs[pool.submit(_part_task, spec, c, runs)] = (c, len(parts[c]) - 1)
+                futs[pool.submit(_chunk_task, spec, c, runs)] = (c, len(parts[c]) - 1)
             for f in as_completed(futs):
                 c, k = futs[f]
                 parts[c][k] = f.result()[1]
